@@ -1,0 +1,178 @@
+"""The ``coisac`` command line: thin, it parses, calls the library, prints.
+
+Bad input (an unknown scenario, a malformed plan, a bad ``--set``) prints one line on stderr
+and exits with status 2, never a traceback. Other packages add their subcommands through a
+``register(subparsers)`` function (see :data:`EXTENSIONS`), imported only when present.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import json
+import sys
+from collections.abc import Callable, Sequence
+from typing import Any
+
+from coisac_env.errors import InputError
+
+__all__ = ["main", "build_parser", "scenario_from_args", "add_scenario_args", "fail"]
+
+#: Modules that contribute subcommands, each with ``register(subparsers)``.
+EXTENSIONS = ("optimizer.cli", "train.cli", "eval.cli")
+
+EXIT_BAD_INPUT = 2
+
+
+def fail(message: str, status: int = EXIT_BAD_INPUT) -> int:
+    """Print ``coisac: error: message`` on stderr and return ``status``."""
+    print(f"coisac: error: {message}", file=sys.stderr)
+    return status
+
+
+def add_scenario_args(parser: argparse.ArgumentParser, default: str | None = "paper-1") -> None:
+    """``--scenario NAME|FILE``, ``--set key=value`` (repeatable) and ``--mi-min BITS``."""
+    parser.add_argument("--scenario", default=default, help="preset name (paper-1, paper-2) or scenario JSON file")
+    parser.add_argument(
+        "--set", action="append", default=[], metavar="KEY=VALUE",
+        help="override a scenario field (JSON value; nested as array.nx=4); repeatable",
+    )  # fmt: skip
+    parser.add_argument("--mi-min", type=float, default=None, metavar="BITS", help="radar-MI budget R^MI_min")
+
+
+def scenario_from_args(args: argparse.Namespace, name: str | None = None):
+    """The scenario named by ``--scenario`` (or ``name``) with ``--set`` and ``--mi-min`` applied."""
+    from coisac_env.scenario import load_scenario, parse_override
+
+    sc = load_scenario(name if name is not None else args.scenario)
+    overrides = dict(parse_override(item) for item in getattr(args, "set", []) or [])
+    if getattr(args, "mi_min", None) is not None:
+        overrides["mi_min_bits"] = args.mi_min
+    return sc.with_overrides(**overrides) if overrides else sc
+
+
+# --- evaluate ---------------------------------------------------------------------------
+def _format_table(plan, ev) -> str:
+    sc = plan.scenario
+    lines = [
+        f"plan: scheme={plan.scheme}  K={sc.num_uavs}  M={sc.num_bs}  N={sc.num_slots}  beams={sc.num_beams}",
+        f"sum rate    {ev.sum_rate:12.4f}  bits/s/Hz (summed over slots)",
+        f"radar MI    {ev.radar_mi:12.4f}  bits (budget {sc.mi_min_bits:g})",
+        f"feasible    {'yes' if ev.feasible else 'NO'}  ({len(ev.violations)} violations)",
+        "",
+        "per-UAV sum rate: " + "  ".join(f"uav{k}={r:.4f}" for k, r in enumerate(ev.rate_per_uav.sum(axis=0))),
+        "",
+        " slot   delta      R[n]  " + "".join(f"  uav{k:<5d}" for k in range(sc.num_uavs)) + "    MI[n]",
+    ]
+    for n in range(sc.num_slots):
+        rates = "".join(f"  {r:8.4f}" for r in ev.rate_per_uav[n])
+        lines.append(f" {n:4d}  {plan.delta[n]:6.4f}  {ev.rate_per_slot[n]:8.4f}{rates}  {ev.mi_per_slot[n]:7.4f}")
+    if ev.violations:
+        lines += ["", "violations:"]
+        for v in ev.violations[:50]:
+            where = ", ".join(f"{k}={getattr(v, k)}" for k in ("slot", "uav", "bs") if getattr(v, k) is not None)
+            lines.append(f"  {v.constraint:15s} {where:28s} amount={v.amount:.6g}")
+        if len(ev.violations) > 50:
+            lines.append(f"  ... and {len(ev.violations) - 50} more (use --json for all)")
+    return "\n".join(lines)
+
+
+def cmd_evaluate(args: argparse.Namespace) -> int:
+    from coisac_env.plan import read_plan
+
+    plan = read_plan(args.plan)
+    ev = plan.evaluate()
+    if args.json:
+        print(json.dumps({"scheme": plan.scheme, **ev.to_dict()}))
+    else:
+        print(_format_table(plan, ev))
+    return 0
+
+
+# --- scenario ---------------------------------------------------------------------------
+def cmd_scenario_show(args: argparse.Namespace) -> int:
+    print(scenario_from_args(args, name=args.name).to_json())
+    return 0
+
+
+def cmd_scenario_list(args: argparse.Namespace) -> int:
+    from coisac_env.scenario import PRESETS
+
+    for name, sc in PRESETS.items():
+        print(f"{name:10s} K={sc.num_uavs} M={sc.num_bs} N={sc.num_slots} start={list(sc.start_m)} end={list(sc.end_m)}")
+    return 0
+
+
+# --- plan -------------------------------------------------------------------------------
+def cmd_plan_straight(args: argparse.Namespace) -> int:
+    from coisac_env.plan import straight_plan, write_plan
+
+    plan = straight_plan(scenario_from_args(args)).with_metrics()
+    if args.out:
+        write_plan(args.out, plan, with_metrics=False)
+        ev = plan.metrics
+        print(f"wrote {args.out}: sum rate {ev['sum_rate']:.4f}, radar MI {ev['radar_mi']:.4f}, "
+              f"delta {plan.delta[0]:.4f}, feasible {ev['feasible']}")  # fmt: skip
+    else:
+        print(json.dumps(plan.to_dict()))
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="coisac", description="Cooperative ISAC for low-altitude UAV networks: physics, optimizer, RL."
+    )
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
+
+    p = sub.add_parser("evaluate", help="metrics and feasibility of a coisac-plan/1 file")
+    p.add_argument("plan", metavar="PLAN.json")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.set_defaults(func=cmd_evaluate)
+
+    p = sub.add_parser("scenario", help="list or show scenarios")
+    ssub = p.add_subparsers(dest="scenario_command", metavar="ACTION", required=True)
+    q = ssub.add_parser("show", help="print a scenario (preset or file) as JSON")
+    q.add_argument("name", metavar="NAME|FILE")
+    q.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a field")
+    q.set_defaults(func=cmd_scenario_show)
+    q = ssub.add_parser("list", help="list the presets")
+    q.set_defaults(func=cmd_scenario_list)
+
+    p = sub.add_parser("plan", help="write simple reference plans")
+    psub = p.add_subparsers(dest="plan_command", metavar="KIND", required=True)
+    q = psub.add_parser("straight", help="straight lines, uniform powers, smallest uniform delta meeting the MI budget")
+    add_scenario_args(q)
+    q.add_argument("--out", metavar="PLAN.json", help="write here (atomically); default: print JSON")
+    q.set_defaults(func=cmd_plan_straight)
+
+    for name in EXTENSIONS:
+        try:
+            module = importlib.import_module(name)
+        except ModuleNotFoundError as exc:
+            if exc.name and name.startswith(exc.name):
+                continue  # that part of the toolkit is not built yet
+            raise
+        register: Callable[[Any], None] | None = getattr(module, "register", None)
+        if register is not None:
+            register(sub)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return int(args.func(args) or 0)
+    except InputError as exc:
+        return fail(str(exc))
+    except FileNotFoundError as exc:
+        return fail(f"{exc.filename}: no such file")
+    except KeyboardInterrupt:
+        return fail("interrupted", status=130)
+    except BrokenPipeError:  # output piped into `head` and the like
+        sys.stderr.close()
+        return 0
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

@@ -1,0 +1,105 @@
+"""Communication (Phase II): path gains, MRT gains, noncoherent cooperative SINR, rates.
+
+MODEL.md, "Communication": beta_mk = beta0 / D_mk^2; MRT beamformer w^c_mk = a_mk / sqrt(Np)
+toward the UAV's true position; gains G_mki = |h_mk^H w^c_mi|^2 = beta_mk |a_mk^H a_mi|^2 / Np,
+so that the desired gain G_mkk = beta_mk Np. The SINR is
+
+    gamma_k = sum_m eta_mk G_mkk / (sum_m sum_{i != k} eta_mi G_mki + sigma_k^2),
+
+and the slot rate R[n] = (1 - delta[n]) sum_k log2(1 + gamma_k[n]).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from coisac_env.physics.geometry import array_gain, direction_cosines
+from coisac_env.scenario import Scenario
+
+__all__ = [
+    "path_gain",
+    "channel_gains",
+    "signal_interference",
+    "comm_sinr",
+    "uav_rates",
+    "slot_rates",
+    "best_server_mask",
+]
+
+
+def path_gain(dist: np.ndarray, beta0: float) -> np.ndarray:
+    """beta = beta0 / D^2 (linear); ``dist`` any shape, metres."""
+    return beta0 / dist**2
+
+
+def channel_gains(traj: np.ndarray, scenario: Scenario) -> np.ndarray:
+    """All BS-to-UAV gains under MRT beamforming.
+
+    Args:
+        traj: (..., N, K, 2) UAV positions, metres.
+        scenario: the system.
+
+    Returns:
+        gains: (..., N, M, K, K) linear; gains[..., n, m, k, i] = |h_mk^H w^c_mi|^2 is the gain
+        at UAV k of the beam BS m points at UAV i. The diagonal i = k is the desired gain
+        beta_mk * Np.
+    """
+    phi, omega, dist = direction_cosines(traj, scenario.bs_xy, scenario.altitudes)
+    beta = path_gain(dist, scenario.beta0)  # (..., N, M, K)
+    align = array_gain(phi[..., :, None], omega[..., :, None], phi[..., None, :], omega[..., None, :], scenario.array)
+    return beta[..., None] * align / scenario.array.num_elements
+
+
+def signal_interference(gains: np.ndarray, comm_power: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Desired and interference powers at each UAV.
+
+    Args:
+        gains: (..., N, M, K, K) from :func:`channel_gains`.
+        comm_power: (..., N, M, K) eta^c_mk, W.
+
+    Returns:
+        signal, interference: each (..., N, K), W;
+        signal_k = sum_m eta_mk G_mkk, interference_k = sum_m sum_{i != k} eta_mi G_mki.
+    """
+    total = np.einsum("...mki,...mi->...k", gains, comm_power)
+    signal = np.einsum("...mkk,...mk->...k", gains, comm_power)
+    return signal, total - signal
+
+
+def comm_sinr(gains: np.ndarray, comm_power: np.ndarray, noise_w: float) -> np.ndarray:
+    """Noncoherent cooperative SINR gamma^c (..., N, K) from gains (..., N, M, K, K), powers (..., N, M, K)."""
+    signal, interference = signal_interference(gains, comm_power)
+    return signal / (np.maximum(interference, 0.0) + noise_w)
+
+
+def uav_rates(sinr: np.ndarray, delta: np.ndarray) -> np.ndarray:
+    """Per-UAV slot rates (1 - delta[n]) log2(1 + gamma_k[n]), bits/s/Hz.
+
+    Args:
+        sinr: (..., N, K).
+        delta: (..., N) sensing fractions.
+
+    Returns:
+        (..., N, K).
+    """
+    return (1.0 - np.asarray(delta))[..., None] * np.log2(1.0 + sinr)
+
+
+def slot_rates(sinr: np.ndarray, delta: np.ndarray) -> np.ndarray:
+    """R[n] = (1 - delta[n]) sum_k log2(1 + gamma_k[n]): (..., N) bits/s/Hz."""
+    return uav_rates(sinr, delta).sum(axis=-1)
+
+
+def best_server_mask(gains: np.ndarray) -> np.ndarray:
+    """Association of the best-server benchmark: each UAV served by its strongest BS only.
+
+    Args:
+        gains: (..., N, M, K, K).
+
+    Returns:
+        (..., N, M, K) boolean; True where BS m is UAV k's strongest (largest desired gain) BS.
+    """
+    desired = np.diagonal(gains, axis1=-2, axis2=-1)  # (..., N, M, K)
+    best = np.argmax(desired, axis=-2)  # (..., N, K)
+    m = np.arange(desired.shape[-2])
+    return m[:, None] == best[..., None, :]

@@ -1,0 +1,119 @@
+"""Sensing (Phase I): beam gains, radar gains, sensing SINR and the cumulative radar MI.
+
+MODEL.md, "Sensing": every BS sweeps the same Q*L codebook in the same order, receives with
+u_{m,b} = w_b, and
+
+    S_mkb        = |a_mk^H w_b|^2                                  (0 .. Np)
+    beta^s_jmk   = radar_ref_gain / (D_jk^2 D_mk^2)
+    gamma^s_mb   = sum_k beta^s_mmk eta_mb S_mkb^2
+                   / (sum_k sum_{j != m} beta^s_jmk eta_jb S_mkb S_jkb + sigma_m^2)
+    R^rad        = sum_n delta[n] / (Q L) sum_m sum_b log2(1 + gamma^s_mb[n]).
+
+The sensing SINR is a ratio of linear forms in the powers; :func:`sensing_coefficients`
+returns those forms once per trajectory, so the optimizer's surrogates use exactly the same
+numbers as the evaluator.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numpy as np
+
+from coisac_env.physics.geometry import array_gain, codebook_cosines, direction_cosines
+from coisac_env.scenario import Scenario
+
+__all__ = [
+    "SensingCoefficients",
+    "beam_gains",
+    "radar_gains",
+    "sensing_coefficients",
+    "sensing_sinr",
+    "slot_mi",
+    "radar_mi",
+]
+
+
+def beam_gains(
+    phi: np.ndarray, omega: np.ndarray, scenario: Scenario, codebook: tuple[np.ndarray, np.ndarray] | None = None
+) -> np.ndarray:
+    """Codebook beam gains S_mkb = |a_mk^H w_b|^2 = |a_mk^H a_b|^2 / Np.
+
+    Args:
+        phi, omega: (..., N, M, K) direction cosines of the UAVs seen from each BS.
+        scenario: the system (array and codebook).
+        codebook: optional precomputed (phi_b, omega_b), each (B,).
+
+    Returns:
+        (..., N, M, K, B) in [0, Np].
+    """
+    phi_b, omega_b = codebook_cosines(scenario) if codebook is None else codebook
+    align = array_gain(phi[..., None], omega[..., None], phi_b, omega_b, scenario.array)
+    return align / scenario.array.num_elements
+
+
+def radar_gains(dist: np.ndarray, radar_ref_gain: float) -> np.ndarray:
+    """Bistatic radar gains beta^s_jmk = radar_ref_gain / (D_jk^2 D_mk^2).
+
+    Args:
+        dist: (..., N, M, K) BS-to-UAV distances, metres.
+
+    Returns:
+        (..., N, J=M, M, K): transmitter j, receiver m, via UAV k.
+    """
+    inv = 1.0 / dist**2
+    return radar_ref_gain * inv[..., :, None, :] * inv[..., None, :, :]
+
+
+class SensingCoefficients(NamedTuple):
+    """Linear forms of the sensing SINR in the sensing powers eta^s (W).
+
+    Attributes:
+        signal: (..., N, M, B) a_mb = sum_k beta^s_mmk S_mkb^2; numerator = a_mb * eta_mb.
+        cross: (..., N, M, J, B) c_mjb = sum_k beta^s_jmk S_mkb S_jkb for j != m (zero on j = m);
+            interference at receiver m = sum_j c_mjb * eta_jb.
+        noise_w: sigma_m^2, W.
+    """
+
+    signal: np.ndarray
+    cross: np.ndarray
+    noise_w: float
+
+
+def sensing_coefficients(traj: np.ndarray, scenario: Scenario) -> SensingCoefficients:
+    """The coefficients of every sensing SINR for a trajectory (..., N, K, 2)."""
+    phi, omega, dist = direction_cosines(traj, scenario.bs_xy, scenario.altitudes)
+    s = beam_gains(phi, omega, scenario)  # (..., N, M, K, B)
+    bs = radar_gains(dist, scenario.radar_ref_gain)  # (..., N, J, M, K)
+    # cross[m, j, b] = sum_k bs[j, m, k] * S[m, k, b] * S[j, k, b]
+    cross = np.einsum("...jmk,...mkb,...jkb->...mjb", bs, s, s)
+    m = scenario.num_bs
+    diag = np.arange(m)
+    signal = cross[..., diag, diag, :].copy()
+    cross[..., diag, diag, :] = 0.0
+    return SensingCoefficients(signal=signal, cross=cross, noise_w=scenario.noise_bs_w)
+
+
+def sensing_sinr(coef: SensingCoefficients, sensing_power: np.ndarray) -> np.ndarray:
+    """Sensing SINR gamma^s (..., N, M, B) for sensing powers eta^s (..., N, M, B), W."""
+    interference = np.einsum("...mjb,...jb->...mb", coef.cross, sensing_power)
+    return coef.signal * sensing_power / (interference + coef.noise_w)
+
+
+def slot_mi(sinr: np.ndarray, delta: np.ndarray) -> np.ndarray:
+    """Radar MI collected in each slot: delta[n]/(Q L) sum_m sum_b log2(1 + gamma^s_mb[n]).
+
+    Args:
+        sinr: (..., N, M, B) sensing SINRs.
+        delta: (..., N).
+
+    Returns:
+        (..., N) bits.
+    """
+    num_beams = sinr.shape[-1]
+    return np.asarray(delta) / num_beams * np.log2(1.0 + sinr).sum(axis=(-2, -1))
+
+
+def radar_mi(sinr: np.ndarray, delta: np.ndarray) -> np.ndarray:
+    """Cumulative radar MI R^rad (...,) in bits."""
+    return slot_mi(sinr, delta).sum(axis=-1)

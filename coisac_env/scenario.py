@@ -1,0 +1,433 @@
+"""The scenario: every parameter of the system, frozen and validated.
+
+The field names and the JSON form are those of ``../shared/MODEL.md`` ("Scenario object");
+units are in the names. Two presets reproduce the paper's position settings:
+
+>>> from coisac_env.scenario import get_scenario
+>>> sc = get_scenario("paper-1")
+>>> sc.num_uavs, sc.num_bs, sc.num_beams
+(3, 3, 112)
+>>> sc.with_overrides(p_comm_max_w=18).p_comm_max_w
+18.0
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from functools import cached_property
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from coisac_env.errors import InputError
+
+__all__ = [
+    "ArrayConfig",
+    "CodebookConfig",
+    "Scenario",
+    "PRESETS",
+    "get_scenario",
+    "load_scenario",
+    "parse_override",
+]
+
+
+def _finite(name: str, value: Any) -> float:
+    try:
+        out = float(value)
+    except (TypeError, ValueError):
+        raise InputError(f"{name}: expected a number, got {value!r}") from None
+    if not math.isfinite(out):
+        raise InputError(f"{name}: must be finite, got {value!r}")
+    return out
+
+
+def _positive(name: str, value: Any) -> float:
+    out = _finite(name, value)
+    if out <= 0:
+        raise InputError(f"{name}: must be > 0, got {value!r}")
+    return out
+
+
+def _positive_int(name: str, value: Any, minimum: int = 1) -> int:
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer, float)):
+        raise InputError(f"{name}: expected an integer, got {value!r}")
+    if isinstance(value, float) and (not math.isfinite(value) or value != int(value)):
+        raise InputError(f"{name}: expected an integer, got {value!r}")
+    out = int(value)
+    if out < minimum:
+        raise InputError(f"{name}: must be >= {minimum}, got {value!r}")
+    return out
+
+
+def _points(name: str, value: Any, count: int | None = None) -> tuple[tuple[float, float], ...]:
+    """Validate a list of 2-D points (metres) and freeze it as a tuple of pairs."""
+    try:
+        arr = np.asarray(value, dtype=float)
+    except (TypeError, ValueError):
+        raise InputError(f"{name}: expected a list of [x, y] points, got {value!r}") from None
+    if arr.ndim != 2 or arr.shape[1] != 2 or arr.shape[0] == 0:
+        raise InputError(f"{name}: expected a non-empty list of [x, y] points, got {value!r}")
+    if not np.all(np.isfinite(arr)):
+        raise InputError(f"{name}: must be finite, got {value!r}")
+    if count is not None and arr.shape[0] != count:
+        raise InputError(f"{name}: expected {count} points, got {arr.shape[0]}")
+    return tuple((float(x), float(y)) for x, y in arr)
+
+
+def _range(name: str, value: Any) -> tuple[float, float]:
+    if not isinstance(value, Sequence) or len(value) != 2:
+        raise InputError(f"{name}: expected [low, high], got {value!r}")
+    lo, hi = _finite(f"{name}[0]", value[0]), _finite(f"{name}[1]", value[1])
+    if hi <= lo:
+        raise InputError(f"{name}: empty range [{lo}, {hi}] (need low < high)")
+    return (lo, hi)
+
+
+@dataclass(frozen=True)
+class ArrayConfig:
+    """Uniform planar array at every BS (horizontal, boresight +z, axes along global x, y).
+
+    Attributes:
+        nx: elements along x.
+        ny: elements along y.
+        wavelength_m: carrier wavelength lambda, metres.
+        spacing_m: element spacing d_x = d_y, metres.
+    """
+
+    nx: int = 8
+    ny: int = 8
+    wavelength_m: float = 0.1
+    spacing_m: float = 0.05
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "nx", _positive_int("array.nx", self.nx))
+        object.__setattr__(self, "ny", _positive_int("array.ny", self.ny))
+        object.__setattr__(self, "wavelength_m", _positive("array.wavelength_m", self.wavelength_m))
+        object.__setattr__(self, "spacing_m", _positive("array.spacing_m", self.spacing_m))
+
+    @property
+    def num_elements(self) -> int:
+        """Np = nx * ny."""
+        return self.nx * self.ny
+
+    @property
+    def spacing_wavelengths(self) -> float:
+        """d / lambda."""
+        return self.spacing_m / self.wavelength_m
+
+
+@dataclass(frozen=True)
+class CodebookConfig:
+    """Q x L beam-scanning codebook over zenith and azimuth bins (degrees)."""
+
+    q: int = 7
+    l: int = 16  # noqa: E741 (the paper's symbol)
+    zenith_deg: tuple[float, float] = (0.0, 90.0)
+    azimuth_deg: tuple[float, float] = (-180.0, 180.0)
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "q", _positive_int("codebook.q", self.q))
+        object.__setattr__(self, "l", _positive_int("codebook.l", self.l))
+        object.__setattr__(self, "zenith_deg", _range("codebook.zenith_deg", self.zenith_deg))
+        object.__setattr__(self, "azimuth_deg", _range("codebook.azimuth_deg", self.azimuth_deg))
+
+    @property
+    def num_beams(self) -> int:
+        """B = Q * L."""
+        return self.q * self.l
+
+
+def _nested(cls: type, name: str, value: Any) -> Any:
+    if isinstance(value, cls):
+        return value
+    if not isinstance(value, Mapping):
+        raise InputError(f"{name}: expected an object, got {value!r}")
+    known = {f.name for f in dataclasses.fields(cls)}
+    return cls(**{k: v for k, v in value.items() if k in known})
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """Every parameter of the cooperative ISAC system (MODEL.md's scenario object).
+
+    Attributes:
+        num_slots: N, number of time slots (>= 2).
+        duration_s: T, mission duration in seconds; slot length tau = T / N.
+        altitude_m: (K,) per-UAV altitudes H_k in metres (a scalar is broadcast to all UAVs).
+        bs_positions_m: (M, 2) horizontal BS positions v_m, metres.
+        start_m: (K, 2) start points q^I_k, metres.
+        end_m: (K, 2) end points q^F_k, metres.
+        v_max_mps: V_max, metres per second.
+        d_min_m: D_min, minimum 3-D separation between UAVs, metres.
+        array: the BS antenna array.
+        codebook: the sensing codebook.
+        beta0: channel power gain at 1 m (linear).
+        radar_ref_gain: radar reference gain in beta^s = radar_ref_gain / (D_j^2 D_m^2).
+        p_comm_max_w: P^c_max, per-BS communication power budget, W.
+        p_sense_max_w: P^s_max, per-BS sensing power budget, W.
+        noise_uav_dbm: sigma_k^2 at every UAV, dBm.
+        noise_bs_dbm: sigma_m^2 at every BS receiver, dBm.
+        mi_min_bits: R^MI_min, the mission's cumulative radar-MI budget, bits.
+    """
+
+    num_slots: int = 40
+    duration_s: float = 40.0
+    altitude_m: tuple[float, ...] = (80.0, 80.0, 80.0)
+    bs_positions_m: tuple[tuple[float, float], ...] = ((150.0, 250.0), (350.0, 100.0), (200.0, -75.0))
+    start_m: tuple[tuple[float, float], ...] = ((0.0, 0.0), (0.0, 150.0), (0.0, -150.0))
+    end_m: tuple[tuple[float, float], ...] = ((500.0, 0.0), (500.0, 200.0), (500.0, -200.0))
+    v_max_mps: float = 25.0
+    d_min_m: float = 20.0
+    array: ArrayConfig = field(default_factory=ArrayConfig)
+    codebook: CodebookConfig = field(default_factory=CodebookConfig)
+    beta0: float = 1.0
+    radar_ref_gain: float = 1000.0
+    p_comm_max_w: float = 10.0
+    p_sense_max_w: float = 10.0
+    noise_uav_dbm: float = -30.0
+    noise_bs_dbm: float = -30.0
+    mi_min_bits: float = 100.0
+
+    def __post_init__(self) -> None:
+        def put(name: str, value: Any) -> None:
+            object.__setattr__(self, name, value)
+
+        put("num_slots", _positive_int("num_slots", self.num_slots, minimum=2))
+        put("duration_s", _positive("duration_s", self.duration_s))
+        for name in ("v_max_mps", "beta0", "radar_ref_gain", "p_comm_max_w", "p_sense_max_w"):
+            put(name, _positive(name, getattr(self, name)))
+        for name in ("noise_uav_dbm", "noise_bs_dbm"):
+            put(name, _finite(name, getattr(self, name)))
+        for name in ("d_min_m", "mi_min_bits"):
+            value = _finite(name, getattr(self, name))
+            if value < 0:
+                raise InputError(f"{name}: must be >= 0, got {value!r}")
+            put(name, value)
+        put("array", _nested(ArrayConfig, "array", self.array))
+        put("codebook", _nested(CodebookConfig, "codebook", self.codebook))
+        put("bs_positions_m", _points("bs_positions_m", self.bs_positions_m))
+        put("start_m", _points("start_m", self.start_m))
+        k = len(self.start_m)
+        put("end_m", _points("end_m", self.end_m, count=k))
+        alt = self.altitude_m
+        if isinstance(alt, (int, float, np.floating, np.integer)) and not isinstance(alt, bool):
+            alt = [alt] * k
+        if not isinstance(alt, Sequence) and not isinstance(alt, np.ndarray):
+            raise InputError(f"altitude_m: expected a number or a list of {k}, got {alt!r}")
+        if len(alt) != k:
+            raise InputError(f"altitude_m: expected {k} altitudes (one per UAV), got {len(alt)}")
+        put("altitude_m", tuple(_positive(f"altitude_m[{i}]", a) for i, a in enumerate(alt)))
+        self._check_geometry()
+
+    def _check_geometry(self) -> None:
+        alt = np.asarray(self.altitude_m)
+        for name in ("start_m", "end_m"):
+            pts = np.asarray(getattr(self, name))
+            for i in range(len(pts)):
+                for j in range(i + 1, len(pts)):
+                    dist = math.sqrt(float(np.sum((pts[i] - pts[j]) ** 2) + (alt[i] - alt[j]) ** 2))
+                    if dist < self.d_min_m * (1 - 1e-9):
+                        raise InputError(
+                            f"{name}: UAVs {i} and {j} are {dist:.3f} m apart, below d_min_m = {self.d_min_m}"
+                        )
+        reach = self.v_max_mps * self.slot_s * (self.num_slots - 1)
+        gap = np.linalg.norm(np.asarray(self.end_m) - np.asarray(self.start_m), axis=1)
+        for i, g in enumerate(gap):
+            if g > reach * (1 + 1e-9):
+                raise InputError(
+                    f"end_m: UAV {i}'s end point is {g:.3f} m from its start, but it can fly at most "
+                    f"{reach:.3f} m (v_max_mps * slot length * (num_slots - 1))"
+                )
+
+    # --- sizes and derived quantities ---------------------------------------------------
+    @property
+    def num_uavs(self) -> int:
+        """K."""
+        return len(self.start_m)
+
+    @property
+    def num_bs(self) -> int:
+        """M."""
+        return len(self.bs_positions_m)
+
+    @property
+    def num_beams(self) -> int:
+        """B = Q * L."""
+        return self.codebook.num_beams
+
+    @property
+    def slot_s(self) -> float:
+        """tau = T / N, seconds."""
+        return self.duration_s / self.num_slots
+
+    @property
+    def max_step_m(self) -> float:
+        """V_max * tau: the longest move between consecutive slots, metres."""
+        return self.v_max_mps * self.slot_s
+
+    @property
+    def noise_uav_w(self) -> float:
+        """sigma_k^2 in watts."""
+        return 10.0 ** ((self.noise_uav_dbm - 30.0) / 10.0)
+
+    @property
+    def noise_bs_w(self) -> float:
+        """sigma_m^2 in watts."""
+        return 10.0 ** ((self.noise_bs_dbm - 30.0) / 10.0)
+
+    @cached_property
+    def bs_xy(self) -> np.ndarray:
+        """(M, 2) BS positions, metres (read-only array)."""
+        return _readonly(self.bs_positions_m)
+
+    @cached_property
+    def start_xy(self) -> np.ndarray:
+        """(K, 2) start points, metres."""
+        return _readonly(self.start_m)
+
+    @cached_property
+    def end_xy(self) -> np.ndarray:
+        """(K, 2) end points, metres."""
+        return _readonly(self.end_m)
+
+    @cached_property
+    def altitudes(self) -> np.ndarray:
+        """(K,) altitudes H_k, metres."""
+        return _readonly(self.altitude_m)
+
+    # --- JSON form ------------------------------------------------------------------------
+    def to_dict(self) -> dict[str, Any]:
+        """The scenario in MODEL.md's JSON form (plain lists and numbers)."""
+        return {
+            "num_slots": self.num_slots,
+            "duration_s": self.duration_s,
+            "altitude_m": list(self.altitude_m),
+            "bs_positions_m": [list(p) for p in self.bs_positions_m],
+            "start_m": [list(p) for p in self.start_m],
+            "end_m": [list(p) for p in self.end_m],
+            "v_max_mps": self.v_max_mps,
+            "d_min_m": self.d_min_m,
+            "array": dataclasses.asdict(self.array),
+            "codebook": {
+                "q": self.codebook.q,
+                "l": self.codebook.l,
+                "zenith_deg": list(self.codebook.zenith_deg),
+                "azimuth_deg": list(self.codebook.azimuth_deg),
+            },
+            "beta0": self.beta0,
+            "radar_ref_gain": self.radar_ref_gain,
+            "p_comm_max_w": self.p_comm_max_w,
+            "p_sense_max_w": self.p_sense_max_w,
+            "noise_uav_dbm": self.noise_uav_dbm,
+            "noise_bs_dbm": self.noise_bs_dbm,
+            "mi_min_bits": self.mi_min_bits,
+        }
+
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any]) -> Scenario:
+        """Build from MODEL.md's JSON form: unknown keys are ignored, missing keys take defaults.
+
+        When ``start_m`` is given without ``altitude_m``, every UAV takes the default altitude
+        (80 m), so that a scenario with another K needs no altitude list.
+        """
+        if not isinstance(data, Mapping):
+            raise InputError(f"scenario: expected a JSON object, got {type(data).__name__}")
+        known = {f.name for f in dataclasses.fields(cls)}
+        kwargs = {k: v for k, v in data.items() if k in known}
+        if "altitude_m" not in kwargs and "start_m" in kwargs:
+            kwargs["altitude_m"] = 80.0
+        return cls(**kwargs)
+
+    def with_overrides(self, **overrides: Any) -> Scenario:
+        """A copy with some fields replaced.
+
+        Keys are field names; nested fields use dots or a dict:
+        ``sc.with_overrides(p_comm_max_w=18, **{"array.nx": 4})`` or
+        ``sc.with_overrides(array={"nx": 4})`` (other array fields are kept).
+        """
+        data = self.to_dict()
+        known = {f.name for f in dataclasses.fields(self)}
+        for key, value in overrides.items():
+            head, _, sub = key.partition(".")
+            if head not in known:
+                raise InputError(f"unknown scenario field {key!r} (known: {', '.join(sorted(known))})")
+            if sub:
+                if head not in ("array", "codebook"):
+                    raise InputError(f"{key}: {head} has no sub-fields")
+                if sub not in data[head]:
+                    raise InputError(f"unknown scenario field {key!r}")
+                data[head] = {**data[head], sub: value}
+            elif head in ("array", "codebook") and isinstance(value, Mapping):
+                data[head] = {**data[head], **value}
+            else:
+                data[head] = value
+        if "start_m" in overrides and "altitude_m" not in overrides:
+            k = len(overrides["start_m"]) if isinstance(overrides["start_m"], Sequence) else None
+            if k is not None and k != len(self.altitude_m):
+                data["altitude_m"] = [self.altitude_m[0]] * k
+        return Scenario.from_dict(data)
+
+    def to_json(self, indent: int | None = 2) -> str:
+        return json.dumps(self.to_dict(), indent=indent)
+
+
+def _readonly(value: Any) -> np.ndarray:
+    arr = np.array(value, dtype=float)
+    arr.setflags(write=False)
+    return arr
+
+
+PRESETS: dict[str, Scenario] = {
+    # Paper, Section IV-A, position setting 1.
+    "paper-1": Scenario(),
+    # Position setting 2: parallel lanes along the BS cluster.
+    "paper-2": Scenario(
+        start_m=((0.0, 250.0), (0.0, 100.0), (0.0, -50.0)),
+        end_m=((500.0, 250.0), (500.0, 100.0), (500.0, -50.0)),
+    ),
+}
+
+
+def parse_override(text: str) -> tuple[str, Any]:
+    """Parse a CLI ``key=value`` override; the value is JSON when it parses, else a string."""
+    key, sep, raw = text.partition("=")
+    key = key.strip()
+    if not sep or not key:
+        raise InputError(f"--set: expected key=value, got {text!r}")
+    try:
+        value = json.loads(raw)
+    except json.JSONDecodeError:
+        value = raw
+    return key, value
+
+
+def load_scenario(name_or_path: str | Path) -> Scenario:
+    """A preset by name (``paper-1``, ``paper-2``) or a scenario JSON file.
+
+    A plan file (``coisac-plan/1``) is accepted too: its embedded scenario is returned.
+    """
+    key = str(name_or_path)
+    if key in PRESETS:
+        return PRESETS[key]
+    path = Path(key)
+    if not path.is_file():
+        raise InputError(f"scenario: {key!r} is neither a preset ({', '.join(PRESETS)}) nor a file")
+    try:
+        data = json.loads(path.read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise InputError(f"scenario: cannot read {key!r} as JSON ({exc})") from None
+    if isinstance(data, Mapping) and data.get("format") == "coisac-plan/1":
+        data = data.get("scenario")
+    return Scenario.from_dict(data)
+
+
+def get_scenario(name: str, **overrides: Any) -> Scenario:
+    """A preset or file, with optional overrides (see :meth:`Scenario.with_overrides`)."""
+    sc = load_scenario(name)
+    return sc.with_overrides(**overrides) if overrides else sc

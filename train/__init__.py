@@ -1,0 +1,3 @@
+"""Training entry points (issue 5)."""
+
+__all__: list[str] = []
