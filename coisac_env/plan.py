@@ -52,10 +52,10 @@ def _array(data: Mapping[str, Any], name: str, shape: tuple[int, ...], nonnegati
     bad = ~np.isfinite(arr)
     if bad.any():
         where = tuple(int(i) for i in np.argwhere(bad)[0])
-        raise InputError(f"plan.{name}{list(where)}: must be finite, got {arr[where]!r}")
+        raise InputError(f"plan.{name}{list(where)}: must be finite, got {float(arr[where])}")
     if nonnegative and (arr < 0).any():
         where = tuple(int(i) for i in np.argwhere(arr < 0)[0])
-        raise InputError(f"plan.{name}{list(where)}: powers must be >= 0, got {arr[where]!r}")
+        raise InputError(f"plan.{name}{list(where)}: powers must be >= 0, got {float(arr[where])}")
     return arr
 
 
@@ -166,8 +166,22 @@ class Plan:
         )
 
 
-def _reject_constant(token: str) -> float:
-    raise InputError(f"plan: {token} is not a valid JSON number")
+def _nonfinite_at(value: Any, name: str, index: tuple[int, ...] = ()) -> str | None:
+    """Where parsed JSON holds its first NaN or infinity, as an error message naming the field."""
+    where = f"{name}{list(index)}" if index else name
+    if isinstance(value, float):
+        return None if math.isfinite(value) else f"{where}: must be finite, got {value}"
+    if isinstance(value, list):
+        for i, item in enumerate(value):
+            found = _nonfinite_at(item, name, (*index, i))
+            if found:
+                return found
+    elif isinstance(value, dict):
+        for key, item in value.items():
+            found = _nonfinite_at(item, f"{where}.{key}")
+            if found:
+                return found
+    return None
 
 
 def read_plan(path: str | Path) -> Plan:
@@ -180,10 +194,13 @@ def read_plan(path: str | Path) -> Plan:
     except (OSError, UnicodeDecodeError) as exc:
         raise InputError(f"plan: cannot read {str(path)!r} ({exc.__class__.__name__}: {exc})") from None
     try:
-        # NaN and Infinity are not JSON; Python's parser accepts them unless told not to.
-        data = json.loads(text, parse_constant=_reject_constant)
+        data = json.loads(text)
     except json.JSONDecodeError as exc:
         raise InputError(f"plan: {str(path)!r} is not valid JSON ({exc})") from None
+    # NaN and Infinity are not JSON, but Python's parser accepts them: reject them, naming the field.
+    problem = _nonfinite_at(data, "plan")
+    if problem:
+        raise InputError(problem)
     return Plan.from_dict(data)
 
 

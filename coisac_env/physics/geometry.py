@@ -94,14 +94,16 @@ def fejer(x: np.ndarray, n: int, u: float) -> np.ndarray:
         (...) values in [0, n^2].
     """
     half = 0.5 * u * np.asarray(x, dtype=float)
-    s = np.sin(half)
+    # F has period pi in h: evaluate it at the offset h' from the nearest lobe peak, so that
+    # next to a grating lobe sin(h') keeps its relative precision.
+    wrapped = half - np.pi * np.round(half / np.pi)
+    s = np.sin(wrapped)
     small = np.abs(s) < 1e-6
     # Near a grating/main lobe use the Taylor form (sin(n h)/sin(h))^2 ~ n^2 (1 - (n^2-1) h'^2/3)
     # in the wrapped offset h' (|h'| tiny there), avoiding 0/0.
     with np.errstate(divide="ignore", invalid="ignore"):
-        out = (np.sin(n * half) / s) ** 2
+        out = (np.sin(n * wrapped) / s) ** 2
     if np.any(small):
-        wrapped = half - np.pi * np.round(half / np.pi)
         taylor = n * n * (1.0 - (n * n - 1.0) * wrapped**2 / 3.0)
         out = np.where(small, taylor, out)
     return out

@@ -115,13 +115,15 @@ def fejer_derivative(x: np.ndarray, n: int, u: float) -> np.ndarray:
     lobe peaks (sin h = 0), where F has a maximum.
     """
     half = 0.5 * u * np.asarray(x, dtype=float)
-    s, c = np.sin(half), np.cos(half)
-    sn, cn = np.sin(n * half), np.cos(n * half)
+    # dF/dh has period pi in h: evaluate it at the offset from the nearest lobe peak, so that
+    # next to a grating lobe the cancelling numerator is not swamped by the rounding of sin(h).
+    wrapped = half - np.pi * np.round(half / np.pi)
+    s, c = np.sin(wrapped), np.cos(wrapped)
+    sn, cn = np.sin(n * wrapped), np.cos(n * wrapped)
     small = np.abs(s) < 1e-6
     with np.errstate(divide="ignore", invalid="ignore"):
         out = u * sn * (n * cn * s - sn * c) / s**3
     if np.any(small):
-        wrapped = half - np.pi * np.round(half / np.pi)
         # F ~ n^2 (1 - (n^2 - 1) h'^2 / 3)  =>  dF/dx ~ -n^2 (n^2 - 1) u h' / 3
         out = np.where(small, -n * n * (n * n - 1.0) * u * wrapped / 3.0, out)
     return out
