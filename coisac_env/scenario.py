@@ -38,6 +38,8 @@ __all__ = [
 
 
 def _finite(name: str, value: Any) -> float:
+    if isinstance(value, (bool, np.bool_)):
+        raise InputError(f"{name}: expected a number, got {value!r}")
     try:
         out = float(value)
     except (TypeError, ValueError):
