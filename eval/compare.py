@@ -1,0 +1,286 @@
+"""Learned-versus-oracle comparison on episode plans.
+
+Every policy's episode ends as a :class:`coisac_env.plan.Plan`; every number in the table is
+computed from those plans by :meth:`Plan.evaluate` (the evaluator ``coisac evaluate`` uses),
+and every plan is saved, so that any row can be checked with ``coisac evaluate``.
+
+Per episode (:func:`episode_row`):
+
+* ``sum_rate``: sum_n R[n], bits/s/Hz summed over slots; ``radar_mi``: bits.
+* ``budget_met``: no ``radar_mi`` violation (MI >= R^MI_min within the checks' 1e-6).
+* ``violations``: the number of *other* broken constraints of (P1) (start, end, speed,
+  separation, powers, delta), so that a plan can meet the budget and still be infeasible.
+* ``decision_ms_per_slot``: wall time the policy spent deciding, per slot, milliseconds
+  (a network's forward passes; a plan policy's solve, spread over the slots).
+* ``ratio``: sum rate over the reference's (AO-SCA's) on the same scenario.
+
+Per policy (:func:`summarize`): means over episodes (sum rate also its standard deviation),
+the share of episodes meeting the budget and the share with no violation at all.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import math
+import os
+import tempfile
+from collections.abc import Callable, Iterable, Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from coisac_env.plan import Plan, write_json_atomic, write_plan
+from coisac_env.scenario import Scenario
+
+__all__ = [
+    "Episode",
+    "episode_row",
+    "summarize",
+    "format_table",
+    "write_results",
+    "save_figures",
+    "run_comparison",
+    "SUMMARY_FIELDS",
+    "EPISODE_FIELDS",
+]
+
+EPISODE_FIELDS = (
+    "policy", "scenario", "episode", "sum_rate", "radar_mi", "mi_min", "budget_met", "violations",
+    "feasible", "decision_ms_per_slot", "ratio", "plan",
+)  # fmt: skip
+SUMMARY_FIELDS = (
+    "policy", "episodes", "sum_rate", "sum_rate_std", "radar_mi", "budget_met_share", "violations",
+    "feasible_share", "decision_ms_per_slot", "ratio",
+)  # fmt: skip
+
+
+@dataclass(frozen=True)
+class Episode:
+    """One policy's episode on one scenario.
+
+    Attributes:
+        policy: the policy's label.
+        scenario: the scenario's label (``paper-1``, ``seed-103``, ...).
+        episode: the episode's index (or env seed) within that scenario.
+        plan: the episode's plan (trajectory, delta and the powers actually used).
+        decision_time_s: wall time the policy spent deciding over the whole episode, seconds.
+    """
+
+    policy: str
+    scenario: str
+    episode: int
+    plan: Plan
+    decision_time_s: float
+
+
+def episode_row(ep: Episode, reference: Plan | None = None, plan_path: str | None = None) -> dict[str, Any]:
+    """The table's figures for one episode (see the module docstring)."""
+    ev = ep.plan.evaluate()
+    sc = ep.plan.scenario
+    budget_met = not any(v.constraint == "radar_mi" for v in ev.violations)
+    ratio = None
+    if reference is not None:
+        ref = reference.evaluate().sum_rate
+        ratio = ev.sum_rate / ref if ref > 0 else None
+    return {
+        "policy": ep.policy,
+        "scenario": ep.scenario,
+        "episode": ep.episode,
+        "sum_rate": ev.sum_rate,
+        "radar_mi": ev.radar_mi,
+        "mi_min": sc.mi_min_bits,
+        "budget_met": budget_met,
+        "violations": sum(1 for v in ev.violations if v.constraint != "radar_mi"),
+        "feasible": ev.feasible,
+        "decision_ms_per_slot": 1e3 * ep.decision_time_s / sc.num_slots,
+        "ratio": ratio,
+        "plan": plan_path,
+    }
+
+
+def _mean(values: Sequence[float]) -> float | None:
+    vals = [v for v in values if v is not None]
+    return float(np.mean(vals)) if vals else None
+
+
+def summarize(rows: Iterable[Mapping[str, Any]]) -> list[dict[str, Any]]:
+    """One row per policy (in order of first appearance): means over its episodes."""
+    groups: dict[str, list[Mapping[str, Any]]] = {}
+    for row in rows:
+        groups.setdefault(row["policy"], []).append(row)
+    out = []
+    for name, group in groups.items():
+        rates = [r["sum_rate"] for r in group]
+        out.append(
+            {
+                "policy": name,
+                "episodes": len(group),
+                "sum_rate": float(np.mean(rates)),
+                "sum_rate_std": float(np.std(rates)),
+                "radar_mi": float(np.mean([r["radar_mi"] for r in group])),
+                "budget_met_share": float(np.mean([bool(r["budget_met"]) for r in group])),
+                "violations": float(np.mean([r["violations"] for r in group])),
+                "feasible_share": float(np.mean([bool(r["feasible"]) for r in group])),
+                "decision_ms_per_slot": float(np.mean([r["decision_ms_per_slot"] for r in group])),
+                "ratio": _mean([r["ratio"] for r in group]),
+            }
+        )
+    return out
+
+
+def format_table(summary: Sequence[Mapping[str, Any]], reference: str | None = "aosca") -> str:
+    """The summary as a fixed-width text table."""
+    ratio_head = f"/{reference}" if reference else "ratio"
+    head = (
+        f"{'policy':<14s} {'eps':>4s} {'sum rate':>10s} {'± std':>8s} {'radar MI':>9s} {'budget':>7s} "
+        f"{'viol.':>6s} {'feasible':>8s} {'ms/slot':>9s} {ratio_head:>8s}"
+    )
+    lines = [head, "-" * len(head)]
+    for r in summary:
+        ratio = "-" if r["ratio"] is None else f"{100 * r['ratio']:7.1f}%"
+        lines.append(
+            f"{r['policy']:<14s} {r['episodes']:>4d} {r['sum_rate']:>10.2f} {r['sum_rate_std']:>8.2f} "
+            f"{r['radar_mi']:>9.2f} {100 * r['budget_met_share']:>6.0f}% {r['violations']:>6.2f} "
+            f"{100 * r['feasible_share']:>7.0f}% {r['decision_ms_per_slot']:>9.3f} {ratio:>8s}"
+        )
+    return "\n".join(lines)
+
+
+def _write_text_atomic(path: Path, text: str) -> Path:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "w", newline="") as fh:
+            fh.write(text)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+    return path
+
+
+def _csv(rows: Sequence[Mapping[str, Any]], fields: Sequence[str]) -> str:
+    buf = io.StringIO()
+    writer = csv.DictWriter(buf, fieldnames=list(fields), extrasaction="ignore", lineterminator="\n")
+    writer.writeheader()
+    for row in rows:
+        writer.writerow({k: ("" if row.get(k) is None else row.get(k)) for k in fields})
+    return buf.getvalue()
+
+
+def _json_safe(value: Any) -> Any:
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    if isinstance(value, Mapping):
+        return {k: _json_safe(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_json_safe(v) for v in value]
+    if isinstance(value, np.generic):
+        return value.item()
+    return value
+
+
+def write_results(
+    out: str | Path,
+    rows: Sequence[Mapping[str, Any]],
+    summary: Sequence[Mapping[str, Any]],
+    config: Mapping[str, Any] | None = None,
+) -> dict[str, Path]:
+    """``summary.csv``, ``episodes.csv`` and ``results.json`` (config, summary, episodes), atomically."""
+    out = Path(out)
+    paths = {
+        "summary_csv": _write_text_atomic(out / "summary.csv", _csv(summary, SUMMARY_FIELDS)),
+        "episodes_csv": _write_text_atomic(out / "episodes.csv", _csv(rows, EPISODE_FIELDS)),
+        "json": write_json_atomic(
+            out / "results.json",
+            _json_safe({"config": dict(config or {}), "summary": list(summary), "episodes": list(rows)}),
+        ),
+    }
+    return paths
+
+
+def save_figures(out: str | Path, episodes: Sequence[Episode], max_scenarios: int = 3) -> list[Path]:
+    """Per scenario (the first ``max_scenarios``): every policy's first episode drawn with
+    :func:`eval.plots.plot_plans` (trajectories over the BS layout, per-slot rate and delta)."""
+    from eval.plots import plot_plans, save_figure
+
+    by_scenario: dict[str, dict[str, Plan]] = {}
+    for ep in episodes:
+        by_scenario.setdefault(ep.scenario, {}).setdefault(ep.policy, ep.plan)
+    paths = []
+    for name, plans in list(by_scenario.items())[:max_scenarios]:
+        fig = plot_plans(plans)
+        fig.suptitle(f"scenario {name}")
+        paths.append(save_figure(fig, Path(out) / f"compare_{name}.png"))
+    return paths
+
+
+#: ``rollout(policy, scenario, episode) -> (plan, decision_time_s)``
+Rollout = Callable[[Any, Scenario, int], tuple[Plan, float]]
+
+
+def run_comparison(
+    scenarios: Mapping[str, Scenario],
+    policies: Mapping[str, Any],
+    episodes: int,
+    out: str | Path | None,
+    rollout: Rollout,
+    reference: str | None = "aosca",
+    config: Mapping[str, Any] | None = None,
+    figures: bool = True,
+    progress: Callable[[str], None] | None = None,
+) -> tuple[list[dict[str, Any]], list[dict[str, Any]]]:
+    """Run every policy on every scenario, score the episode plans, write the results.
+
+    Args:
+        scenarios: label -> scenario.
+        policies: label -> policy (anything ``rollout`` accepts).
+        episodes: episodes per policy and scenario (a plan policy is deterministic: its plan is
+            computed once and reused; its decision time is that of the one computation).
+        out: results folder (``plans/<scenario>/<policy>-<episode>.json``, CSV, JSON,
+            figures), or None to write nothing.
+        rollout: runs one episode, see :data:`Rollout`.
+        reference: the policy whose sum rate is the ratio's denominator (None: no ratio).
+        config: recorded in ``results.json``.
+        figures: draw ``compare_<scenario>.png``.
+        progress: called with a short message after each episode.
+
+    Returns:
+        (summary rows, episode rows).
+    """
+    eps: list[Episode] = []
+    for sc_name, sc in scenarios.items():
+        for pol_name, policy in policies.items():
+            cached: tuple[Plan, float] | None = None
+            for e in range(episodes):
+                deterministic = not hasattr(policy, "act")
+                if cached is None or not deterministic:
+                    cached = rollout(policy, sc, e)
+                plan, seconds = cached
+                if plan.scheme != pol_name:
+                    plan = Plan(plan.scenario, plan.trajectory, plan.delta, plan.comm_power, plan.sensing_power,
+                                pol_name, dict(plan.metrics), dict(plan.extra))  # fmt: skip
+                eps.append(Episode(pol_name, sc_name, e, plan, seconds))
+                if progress:
+                    progress(f"{sc_name} {pol_name} episode {e}")
+    refs = {ep.scenario: ep.plan for ep in eps if reference is not None and ep.policy == reference and ep.episode == 0}
+    rows = []
+    for ep in eps:
+        path = None
+        if out is not None:
+            rel = Path("plans") / ep.scenario / f"{ep.policy}-{ep.episode}.json"
+            write_plan(Path(out) / rel, ep.plan)
+            path = str(rel)
+        rows.append(episode_row(ep, refs.get(ep.scenario), path))
+    summary = summarize(rows)
+    if out is not None:
+        write_results(out, rows, summary, config)
+        if figures:
+            save_figures(out, eps)
+    return summary, rows

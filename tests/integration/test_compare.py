@@ -1,0 +1,68 @@
+"""The comparison: its numbers are those of `coisac evaluate` on the saved plans; files are written."""
+
+from __future__ import annotations
+
+import csv
+import json
+
+import pytest
+
+from agents.heuristics import GreedyPolicy, StraightPolicy
+from coisac_env.cli import main as coisac
+from coisac_env.plan import read_plan
+from coisac_env.scenario import get_scenario
+from eval.compare import format_table, run_comparison
+
+
+def small(**kw):
+    return get_scenario("paper-1", **{"num_slots": 8, "mi_min_bits": 6.0, "codebook.q": 3, "codebook.l": 4, **kw})
+
+
+def plan_rollout(policy, scenario, episode):
+    return policy.plan(scenario), 0.0
+
+
+@pytest.fixture(scope="module")
+def compared(tmp_path_factory):
+    out = tmp_path_factory.mktemp("compare")
+    scenarios = {"a": small(), "b": small(mi_min_bits=3.0)}
+    policies = {"greedy": GreedyPolicy(), "straight": StraightPolicy()}
+    summary, rows = run_comparison(scenarios, policies, 2, out, plan_rollout, reference="greedy")
+    return out, summary, rows
+
+
+def test_files_written(compared):
+    out, summary, rows = compared
+    for name in ("summary.csv", "episodes.csv", "results.json", "compare_a.png", "compare_b.png"):
+        assert (out / name).is_file(), name
+    data = json.loads((out / "results.json").read_text())
+    assert [r["policy"] for r in data["summary"]] == ["greedy", "straight"]
+    assert len(data["episodes"]) == 2 * 2 * 2
+    with open(out / "summary.csv") as fh:
+        assert [r["policy"] for r in csv.DictReader(fh)] == ["greedy", "straight"]
+
+
+def test_numbers_equal_coisac_evaluate_on_saved_plans(compared, capsys):
+    out, summary, rows = compared
+    for row in rows:
+        capsys.readouterr()
+        assert coisac(["evaluate", str(out / row["plan"]), "--json"]) == 0
+        ev = json.loads(capsys.readouterr().out)
+        assert ev["scheme"] == row["policy"]
+        assert row["sum_rate"] == pytest.approx(ev["sum_rate"], rel=1e-12)
+        assert row["radar_mi"] == pytest.approx(ev["radar_mi"], rel=1e-12)
+        assert row["feasible"] == ev["feasible"]
+        assert row["violations"] == sum(v["constraint"] != "radar_mi" for v in ev["violations"])
+        ref = read_plan(out / "plans" / row["scenario"] / "greedy-0.json").evaluate().sum_rate
+        assert row["ratio"] == pytest.approx(ev["sum_rate"] / ref, rel=1e-12)
+    for s in summary:
+        mine = [r for r in rows if r["policy"] == s["policy"]]
+        assert s["sum_rate"] == pytest.approx(sum(r["sum_rate"] for r in mine) / len(mine), rel=1e-12)
+        assert s["budget_met_share"] == 1.0
+    assert summary[0]["ratio"] == pytest.approx(1.0)
+
+
+def test_table_lists_every_policy(compared):
+    _, summary, _ = compared
+    table = format_table(summary, reference="greedy")
+    assert "greedy" in table and "straight" in table and "/greedy" in table
