@@ -8,6 +8,32 @@ and the evaluator all call.
 from coisac_env.errors import InputError
 from coisac_env.plan import Plan, read_plan, straight_plan, write_plan
 from coisac_env.scenario import PRESETS, Scenario, get_scenario, load_scenario
+from coisac_env.sim import Randomizer, Simulator
+
+
+def parallel_env(**kwargs):
+    """The PettingZoo ParallelEnv (:class:`coisac_env.parallel_env.CoISACParallelEnv`)."""
+    from coisac_env.parallel_env import CoISACParallelEnv
+
+    return CoISACParallelEnv(**kwargs)
+
+
+def make_vec(n_envs: int, **kwargs):
+    """A batched SB3 VecEnv of ``n_envs`` CoISAC-v0 envs (:class:`coisac_env.vec.CoISACVecEnv`)."""
+    from coisac_env.vec import CoISACVecEnv
+
+    return CoISACVecEnv(n_envs, **kwargs)
+
+
+def _register() -> None:
+    import gymnasium
+
+    if "CoISAC-v0" not in gymnasium.registry:
+        # The horizon is the env's own termination after N steps: no TimeLimit.
+        gymnasium.register(id="CoISAC-v0", entry_point="coisac_env.gym_env:CoISACEnv")
+
+
+_register()
 
 __version__ = "0.1.0"
 
@@ -15,9 +41,13 @@ __all__ = [
     "InputError",
     "PRESETS",
     "Plan",
+    "Randomizer",
     "Scenario",
+    "Simulator",
     "get_scenario",
     "load_scenario",
+    "make_vec",
+    "parallel_env",
     "read_plan",
     "straight_plan",
     "write_plan",

@@ -1,0 +1,336 @@
+"""CoISAC-v0: the slot-level cooperative ISAC mission as a Gymnasium environment."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+
+from coisac_env.plan import Plan
+from coisac_env.scenario import Scenario, get_scenario
+from coisac_env.sim import Randomizer, Simulator, SlotResult
+
+__all__ = [
+    "CoISACEnv",
+    "ObservationLayout",
+    "action_to_controls",
+    "controls_to_action",
+    "make_simulator",
+    "resolve_scenario",
+    "step_rewards",
+]
+
+#: log2(1 + gamma) is divided by this in the observation.
+RATE_NORM = 20.0
+#: Normalised coordinates are clipped to [-POS_BOUND, POS_BOUND].
+POS_BOUND = 10.0
+
+
+def resolve_scenario(scenario: str | Scenario) -> Scenario:
+    """A :class:`Scenario` from a preset name, a JSON file path or a Scenario."""
+    return scenario if isinstance(scenario, Scenario) else get_scenario(str(scenario))
+
+
+def make_simulator(
+    scenario: str | Scenario,
+    n_envs: int = 1,
+    mi_min_bits: float | None = None,
+    power: str = "optimized",
+    mi_shield: bool = False,
+    randomize: bool | Randomizer = False,
+    replay: Plan | dict | None = None,
+    replay_mode: str = "powers",
+) -> Simulator:
+    """The :class:`~coisac_env.sim.Simulator` every env builds from its keyword arguments."""
+    sc = resolve_scenario(scenario)
+    if isinstance(replay, dict):
+        replay = Plan.from_dict(replay)
+    randomizer = randomize if isinstance(randomize, Randomizer) else (Randomizer() if randomize else None)
+    return Simulator(
+        sc,
+        n_envs=n_envs,
+        power=power,
+        mi_min_bits=mi_min_bits,
+        mi_shield=mi_shield,
+        replay=replay,
+        replay_mode=replay_mode,
+        randomizer=randomizer,
+    )
+
+
+def action_to_controls(action: np.ndarray, scenario: Scenario) -> tuple[np.ndarray, np.ndarray]:
+    """Map actions (E, 2K + 1) in [-1, 1] to velocities (E, K, 2) m/s and delta (E,).
+
+    a[2k:2k+2] is UAV k's velocity in units of V_max (vectors longer than 1 are scaled back to
+    the unit disc, so the speed is at most V_max); delta = (a[2K] + 1) / 2. Out-of-range
+    entries are clipped to [-1, 1] first.
+    """
+    a = np.clip(np.asarray(action, dtype=float), -1.0, 1.0)
+    k = scenario.num_uavs
+    vel = a[..., : 2 * k].reshape(*a.shape[:-1], k, 2)
+    norm = np.sqrt(np.einsum("...d,...d->...", vel, vel))
+    vel = vel / np.maximum(norm, 1.0)[..., None] * scenario.v_max_mps
+    return vel, 0.5 * (a[..., 2 * k] + 1.0)
+
+
+def controls_to_action(pos: np.ndarray, next_pos: np.ndarray, delta: np.ndarray, scenario: Scenario) -> np.ndarray:
+    """The action (..., 2K + 1) that moves UAVs from ``pos`` toward ``next_pos`` (..., K, 2) with ``delta``.
+
+    The inverse of :func:`action_to_controls` for feasible moves (||next - pos|| <= V_max tau).
+    """
+    step = (np.asarray(next_pos, dtype=float) - pos) / scenario.max_step_m
+    a = np.concatenate([step.reshape(*step.shape[:-2], -1), (2.0 * np.asarray(delta) - 1.0)[..., None]], axis=-1)
+    return np.clip(a, -1.0, 1.0).astype(np.float32)
+
+
+class ObservationLayout:
+    """The flat observation of :class:`CoISACEnv` (E, D) float32 and its normalization.
+
+    Coordinates are normalised as (p - centre) / scale, where centre is the middle of the
+    bounding box of the scenario's BSs, start and end points and scale is half its largest
+    side plus 100 m (so the nominal layout lies within [-1, 1]).
+    """
+
+    def __init__(self, scenario: Scenario) -> None:
+        pts = np.vstack([scenario.bs_xy, scenario.start_xy, scenario.end_xy])
+        lo, hi = pts.min(axis=0), pts.max(axis=0)
+        self.centre = 0.5 * (lo + hi)
+        self.scale = float(0.5 * np.max(hi - lo) + 100.0)
+        k, m = scenario.num_uavs, scenario.num_bs
+        self.k, self.m = k, m
+        self.size = 6 * k + 2 * m + 3
+        low = np.concatenate([np.full(4 * k + 2 * m, -POS_BOUND), np.zeros(k), [0.0, 0.0], np.zeros(k), [0.0]]).astype(
+            np.float32
+        )
+        high = np.concatenate(
+            [np.full(4 * k + 2 * m, POS_BOUND), np.ones(k), [1.0, 1.0], np.full(k, 5.0), [1.0]]
+        ).astype(np.float32)
+        self.low, self.high = low, high
+
+    def norm(self, p: np.ndarray) -> np.ndarray:
+        return (p - self.centre) / self.scale
+
+    def build(self, sim: Simulator) -> np.ndarray:
+        """(E, D) observations of every environment of ``sim``."""
+        e = sim.n_envs
+        left = sim.moves_left()  # (E,)
+        dist_end = np.linalg.norm(sim.end - sim.pos, axis=-1)  # (E, K)
+        reach = left[:, None] * sim.scenario.max_step_m
+        ratio = np.where(reach > 0, dist_end / np.maximum(reach, 1e-300), 0.0)
+        mi_frac = sim.mi_remaining() / sim.mi_min_bits if sim.mi_min_bits > 0 else np.zeros(e)
+        bs = np.broadcast_to(self.norm(sim.scenario.bs_xy).reshape(-1), (e, 2 * self.m))
+        obs = np.concatenate(
+            [
+                self.norm(sim.pos).reshape(e, -1),
+                self.norm(sim.end).reshape(e, -1),
+                bs,
+                ratio,
+                (sim.slot / (sim.num_slots - 1))[:, None],
+                mi_frac[:, None],
+                sim.last_rate / RATE_NORM,
+                sim.last_delta[:, None],
+            ],
+            axis=-1,
+        )
+        return np.clip(obs, self.low, self.high).astype(np.float32)
+
+
+def step_rewards(
+    res: SlotResult, sim: Simulator, rate_scale: float, separation_penalty: float, mi_penalty: float
+) -> np.ndarray:
+    """(E,) rewards of one step (see :class:`CoISACEnv`, "Rewards")."""
+    sc = sim.scenario
+    reward = rate_scale * res.sum_rate - separation_penalty * res.separation_m / max(sc.d_min_m, 1e-9)
+    if sim.mi_min_bits > 0:
+        reward = reward - mi_penalty * res.mi_shortfall_bits / sim.mi_min_bits
+    return reward
+
+
+class CoISACEnv(gym.Env):
+    """Cooperative ISAC mission of K UAVs served and sensed by M base stations, one slot per step.
+
+    ## Description
+
+    K UAVs fly from their start points q^I to their end points q^F over N time slots at fixed
+    altitudes while M ground BSs with uniform planar arrays first scan a Q x L beam codebook
+    (sensing, a fraction delta of the slot) and then serve every UAV with noncoherent
+    cooperative MRT beams (communication, the rest of the slot), as in the paper
+    "Cooperative ISAC for LAE" (Section II; ``docs/envs.md``). The agent steers the UAVs and
+    picks each slot's delta; an inner allocator picks the slot's powers. The goal is the
+    largest mission sum rate sum_n R[n] while the cumulative radar mutual information (MI)
+    reaches the budget R^MI_min. All physics comes from :mod:`coisac_env.physics` through
+    :class:`coisac_env.sim.Simulator`.
+
+    Step n (n = 0..N-1) evaluates slot n at the current positions q[n] with the action's
+    delta, then moves the UAVs to q[n+1] with the action's velocities; the last step's
+    velocities are ignored. A reachability shield keeps every end point reachable and puts
+    the last slot exactly on it, so start, end and speed constraints always hold.
+
+    ## Action Space
+
+    ``Box(-1, 1, (2K + 1,), float32)``:
+
+    | Index       | Action                         | Mapping                                          |
+    |-------------|--------------------------------|--------------------------------------------------|
+    | 2k, 2k+1    | UAV k's velocity (x, y)        | V_max * a / max(1, ||a||)  (m/s; speed <= V_max)  |
+    | 2K          | sensing fraction delta of slot | (a + 1) / 2, in [0, 1]                           |
+
+    :meth:`action_for` gives the action that moves the UAVs to given next positions.
+
+    ## Observation Space
+
+    ``Box((6K + 2M + 3,), float32)``; coordinates are normalised, (p - c) / s, with c the
+    centre of the bounding box of BSs, start and end points and s half its largest side
+    plus 100 m (``env.unwrapped.layout``); clipped to the bounds shown.
+
+    | Index              | Observation                                         | Min | Max |
+    |--------------------|-----------------------------------------------------|-----|-----|
+    | 0 .. 2K-1          | UAV positions q_k[n], normalised (x, y per UAV)      | -10 | 10  |
+    | 2K .. 4K-1         | end points q^F_k, normalised                         | -10 | 10  |
+    | 4K .. 4K+2M-1      | BS positions v_m, normalised                         | -10 | 10  |
+    | 4K+2M .. 5K+2M-1   | ||q^F_k - q_k|| / ((N-1-n) V_max tau) (1: must fly straight; 0 on the last slot) | 0 | 1 |
+    | 5K+2M              | slot fraction n / (N - 1)                            | 0   | 1   |
+    | 5K+2M+1            | remaining MI fraction max(0, R^MI_min - MI) / R^MI_min | 0 | 1   |
+    | 5K+2M+2 .. 6K+2M+1 | last slot's log2(1 + gamma_k) / 20 (0 at reset)      | 0   | 5   |
+    | 6K+2M+2            | last slot's delta (0 at reset)                       | 0   | 1   |
+
+    ## Rewards
+
+    r_n = rate_scale * R[n] - separation_penalty * sum_{i<j} max(0, D_min - d_ij[n]) / D_min
+    - [n = N-1] mi_penalty * max(0, R^MI_min - MI) / R^MI_min, where
+    R[n] = (1 - delta[n]) sum_k log2(1 + gamma_k[n]) in bits/s/Hz. Defaults: rate_scale =
+    1 / (10 K), separation_penalty = 1, mi_penalty = 50 (missing the whole budget costs
+    about as much as a typical mission's rate reward).
+
+    ``info`` carries the raw figures: ``rate_per_uav`` (K,) bits/s/Hz, ``sum_rate`` (R[n]),
+    ``mi_slot_bits``, ``mi_bits`` (so far), ``mi_remaining_bits``, ``delta`` (used),
+    ``delta_raised`` (by the MI shield), ``shield_m`` (how far the reachability shield moved
+    the proposed positions, m), ``separation_m`` (sum of D_min shortfalls, m),
+    ``separation_violation`` (bool), ``speed_violation`` (always False: enforced),
+    ``mi_shortfall_bits`` (at the end, else 0), ``slot`` (n), ``episode_sum_rate`` (so far).
+
+    ## Starting State
+
+    Every UAV at its start point q^I (slot 0), MI 0. With ``randomize=True`` start and end
+    points are redrawn at every reset (:class:`coisac_env.sim.Randomizer`: uniform in
+    +-50 m squares around the scenario's points, redrawn until separated and reachable),
+    from the generator seeded by ``reset(seed=...)``.
+
+    ## Episode End
+
+    Termination after exactly N steps (the mission is over; the last slot is at q^F). There
+    is no truncation; with ``gym.make`` no TimeLimit is added (the horizon is N).
+
+    ## Arguments
+
+    ``gym.make("CoISAC-v0", scenario="paper-1", mi_min_bits=None, power="optimized",
+    mi_shield=False, randomize=False, render_mode=None, replay=None, replay_mode="powers",
+    rate_scale=None, separation_penalty=1.0, mi_penalty=50.0)``
+
+    * ``scenario``: a preset name (``paper-1``, ``paper-2``), a scenario/plan JSON path or a
+      :class:`~coisac_env.scenario.Scenario`.
+    * ``mi_min_bits``: the MI budget (default: the scenario's).
+    * ``power``: ``"optimized"`` or ``"uniform"`` inner allocator (:mod:`coisac_env.allocation`).
+    * ``mi_shield``: raise delta when needed to keep the MI budget reachable
+      (:meth:`coisac_env.sim.Simulator.step`).
+    * ``randomize``: True, or a :class:`~coisac_env.sim.Randomizer` (e.g. with ``bs=True``).
+    * ``render_mode``: None or ``"rgb_array"``.
+    * ``replay``: a :class:`~coisac_env.plan.Plan` (or its dict): delta and powers come from
+      it; with ``replay_mode="full"`` the trajectory too (actions ignored).
+
+    ## Version History
+
+    * v0: initial version.
+    """
+
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 4}
+
+    def __init__(
+        self,
+        scenario: str | Scenario = "paper-1",
+        mi_min_bits: float | None = None,
+        power: str = "optimized",
+        mi_shield: bool = False,
+        randomize: bool | Randomizer = False,
+        render_mode: str | None = None,
+        replay: Plan | dict | None = None,
+        replay_mode: str = "powers",
+        rate_scale: float | None = None,
+        separation_penalty: float = 1.0,
+        mi_penalty: float = 50.0,
+    ) -> None:
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ValueError(
+                f"render_mode: expected one of {self.metadata['render_modes']} or None, got {render_mode!r}"
+            )
+        self.render_mode = render_mode
+        self.sim = make_simulator(scenario, 1, mi_min_bits, power, mi_shield, randomize, replay, replay_mode)
+        sc = self.sim.scenario
+        self.rate_scale = 1.0 / (10.0 * sc.num_uavs) if rate_scale is None else float(rate_scale)
+        self.separation_penalty = float(separation_penalty)
+        self.mi_penalty = float(mi_penalty)
+        self.layout = ObservationLayout(sc)
+        self.action_space = spaces.Box(-1.0, 1.0, shape=(2 * sc.num_uavs + 1,), dtype=np.float32)
+        self.observation_space = spaces.Box(self.layout.low, self.layout.high, dtype=np.float32)
+        self._last: SlotResult | None = None
+
+    @property
+    def scenario(self) -> Scenario:
+        return self.sim.scenario
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+        super().reset(seed=seed)
+        self.sim.reset(rngs=self.np_random)
+        self._last = None
+        return self.layout.build(self.sim)[0], self._info(None)
+
+    def step(self, action):
+        vel, delta = action_to_controls(np.asarray(action)[None], self.sim.scenario)
+        res = self.sim.step(vel, delta)
+        self._last = res
+        reward = float(step_rewards(res, self.sim, self.rate_scale, self.separation_penalty, self.mi_penalty)[0])
+        obs = self.layout.build(self.sim)[0]
+        return obs, reward, bool(res.done[0]), False, self._info(res)
+
+    def _info(self, res: SlotResult | None) -> dict[str, Any]:
+        sim = self.sim
+        info: dict[str, Any] = {
+            "mi_bits": float(sim.mi_bits[0]),
+            "mi_remaining_bits": float(sim.mi_remaining()[0]),
+            "episode_sum_rate": float(sim.total_rate[0]),
+        }
+        if res is not None:
+            info.update(
+                slot=int(res.slot[0]),
+                rate_per_uav=res.rate_per_uav[0].copy(),
+                sum_rate=float(res.sum_rate[0]),
+                mi_slot_bits=float(res.mi_bits[0]),
+                delta=float(res.delta[0]),
+                delta_raised=float(res.delta_raised[0]),
+                shield_m=float(res.shield_m[0]),
+                separation_m=float(res.separation_m[0]),
+                separation_violation=bool(res.separation_m[0] > 0),
+                speed_violation=False,
+                mi_shortfall_bits=float(res.mi_shortfall_bits[0]),
+            )
+        return info
+
+    def action_for(self, next_pos: np.ndarray, delta: float) -> np.ndarray:
+        """The action moving the UAVs from their current positions to ``next_pos`` (K, 2) with ``delta``."""
+        return controls_to_action(self.sim.pos[0], next_pos, np.asarray(delta), self.sim.scenario)
+
+    def episode_plan(self, scheme: str = "env") -> Plan:
+        """The episode so far as a ``coisac-plan/1`` :class:`~coisac_env.plan.Plan` (``.to_dict()`` for JSON).
+
+        Its :meth:`~coisac_env.plan.Plan.evaluate` reproduces the episode's sum rate and MI.
+        """
+        return self.sim.episode_plan(0, scheme=scheme)
+
+    def render(self):
+        if self.render_mode != "rgb_array":
+            return None
+        from coisac_env.render import render_frame
+
+        return render_frame(self.sim, 0, self._last)

@@ -1,0 +1,498 @@
+"""The slot-level simulator under every CoISAC environment (batched over environments).
+
+One :class:`Simulator` holds the state of ``n_envs`` independent missions of the same
+scenario, each with an environment axis first, and advances all of them by one slot per
+:meth:`Simulator.step` with one vectorized physics call. The Gymnasium env is the batch of 1;
+the PettingZoo env and the VecEnvs use the same class, so there is one code path for the
+physics (always :mod:`coisac_env.physics`, never a second implementation).
+
+Slots and steps
+---------------
+
+A mission has N slots n = 0..N-1 with positions q[0..N-1] (q[0] = q^I: N positions, N-1
+moves). An episode has exactly N steps, one per slot. Step n
+
+1. takes delta[n] (clipped to [0, 1]; raised by the MI shield when it is on; taken from the
+   plan in replay mode) and the velocities v_k[n] (m/s, speed clipped to V_max);
+2. evaluates slot n at the current positions q[n]: the inner allocator
+   (:mod:`coisac_env.allocation`) picks the slot's powers, the physics gives the rates and
+   the slot's radar MI;
+3. moves the UAVs: q[n+1] = shield(q[n] + v[n] tau), where the reachability shield projects
+   the proposal onto {||p - q[n]|| <= V_max tau} intersected with
+   {||q^F - p|| <= (N - 2 - n) V_max tau}, so that the end point stays reachable; the move
+   into the last slot lands exactly on q^F. The last step's velocities are ignored (no move).
+
+So every episode's trajectory meets the start, end and speed constraints whatever the
+actions. Separation (D_min) is not enforced, only measured (``separation_m``).
+
+The MI budget R^MI_min is part of the state (``mi_bits``, ``mi_min_bits``).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import NamedTuple
+
+import numpy as np
+
+from coisac_env.allocation import (
+    POWER_MODES,
+    optimize_comm_power,
+    optimize_sensing_power,
+    support_patterns,
+    uniform_comm_power,
+    uniform_sensing_power,
+)
+from coisac_env.physics.comm import channel_gains, comm_sinr, uav_rates
+from coisac_env.physics.sensing import sensing_coefficients, sensing_sinr, slot_mi
+from coisac_env.plan import Plan
+from coisac_env.scenario import Scenario
+
+__all__ = [
+    "Randomizer",
+    "Simulator",
+    "SlotResult",
+    "project_two_discs",
+    "REPLAY_MODES",
+]
+
+REPLAY_MODES = ("powers", "full")
+
+
+def project_two_discs(p: np.ndarray, ca: np.ndarray, ra: np.ndarray, cb: np.ndarray, rb: np.ndarray) -> np.ndarray:
+    """Euclidean projection of points onto the intersection of two discs.
+
+    Args:
+        p: (..., 2) points.
+        ca, cb: (..., 2) disc centres; ra, rb: (...) radii (broadcastable), with
+            ||cb - ca|| <= ra + rb (the intersection is not empty).
+
+    Returns:
+        (..., 2) projected points. If rounding leaves a point outside either disc, it is
+        replaced by the point on the segment ca -> cb at distance min(ra, ||cb - ca||), which
+        lies in both discs.
+    """
+    ra = np.asarray(ra, dtype=float)
+    rb = np.asarray(rb, dtype=float)
+    eps = 1e-9
+
+    def norm(v):
+        return np.sqrt(np.einsum("...d,...d->...", v, v))
+
+    va, vb = p - ca, p - cb
+    da, db = norm(va), norm(vb)
+    in_a, in_b = da <= ra + eps, db <= rb + eps
+    pa = ca + va * np.minimum(1.0, ra / np.maximum(da, 1e-300))[..., None]
+    pb = cb + vb * np.minimum(1.0, rb / np.maximum(db, 1e-300))[..., None]
+    ok_pa = norm(pa - cb) <= rb + eps
+    ok_pb = norm(pb - ca) <= ra + eps
+    axis = cb - ca
+    d = np.maximum(norm(axis), 1e-12)
+    a = (ra**2 - rb**2 + d**2) / (2.0 * d)
+    h = np.sqrt(np.maximum(ra**2 - a**2, 0.0))
+    unit = axis / d[..., None]
+    perp = np.stack([-unit[..., 1], unit[..., 0]], axis=-1)
+    base = ca + a[..., None] * unit
+    c1, c2 = base + h[..., None] * perp, base - h[..., None] * perp
+    corner = np.where((norm(c1 - p) <= norm(c2 - p))[..., None], c1, c2)
+    out = np.where((in_a & in_b)[..., None], p, np.where(ok_pa[..., None], pa, np.where(ok_pb[..., None], pb, corner)))
+    bad = (norm(out - ca) > ra * (1 + 1e-12) + 1e-9) | (norm(out - cb) > rb * (1 + 1e-12) + 1e-9)
+    if np.any(bad):
+        safe = ca + unit * np.minimum(ra, norm(axis))[..., None]
+        out = np.where(bad[..., None], safe, out)
+    return out
+
+
+@dataclass(frozen=True)
+class Randomizer:
+    """Per-reset scenario randomization (``randomize=True``).
+
+    Every UAV's start point is drawn uniformly from the square of half-side ``jitter_m``
+    around the scenario's start point, and its end point likewise around the scenario's end
+    point; with ``bs=True`` every BS position is drawn from the square of half-side
+    ``bs_jitter_m`` around its nominal position (single environment only: the batched
+    simulator shares one BS layout). A draw is rejected and redrawn (up to ``max_tries``
+    times, then the nominal points are used) unless all starts and all ends are at least
+    D_min apart and every end point is reachable, ||q^F - q^I|| <= (N - 1) V_max tau.
+
+    All randomness comes from the generator passed to :meth:`draw` (the env's ``np_random``).
+    """
+
+    jitter_m: float = 50.0
+    bs: bool = False
+    bs_jitter_m: float = 50.0
+    max_tries: int = 100
+
+    def draw(self, scenario: Scenario, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+        """One (start (K, 2), end (K, 2), bs (M, 2) or None) draw, always valid."""
+        k = scenario.num_uavs
+        alt = scenario.altitudes
+        reach = scenario.max_step_m * (scenario.num_slots - 1)
+        i, j = np.triu_indices(k, 1)
+        for _ in range(self.max_tries):
+            start = scenario.start_xy + rng.uniform(-self.jitter_m, self.jitter_m, size=(k, 2))
+            end = scenario.end_xy + rng.uniform(-self.jitter_m, self.jitter_m, size=(k, 2))
+            bs = None
+            if self.bs:
+                bs = scenario.bs_xy + rng.uniform(-self.bs_jitter_m, self.bs_jitter_m, size=scenario.bs_xy.shape)
+            ok = np.all(np.linalg.norm(end - start, axis=-1) <= reach * (1 - 1e-9))
+            for pts in (start, end):
+                sep = np.sqrt(np.sum((pts[i] - pts[j]) ** 2, axis=-1) + (alt[i] - alt[j]) ** 2)
+                ok = ok and bool(np.all(sep >= scenario.d_min_m * (1 + 1e-9)))
+            if ok:
+                return start, end, bs
+        return scenario.start_xy.copy(), scenario.end_xy.copy(), None
+
+
+class SlotResult(NamedTuple):
+    """What one :meth:`Simulator.step` did, per environment (leading axis E).
+
+    Attributes:
+        slot: (E,) the slot n just evaluated.
+        rate_per_uav: (E, K) (1 - delta) log2(1 + gamma_k), bits/s/Hz.
+        sum_rate: (E,) R[n], bits/s/Hz.
+        mi_bits: (E,) radar MI collected in slot n, bits.
+        delta: (E,) the delta used (after clipping, shield or replay).
+        delta_raised: (E,) how much the MI shield raised delta.
+        shield_m: (E,) total distance the reachability shield moved the UAVs' proposals, m.
+        separation_m: (E,) sum over UAV pairs of max(0, D_min - distance) at slot n, m.
+        done: (E,) True after the last slot.
+        mi_shortfall_bits: (E,) max(0, R^MI_min - MI) at the end of the episode (0 before).
+    """
+
+    slot: np.ndarray
+    rate_per_uav: np.ndarray
+    sum_rate: np.ndarray
+    mi_bits: np.ndarray
+    delta: np.ndarray
+    delta_raised: np.ndarray
+    shield_m: np.ndarray
+    separation_m: np.ndarray
+    done: np.ndarray
+    mi_shortfall_bits: np.ndarray
+
+
+class Simulator:
+    """Slot-level state of ``n_envs`` missions and their one-slot step.
+
+    Args:
+        scenario: the system (shared by all environments).
+        n_envs: number of environments E.
+        power: ``"optimized"`` or ``"uniform"`` inner allocator (:mod:`coisac_env.allocation`).
+        mi_min_bits: the MI budget (default: the scenario's ``mi_min_bits``).
+        mi_shield: raise delta when needed so that the MI budget stays reachable (see :meth:`step`).
+        replay: a :class:`~coisac_env.plan.Plan` whose delta and powers are used instead of the
+            actions' delta and the allocator (the plan's scenario must match in N, K, M, B).
+        replay_mode: ``"powers"`` (delta and powers from the plan, motion from the actions) or
+            ``"full"`` (the trajectory from the plan too; actions ignored).
+        randomizer: per-reset start/end (and BS) randomization, or None.
+        comm_iterations, comm_starts: the optimized communication allocator's effort.
+
+    State (all with the environment axis first): ``pos`` (E, K, 2) m, ``slot`` (E,),
+    ``mi_bits`` (E,), ``total_rate`` (E,), ``start``/``end`` (E, K, 2) m, ``last_rate`` (E, K)
+    (log2(1 + gamma_k) of the previous slot, without the (1 - delta) factor) and
+    ``last_delta`` (E,); the episode so far in ``history_*`` arrays.
+    """
+
+    MI_SHIELD_PACE = 0.5
+
+    def __init__(
+        self,
+        scenario: Scenario,
+        n_envs: int = 1,
+        power: str = "optimized",
+        mi_min_bits: float | None = None,
+        mi_shield: bool = False,
+        replay: Plan | None = None,
+        replay_mode: str = "powers",
+        randomizer: Randomizer | None = None,
+        comm_iterations: int = 8,
+        comm_starts: int = 2,
+    ) -> None:
+        if power not in POWER_MODES:
+            raise ValueError(f"power: expected one of {POWER_MODES}, got {power!r}")
+        if replay_mode not in REPLAY_MODES:
+            raise ValueError(f"replay_mode: expected one of {REPLAY_MODES}, got {replay_mode!r}")
+        if n_envs < 1:
+            raise ValueError(f"n_envs: must be >= 1, got {n_envs!r}")
+        if randomizer is not None and randomizer.bs and n_envs != 1:
+            raise ValueError("randomizer.bs: BS randomization needs n_envs == 1 (one BS layout per batch)")
+        self.base_scenario = scenario
+        self.scenario = scenario
+        self.n_envs = int(n_envs)
+        self.power = power
+        self.mi_min_bits = float(scenario.mi_min_bits if mi_min_bits is None else mi_min_bits)
+        if self.mi_min_bits < 0:
+            raise ValueError(f"mi_min_bits: must be >= 0, got {mi_min_bits!r}")
+        self.mi_shield = bool(mi_shield)
+        self.randomizer = randomizer
+        self.comm_iterations = int(comm_iterations)
+        self.comm_starts = int(comm_starts)
+        self.replay = replay
+        self.replay_mode = replay_mode
+        if replay is not None:
+            r = replay.scenario
+            same = (r.num_slots, r.num_uavs, r.num_bs, r.num_beams) == (
+                scenario.num_slots,
+                scenario.num_uavs,
+                scenario.num_bs,
+                scenario.num_beams,
+            )
+            if not same:
+                raise ValueError("replay: the plan's scenario differs from the env's in N, K, M or Q*L")
+            self._replay_sense = replay.sensing_power.reshape(scenario.num_slots, scenario.num_bs, -1)
+        self._patterns = support_patterns(scenario.num_bs, scenario.num_uavs, scenario.p_comm_max_w)
+        e, n, k, m, b = self.n_envs, scenario.num_slots, scenario.num_uavs, scenario.num_bs, scenario.num_beams
+        self.pos = np.zeros((e, k, 2))
+        self.start = np.broadcast_to(scenario.start_xy, (e, k, 2)).copy()
+        self.end = np.broadcast_to(scenario.end_xy, (e, k, 2)).copy()
+        self.slot = np.zeros(e, dtype=np.int64)
+        self.mi_bits = np.zeros(e)
+        self.total_rate = np.zeros(e)
+        self.last_rate = np.zeros((e, k))
+        self.last_delta = np.zeros(e)
+        self.history_traj = np.zeros((e, n, k, 2))
+        self.history_delta = np.zeros((e, n))
+        self.history_comm = np.zeros((e, n, m, k))
+        self.history_sense = np.zeros((e, n, m, b))
+        self.history_rate = np.zeros((e, n, k))
+        self.history_mi = np.zeros((e, n))
+        self._rows = np.arange(e)
+        self._pairs = np.triu_indices(k, 1)
+        alt = scenario.altitudes
+        self._dh2 = (alt[self._pairs[0]] - alt[self._pairs[1]]) ** 2
+        self.reset()
+
+    # --- state ---------------------------------------------------------------------------
+    @property
+    def num_slots(self) -> int:
+        return self.scenario.num_slots
+
+    def reset(
+        self,
+        mask: np.ndarray | None = None,
+        rngs: np.random.Generator | Sequence[np.random.Generator | None] | None = None,
+    ) -> None:
+        """Start a new mission in the environments selected by ``mask`` (default all).
+
+        Args:
+            mask: (E,) boolean, or None for all.
+            rngs: the generator(s) the randomizer draws from: one per environment (a
+                sequence of length E), or one for a single environment. Without generators
+                (or without a randomizer) the start and end points are left as they are.
+        """
+        idx = np.arange(self.n_envs) if mask is None else np.flatnonzero(mask)
+        if self.randomizer is not None and rngs is not None:
+            if isinstance(rngs, np.random.Generator):
+                rngs = [rngs] * self.n_envs
+            for i in idx:
+                start, end, bs = self.randomizer.draw(self.base_scenario, rngs[i])
+                self.start[i], self.end[i] = start, end
+                if bs is not None:
+                    self.scenario = self.base_scenario.with_overrides(bs_positions_m=bs.tolist())
+        if self.replay is not None and self.replay_mode == "full":
+            self.start[idx] = self.replay.trajectory[0]
+            self.end[idx] = self.replay.trajectory[-1]
+        self.pos[idx] = self.start[idx]
+        self.slot[idx] = 0
+        self.mi_bits[idx] = 0.0
+        self.total_rate[idx] = 0.0
+        self.last_rate[idx] = 0.0
+        self.last_delta[idx] = 0.0
+        self.history_traj[idx] = 0.0
+        self.history_delta[idx] = 0.0
+        self.history_comm[idx] = 0.0
+        self.history_sense[idx] = 0.0
+        self.history_rate[idx] = 0.0
+        self.history_mi[idx] = 0.0
+
+    def mi_remaining(self) -> np.ndarray:
+        """(E,) max(0, R^MI_min - MI so far), bits."""
+        return np.maximum(self.mi_min_bits - self.mi_bits, 0.0)
+
+    def moves_left(self) -> np.ndarray:
+        """(E,) moves from the current slot to the last one, N - 1 - n."""
+        return self.num_slots - 1 - self.slot
+
+    # --- powers --------------------------------------------------------------------------
+    def _sensing(self, coef, delta):
+        if self.power == "optimized":
+            return optimize_sensing_power(coef, delta, self.scenario)[0]
+        return uniform_sensing_power(delta, self.scenario)
+
+    def _comm(self, gains):
+        sc = self.scenario
+        if self.power == "optimized":
+            return optimize_comm_power(
+                gains,
+                sc.p_comm_max_w,
+                sc.noise_uav_w,
+                iterations=self.comm_iterations,
+                num_starts=self.comm_starts,
+                patterns=self._patterns,
+            )[0]
+        return uniform_comm_power(gains, sc.p_comm_max_w)
+
+    # --- one slot ------------------------------------------------------------------------
+    def step(self, velocity: np.ndarray, delta: np.ndarray) -> SlotResult:
+        """Evaluate the current slot of every environment and move to the next.
+
+        Args:
+            velocity: (E, K, 2) m/s; each UAV's speed is clipped to V_max. Ignored on the last
+                slot and in replay mode ``"full"``.
+            delta: (E,) sensing fractions, clipped to [0, 1]. Ignored in replay mode.
+
+        With ``mi_shield``, delta is raised, when needed, to collect at least this slot's share
+        of the remaining budget, need = remaining / ceil(MI_SHIELD_PACE (N - n)) with
+        MI_SHIELD_PACE = 0.5: pacing that aims to finish the budget within the first half of
+        the remaining slots, which leaves a margin for slots (typically late, far from the
+        BSs) that cannot deliver their share even at delta = 1; on the last slot need is the
+        whole remainder. With m1 the MI this slot would collect at
+        delta = 1, delta >= min(1, need / m1) suffices: the slot MI is concave in delta with
+        MI(0) = 0 (the powers of the delta = 1 solution, rescaled to delta's budget, are used
+        when they collect more than the allocator's).
+
+        Returns:
+            A :class:`SlotResult`.
+
+        Raises:
+            RuntimeError: if an environment's episode is already over (call :meth:`reset`).
+        """
+        sc = self.scenario
+        n = self.slot
+        if np.any(n >= self.num_slots):
+            raise RuntimeError("step: episode is over; call reset() first")
+        rows = self._rows
+        if self.replay is not None:
+            delta = self.replay.delta[n]
+        delta = np.clip(np.asarray(delta, dtype=float).reshape(self.n_envs), 0.0, 1.0)
+        traj = self.pos[:, None]  # (E, 1, K, 2): one slot per environment
+        gains = channel_gains(traj, sc)[:, 0]  # (E, M, K, K)
+        coef = sensing_coefficients(traj, sc)
+        coef = coef._replace(signal=coef.signal[:, 0], cross=coef.cross[:, 0])  # (E, M, B), (E, M, J, B)
+        raised = np.zeros(self.n_envs)
+        if self.replay is not None:
+            comm = self.replay.comm_power[n]
+            sense = self._replay_sense[n]
+        else:
+            comm = self._comm(gains)
+            if self.mi_shield:
+                ones = np.ones(self.n_envs)
+                sense1 = self._sensing(coef, ones)
+                m1 = slot_mi(sensing_sinr(coef, sense1), ones)
+                remaining = self.mi_remaining()
+                need = remaining / np.ceil(self.MI_SHIELD_PACE * (self.num_slots - n))
+                req = np.where(m1 > 0, np.minimum(need / np.maximum(m1, 1e-300), 1.0), np.where(need > 0, 1.0, 0.0))
+                new = np.maximum(delta, req)
+                raised = new - delta
+                delta = new
+                sense = self._sensing(coef, delta)
+                # the delta = 1 shape rescaled to delta's budget: MI >= delta * m1 by concavity
+                scaled = sense1 * (uniform_sensing_power(delta, sc) / uniform_sensing_power(ones, sc))
+                mi_a = slot_mi(sensing_sinr(coef, sense), delta)
+                mi_b = slot_mi(sensing_sinr(coef, scaled), delta)
+                sense = np.where((mi_b > mi_a)[:, None, None], scaled, sense)
+            else:
+                sense = self._sensing(coef, delta)
+        sinr = comm_sinr(gains, comm, sc.noise_uav_w)  # (E, K)
+        rate = uav_rates(sinr, delta)  # (E, K)
+        mi = slot_mi(sensing_sinr(coef, sense), delta)  # (E,)
+        slot_rate = rate.sum(axis=-1)
+        # bookkeeping
+        self.history_traj[rows, n] = self.pos
+        self.history_delta[rows, n] = delta
+        self.history_comm[rows, n] = comm
+        self.history_sense[rows, n] = sense
+        self.history_rate[rows, n] = rate
+        self.history_mi[rows, n] = mi
+        self.mi_bits += mi
+        self.total_rate += slot_rate
+        self.last_rate = np.log2(1.0 + sinr)
+        self.last_delta = delta
+        # separation at slot n
+        i, j = self._pairs
+        if len(i):
+            dist = np.sqrt(np.sum((self.pos[:, i] - self.pos[:, j]) ** 2, axis=-1) + self._dh2)
+            separation = np.maximum(sc.d_min_m - dist, 0.0).sum(axis=-1)
+        else:
+            separation = np.zeros(self.n_envs)
+        # motion to slot n + 1
+        shield_m = np.zeros(self.n_envs)
+        moving = n < self.num_slots - 1
+        if np.any(moving):
+            if self.replay is not None and self.replay_mode == "full":
+                nxt = self.replay.trajectory[np.minimum(n + 1, self.num_slots - 1)]
+            else:
+                vel = np.asarray(velocity, dtype=float).reshape(self.n_envs, sc.num_uavs, 2)
+                vel = np.nan_to_num(vel, nan=0.0, posinf=0.0, neginf=0.0)
+                speed = np.sqrt(np.einsum("...d,...d->...", vel, vel))
+                vel = vel * np.minimum(1.0, sc.v_max_mps / np.maximum(speed, 1e-300))[..., None]
+                proposal = self.pos + vel * sc.slot_s
+                left = np.maximum(self.num_slots - 2 - n, 0)  # moves left after this one
+                step_max = sc.max_step_m
+                nxt = project_two_discs(
+                    proposal,
+                    self.pos,
+                    np.full(proposal.shape[:-1], step_max),
+                    self.end,
+                    (left * step_max)[:, None] * np.ones(sc.num_uavs),
+                )
+                last = n + 1 == self.num_slots - 1
+                nxt = np.where(last[:, None, None], self.end, nxt)
+                shield_m = np.linalg.norm(nxt - proposal, axis=-1).sum(axis=-1)
+            self.pos = np.where(moving[:, None, None], nxt, self.pos)
+            shield_m = np.where(moving, shield_m, 0.0)
+        self.slot = n + 1
+        done = self.slot >= self.num_slots
+        shortfall = np.where(done, self.mi_remaining(), 0.0)
+        return SlotResult(
+            slot=n,
+            rate_per_uav=rate,
+            sum_rate=slot_rate,
+            mi_bits=mi,
+            delta=delta,
+            delta_raised=raised,
+            shield_m=shield_m,
+            separation_m=separation,
+            done=done,
+            mi_shortfall_bits=shortfall,
+        )
+
+    # --- plans ---------------------------------------------------------------------------
+    def episode_scenario(self, env: int = 0) -> Scenario:
+        """The scenario of environment ``env``'s episode (its start/end points and MI budget)."""
+        sc = self.scenario
+        start, end = self.start[env], self.end[env]
+        if np.array_equal(start, sc.start_xy) and np.array_equal(end, sc.end_xy) and self.mi_min_bits == sc.mi_min_bits:
+            return sc
+        return sc.with_overrides(start_m=start.tolist(), end_m=end.tolist(), mi_min_bits=self.mi_min_bits)
+
+    def episode_plan(self, env: int = 0, scheme: str = "env") -> Plan:
+        """Environment ``env``'s episode so far as a ``coisac-plan/1`` :class:`~coisac_env.plan.Plan`.
+
+        Slots not yet played are filled by holding the current position with delta = 0 and
+        zero powers, so the plan of an unfinished episode evaluates to the totals so far; the
+        plan of a finished episode is complete. ``extra["episode"]`` records the slots played.
+        """
+        sc = self.episode_scenario(env)
+        played = int(self.slot[env])
+        traj = self.history_traj[env].copy()
+        traj[played:] = self.pos[env]
+        return Plan(
+            scenario=sc,
+            trajectory=traj,
+            delta=self.history_delta[env].copy(),
+            comm_power=self.history_comm[env].copy(),
+            sensing_power=self.history_sense[env].reshape(sc.num_slots, sc.num_bs, sc.codebook.q, sc.codebook.l),
+            scheme=scheme,
+            extra={
+                "episode": {
+                    "slots_played": played,
+                    "sum_rate": float(self.total_rate[env]),
+                    "radar_mi": float(self.mi_bits[env]),
+                    "power": self.power,
+                    "mi_shield": self.mi_shield,
+                }
+            },
+        )
