@@ -22,9 +22,7 @@ from itertools import permutations
 
 import numpy as np
 
-from coisac_env.physics.comm import channel_gains
-from coisac_env.physics.metrics import evaluate
-from coisac_env.physics.sensing import sensing_coefficients
+from coisac_env.physics.sensing import sensing_coefficients, sensing_sinr, slot_mi
 from coisac_env.plan import Plan, straight_line_trajectory
 from coisac_env.scenario import Scenario
 
@@ -32,49 +30,52 @@ __all__ = [
     "POWER_MODES",
     "StraightPolicy",
     "GreedyPolicy",
-    "slot_powers",
+    "simulate_plan",
     "smallest_constant_delta",
     "greedy_trajectory",
 ]
 
 POWER_MODES = ("optimized", "uniform")
-_DELTA_FLOOR = 1e-3  # the allocator's floor: the sensing budget per beam is P^s_max / max(delta, floor)
 
 
-def slot_powers(
-    scenario: Scenario, traj: np.ndarray, delta: np.ndarray, mode: str = "optimized"
-) -> tuple[np.ndarray, np.ndarray]:
-    """The powers of every slot for a trajectory and delta.
-
-    Args:
-        scenario: the system.
-        traj: (N, K, 2) metres.
-        delta: (N,) sensing fractions.
-        mode: ``"optimized"`` (the env's allocator) or ``"uniform"``.
-
-    Returns:
-        comm_power (N, M, K) W and sensing_power (N, M, B) W.
-    """
-    if mode not in POWER_MODES:
-        raise ValueError(f"power mode: expected one of {POWER_MODES}, got {mode!r}")
-    sc = scenario
-    delta = np.asarray(delta, dtype=float)
-    if mode == "uniform":
-        comm = np.full((sc.num_slots, sc.num_bs, sc.num_uavs), sc.p_comm_max_w / sc.num_uavs)
-        per_beam = sc.p_sense_max_w / np.maximum(delta, _DELTA_FLOOR)
-        sense = np.broadcast_to(per_beam[:, None, None], (sc.num_slots, sc.num_bs, sc.num_beams)).copy()
-        return comm, sense
+def _sensing_power(scenario: Scenario, traj: np.ndarray, delta: np.ndarray, mode: str) -> np.ndarray:
+    """The env allocator's sensing powers (N, M, B) W for every slot (they depend on delta, not on comm)."""
     from coisac_env import allocation
 
-    comm, _ = allocation.optimize_comm_power(channel_gains(traj, sc), sc.p_comm_max_w, sc.noise_uav_w)
-    sense, _ = allocation.optimize_sensing_power(sensing_coefficients(traj, sc), delta, sc)
-    return comm, sense
+    if mode not in POWER_MODES:
+        raise ValueError(f"power mode: expected one of {POWER_MODES}, got {mode!r}")
+    if mode == "uniform":
+        return allocation.uniform_sensing_power(delta, scenario)
+    return allocation.optimize_sensing_power(sensing_coefficients(traj, scenario), delta, scenario)[0]
 
 
 def _mi(scenario: Scenario, traj: np.ndarray, d: float, mode: str) -> float:
     delta = np.full(scenario.num_slots, d)
-    comm, sense = slot_powers(scenario, traj, delta, mode)
-    return evaluate(scenario, traj, delta, comm, sense, check=False).radar_mi
+    sinr = sensing_sinr(sensing_coefficients(traj, scenario), _sensing_power(scenario, traj, delta, mode))
+    return float(slot_mi(sinr, delta).sum())
+
+
+def simulate_plan(scenario: Scenario, traj: np.ndarray, delta: np.ndarray, mode: str = "optimized",
+                  scheme: str = "env") -> Plan:  # fmt: skip
+    """Fly ``traj`` with ``delta`` through the env's simulator: the episode plan, powers by the env's allocator.
+
+    Args:
+        scenario: the system.
+        traj: (N, K, 2) metres (start at q^I, end at q^F, moves within V_max tau).
+        delta: (N,) sensing fractions.
+        mode: the allocator, ``"optimized"`` or ``"uniform"``.
+        scheme: the plan's ``scheme``.
+    """
+    from coisac_env.sim import Simulator
+
+    if mode not in POWER_MODES:
+        raise ValueError(f"power mode: expected one of {POWER_MODES}, got {mode!r}")
+    sim = Simulator(scenario, n_envs=1, power=mode)
+    for n in range(scenario.num_slots):
+        nxt = traj[min(n + 1, scenario.num_slots - 1)]
+        sim.step(((nxt - traj[n]) / scenario.slot_s)[None], np.array([delta[n]]))
+    plan = sim.episode_plan(0, scheme=scheme)
+    return Plan(plan.scenario, plan.trajectory, plan.delta, plan.comm_power, plan.sensing_power, scheme)
 
 
 def smallest_constant_delta(scenario: Scenario, traj: np.ndarray, mode: str = "optimized", tol: float = 1e-7) -> float:
@@ -102,9 +103,7 @@ def smallest_constant_delta(scenario: Scenario, traj: np.ndarray, mode: str = "o
 
 def _plan(scenario: Scenario, traj: np.ndarray, mode: str, scheme: str) -> Plan:
     d = smallest_constant_delta(scenario, traj, mode)
-    delta = np.full(scenario.num_slots, d)
-    comm, sense = slot_powers(scenario, traj, delta, mode)
-    return Plan(scenario, traj, delta, comm, sense, scheme=scheme)
+    return simulate_plan(scenario, traj, np.full(scenario.num_slots, d), mode, scheme)
 
 
 @dataclass(frozen=True)

@@ -66,3 +66,26 @@ def test_table_lists_every_policy(compared):
     _, summary, _ = compared
     table = format_table(summary, reference="greedy")
     assert "greedy" in table and "straight" in table and "/greedy" in table
+
+
+def test_cli_compare_on_random_scenarios(tmp_path, capsys):
+    out = tmp_path / "res"
+    status = coisac([
+        "compare", "--scenario", "paper-1", "--mi-min", "6", "--set", "num_slots=8", "--set", "codebook.q=3",
+        "--set", "codebook.l=4", "--policies", "greedy,straight", "--episodes", "1", "--randomize",
+        "--seeds", "100-101", "--out", str(out), "--no-figures",
+    ])  # fmt: skip
+    text = capsys.readouterr().out
+    assert status == 0
+    assert "2 random scenarios" in text and "greedy" in text
+    data = json.loads((out / "results.json").read_text())
+    assert sorted({r["scenario"] for r in data["episodes"]}) == ["seed-100", "seed-101"]
+    for row in data["episodes"]:
+        plan = read_plan(out / row["plan"])
+        assert plan.scenario != small()  # held-out draws, not the base scenario
+        assert row["sum_rate"] == pytest.approx(plan.evaluate().sum_rate, rel=1e-12)
+
+
+def test_cli_compare_unknown_policy(tmp_path, capsys):
+    assert coisac(["compare", "--policies", "greedy,oracle", "--out", str(tmp_path)]) == 2
+    assert "unknown policy 'oracle'" in capsys.readouterr().err

@@ -10,10 +10,9 @@ from agents.heuristics import (
     GreedyPolicy,
     StraightPolicy,
     greedy_trajectory,
-    slot_powers,
+    simulate_plan,
     smallest_constant_delta,
 )
-from coisac_env.physics.metrics import evaluate
 from coisac_env.plan import straight_line_trajectory
 from coisac_env.scenario import get_scenario
 
@@ -46,22 +45,18 @@ def test_delta_is_the_smallest_constant(power):
     assert 0 < d < 1
 
     def mi(x):
-        delta = np.full(sc.num_slots, x)
-        return evaluate(sc, traj, delta, *slot_powers(sc, traj, delta, power), check=False).radar_mi
+        return simulate_plan(sc, traj, np.full(sc.num_slots, x), power).evaluate().radar_mi
 
     assert mi(d) >= sc.mi_min_bits
     assert mi(d * (1 - 1e-4)) < sc.mi_min_bits
 
 
-def test_uniform_straight_matches_brute_force_mi_linear_case():
+def test_mi_grows_with_constant_delta():
     # With uniform powers P^s/delta, MI(delta) = delta * g(P/delta) is increasing: checked on a grid.
     sc = small()
     traj = straight_line_trajectory(sc)
     grid = np.linspace(0.01, 1.0, 40)
-    vals = []
-    for x in grid:
-        delta = np.full(sc.num_slots, x)
-        vals.append(evaluate(sc, traj, delta, *slot_powers(sc, traj, delta, "uniform"), check=False).radar_mi)
+    vals = [simulate_plan(sc, traj, np.full(sc.num_slots, x), "uniform").evaluate().radar_mi for x in grid]
     assert np.all(np.diff(vals) > 0)
 
 
@@ -104,3 +99,20 @@ def test_greedy_keeps_separation_when_uavs_share_a_bs():
 def test_bad_power_mode():
     with pytest.raises(ValueError, match="power mode"):
         StraightPolicy(power="max").plan(small())
+
+
+def test_plan_is_what_the_env_makes_of_the_same_motion_and_delta():
+    import gymnasium as gym
+
+    import coisac_env  # noqa: F401  (registers CoISAC-v0)
+
+    sc = small()
+    plan = GreedyPolicy().plan(sc)
+    env = gym.make("CoISAC-v0", scenario=sc)
+    env.reset(seed=0)
+    for n in range(sc.num_slots):
+        nxt = plan.trajectory[min(n + 1, sc.num_slots - 1)]
+        env.step(env.unwrapped.action_for(nxt, plan.delta[n]))
+    ep = env.unwrapped.episode_plan()
+    np.testing.assert_allclose(ep.trajectory, plan.trajectory, atol=1e-6)
+    assert ep.evaluate().sum_rate == pytest.approx(plan.evaluate().sum_rate, rel=1e-5)

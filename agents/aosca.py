@@ -1,0 +1,99 @@
+"""The AO-SCA oracle as a policy: solve (or load) the optimizer's plan, replay it in the env.
+
+:class:`AOSCAPolicy` is a plan policy (:class:`agents.base.PlanPolicy`): ``plan(scenario)``
+runs :func:`optimizer.solve` for the scenario and returns its plan. Solves are cached on disk
+as ``coisac-plan/1`` files named by a hash of (scenario, scheme, options), so that a
+comparison over many scenarios solves each one once; the cached file also keeps the solve's
+wall time, status and iteration count (``extra`` keys ``solve_time_s``, ``status``,
+``iterations``), which the comparison reports as the oracle's decision time.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import time
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from coisac_env.errors import InputError
+from coisac_env.plan import Plan, read_plan, write_plan
+from coisac_env.scenario import Scenario
+
+__all__ = ["AOSCAPolicy", "cache_key", "DEFAULT_CACHE"]
+
+#: Default cache folder (relative to the working directory; ``results/`` is git-ignored).
+DEFAULT_CACHE = Path("results") / "cache" / "aosca"
+
+
+def cache_key(scenario: Scenario, scheme: str, options: Mapping[str, Any]) -> str:
+    """A stable hash (16 hex digits) of the scenario, the scheme and the solver options."""
+    blob = json.dumps({"scenario": scenario.to_dict(), "scheme": scheme, "options": dict(options)}, sort_keys=True)
+    return hashlib.sha256(blob.encode()).hexdigest()[:16]
+
+
+@dataclass
+class AOSCAPolicy:
+    """The optimizer's plan for each scenario, cached on disk.
+
+    Attributes:
+        name: label in tables and plan files.
+        scheme: the optimizer's scheme (``proposed``, ``static``, ``uniform-power``,
+            ``uniform-time``, ``best-server``).
+        options: keyword options of :func:`optimizer.solve` (iteration caps, tolerances).
+        cache_dir: where solved plans are kept (None: no cache).
+        last_solve_time_s: wall time of the last plan's solve (the cached one's when loaded).
+        last_status: the optimizer's status for the last plan.
+    """
+
+    name: str = "aosca"
+    scheme: str = "proposed"
+    options: dict[str, Any] = field(default_factory=dict)
+    cache_dir: Path | str | None = DEFAULT_CACHE
+    last_solve_time_s: float = 0.0
+    last_status: str = ""
+
+    def cache_path(self, scenario: Scenario) -> Path | None:
+        if self.cache_dir is None:
+            return None
+        return Path(self.cache_dir) / f"{self.scheme}-{cache_key(scenario, self.scheme, self.options)}.json"
+
+    def plan(self, scenario: Scenario) -> Plan:
+        path = self.cache_path(scenario)
+        if path is not None and path.is_file():
+            try:
+                plan = read_plan(path)
+            except InputError:
+                plan = None  # a damaged cache entry: solve again
+            if plan is not None and plan.scenario == scenario:
+                self.last_solve_time_s = float(plan.extra.get("solve_time_s", 0.0))
+                self.last_status = str(plan.extra.get("status", ""))
+                return self._named(plan)
+        import optimizer
+
+        start = time.perf_counter()
+        result = optimizer.solve(scenario, scheme=self.scheme, **self.options)
+        seconds = time.perf_counter() - start
+        plan = result.plan
+        self.last_solve_time_s = seconds
+        self.last_status = str(getattr(result, "status", ""))
+        extra = {
+            **plan.extra,
+            "solve_time_s": seconds,
+            "status": self.last_status,
+            "iterations": len(getattr(result, "history", []) or []),
+            "options": dict(self.options),
+        }
+        plan = Plan(plan.scenario, plan.trajectory, plan.delta, plan.comm_power, plan.sensing_power,
+                    plan.scheme, dict(plan.metrics), extra)  # fmt: skip
+        if path is not None:
+            write_plan(path, plan)
+        return self._named(plan)
+
+    def _named(self, plan: Plan) -> Plan:
+        if plan.scheme == self.name:
+            return plan
+        return Plan(plan.scenario, plan.trajectory, plan.delta, plan.comm_power, plan.sensing_power,
+                    self.name, dict(plan.metrics), dict(plan.extra))  # fmt: skip

@@ -1,0 +1,120 @@
+"""Policies by name, as the command line spells them.
+
+``--policies ppo=runs/a/model.zip,mappo=runs/b/model.zip,aosca,static,greedy`` becomes a
+mapping label -> policy through :func:`parse_policies`:
+
+========================  =====================================================================
+spec                      policy
+========================  =====================================================================
+``aosca``                 :class:`~agents.aosca.AOSCAPolicy`, the optimizer's ``proposed`` scheme
+``static``,               the optimizer's benchmark schemes (``static``, ``uniform-power``,
+``uniform-power``, ...    ``uniform-time``, ``best-server``), also through AOSCAPolicy
+``greedy``, ``straight``  the heuristics of :mod:`agents.heuristics`
+``NAME=PATH.zip``         a trained SB3 model; ``ppo`` or ``mappo`` from the run's
+                          ``config.json`` beside it, else from NAME (``mappo*`` -> mappo)
+``NAME=PLAN.json``        a fixed plan file (replayed as is, for one scenario)
+========================  =====================================================================
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from coisac_env.errors import InputError
+from coisac_env.plan import Plan, read_plan
+from coisac_env.scenario import Scenario
+
+__all__ = ["OPTIMIZER_SCHEMES", "HEURISTICS", "parse_policies", "make_policy", "FilePlanPolicy", "load_learned"]
+
+#: label -> optimizer scheme
+OPTIMIZER_SCHEMES = {
+    "aosca": "proposed",
+    "static": "static",
+    "uniform-power": "uniform-power",
+    "uniform-time": "uniform-time",
+    "best-server": "best-server",
+}
+HEURISTICS = ("greedy", "straight")
+
+
+@dataclass(frozen=True)
+class FilePlanPolicy:
+    """A plan read from a file: valid only for the scenario it was made for."""
+
+    name: str
+    path: str
+
+    def plan(self, scenario: Scenario) -> Plan:
+        plan = read_plan(self.path)
+        if plan.scenario != scenario:
+            raise InputError(f"policy {self.name}: {self.path!r} is a plan for another scenario")
+        return Plan(plan.scenario, plan.trajectory, plan.delta, plan.comm_power, plan.sensing_power,
+                    self.name, dict(plan.metrics), dict(plan.extra))  # fmt: skip
+
+
+def load_learned(name: str, path: str | Path):
+    """A trained model file as a reactive policy (PPO or shared-policy MAPPO)."""
+    from agents.ppo import SB3Policy, load_ppo
+
+    path = Path(path)
+    if not path.is_file():
+        raise InputError(f"policy {name}: {str(path)!r}: no such file")
+    algo = "mappo" if name.startswith("mappo") else "ppo"
+    cfg_path = path.parent / "config.json"
+    env_kwargs: dict[str, Any] = {}
+    if cfg_path.is_file():
+        cfg = json.loads(cfg_path.read_text())
+        algo = cfg.get("algo", algo)
+        env_kwargs = {k: v for k, v in cfg.get("env_kwargs", {}).items() if k not in ("vec", "randomize")}
+    model = load_ppo(path)
+    if algo == "mappo":
+        from agents.mappo import SharedPolicy
+
+        policy = SharedPolicy(model, name=name)
+    else:
+        policy = SB3Policy(model, name=name)
+    policy.env_kwargs = env_kwargs
+    return policy
+
+
+def make_policy(spec: str, aosca_options: Mapping[str, Any] | None = None, cache_dir: str | Path | None = None):
+    """(label, policy) for one spec (see the module docstring)."""
+    from agents.aosca import DEFAULT_CACHE, AOSCAPolicy
+    from agents.heuristics import GreedyPolicy, StraightPolicy
+
+    spec = spec.strip()
+    name, sep, path = spec.partition("=")
+    if sep:
+        if not name:
+            raise InputError(f"--policies: {spec!r} has no name before '='")
+        if path.endswith(".json"):
+            return name, FilePlanPolicy(name, path)
+        return name, load_learned(name, path)
+    if name in OPTIMIZER_SCHEMES:
+        return name, AOSCAPolicy(
+            name=name, scheme=OPTIMIZER_SCHEMES[name], options=dict(aosca_options or {}),
+            cache_dir=DEFAULT_CACHE if cache_dir is None else cache_dir,
+        )  # fmt: skip
+    if name == "greedy":
+        return name, GreedyPolicy()
+    if name == "straight":
+        return name, StraightPolicy()
+    known = ", ".join([*OPTIMIZER_SCHEMES, *HEURISTICS, "NAME=MODEL.zip", "NAME=PLAN.json"])
+    raise InputError(f"--policies: unknown policy {spec!r} (known: {known})")
+
+
+def parse_policies(text: str, aosca_options: Mapping[str, Any] | None = None, cache_dir: str | Path | None = None):
+    """label -> policy for a comma-separated list of specs (labels must be distinct)."""
+    out: dict[str, Any] = {}
+    for item in filter(None, (s.strip() for s in text.split(","))):
+        name, policy = make_policy(item, aosca_options, cache_dir)
+        if name in out:
+            raise InputError(f"--policies: {name!r} appears twice")
+        out[name] = policy
+    if not out:
+        raise InputError("--policies: empty")
+    return out

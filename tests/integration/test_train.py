@@ -1,0 +1,99 @@
+"""`coisac train` in-process on tiny budgets: the run folder's files, resume, and the rollouts."""
+
+from __future__ import annotations
+
+import csv
+import json
+
+import numpy as np
+import pytest
+
+from agents.heuristics import GreedyPolicy
+from agents.ppo import SB3Policy, load_ppo
+from agents.rollout import replay_plan, run_episode
+from coisac_env.cli import main as coisac
+from coisac_env.scenario import get_scenario
+
+SMALL = ["--scenario", "paper-1", "--mi-min", "6", "--set", "num_slots=8", "--set", "codebook.q=3",
+         "--set", "codebook.l=4"]  # fmt: skip
+TINY = ["--n-envs", "2", "--hp", "n_steps=64", "--hp", "batch_size=64", "--hp", "n_epochs=2"]
+
+
+def small():
+    return get_scenario("paper-1", **{"num_slots": 8, "mi_min_bits": 6.0, "codebook.q": 3, "codebook.l": 4})
+
+
+@pytest.fixture(scope="module")
+def run(tmp_path_factory, monkeypatch_module):
+    out = tmp_path_factory.mktemp("runs") / "ppo"
+    monkeypatch_module.setenv("COISAC_NO_PROGRESS", "1")
+    from train.main import main
+
+    result = main([*SMALL, *TINY, "--timesteps", "256", "--eval-every", "128", "--checkpoint-every", "128",
+                   "--env-opt", "mi_shield=true", "--seed", "3", "--out", str(out)])  # fmt: skip
+    return out, result
+
+
+@pytest.fixture(scope="module")
+def monkeypatch_module():
+    mp = pytest.MonkeyPatch()
+    yield mp
+    mp.undo()
+
+
+def test_run_folder(run):
+    out, result = run
+    for name in ("config.json", "model.zip", "progress.csv", "learning_curve.png", "eval_plan.json", "state.json"):
+        assert (out / name).is_file(), name
+    assert sorted(p.name for p in (out / "checkpoints").iterdir()) == ["model_128.zip", "model_256.zip"]
+    cfg = json.loads((out / "config.json").read_text())
+    assert cfg["algo"] == "ppo" and cfg["timesteps"] == 256 and cfg["seed"] == 3
+    assert cfg["scenario"]["num_slots"] == 8 and cfg["scenario"]["mi_min_bits"] == 6.0
+    assert cfg["hyperparameters"]["n_steps"] == 64 and cfg["hyperparameters"]["gamma"] == 0.995
+    assert cfg["env_kwargs"] == {"mi_shield": True}
+    with open(out / "progress.csv") as fh:
+        rows = list(csv.DictReader(fh))
+    assert [int(r["timesteps"]) for r in rows] == [128, 256, 256]
+    assert result["timesteps"] == 256
+
+
+def test_progress_rows_are_the_evaluator_on_the_model(run):
+    out, _ = run
+    model = load_ppo(out / "model.zip")
+    policy = SB3Policy(model)
+    policy.env_kwargs = {"mi_shield": True}
+    plan, seconds = run_episode(policy, small(), episode=10_003)
+    with open(out / "progress.csv") as fh:
+        last = list(csv.DictReader(fh))[-1]
+    assert float(last["sum_rate"]) == pytest.approx(plan.evaluate().sum_rate, rel=1e-9)
+    assert seconds > 0
+
+
+def test_resume_continues_to_the_new_total(run, capsys):
+    out, _ = run
+    assert coisac(["train", *SMALL, *TINY, "--timesteps", "384", "--eval-every", "0", "--checkpoint-every", "0",
+                   "--env-opt", "mi_shield=true", "--seed", "3", "--out", str(out), "--resume"]) == 0  # fmt: skip
+    assert json.loads((out / "state.json").read_text())["timesteps"] == 384
+    assert "trained 384 steps" in capsys.readouterr().out
+
+
+def test_resume_refuses_another_config(run, capsys):
+    out, _ = run
+    status = coisac(["train", *SMALL, *TINY, "--timesteps", "512", "--hp", "gamma=0.9", "--out", str(out), "--resume"])
+    assert status == 2
+    assert "hyperparameters differs" in capsys.readouterr().err
+
+
+def test_bad_hyperparameter_is_one_line_error(tmp_path, capsys):
+    assert coisac(["train", *SMALL, "--hp", "gama=0.9", "--out", str(tmp_path / "x")]) == 2
+    assert "unknown PPO hyperparameter 'gama'" in capsys.readouterr().err
+
+
+def test_replay_reproduces_a_plan_policy():
+    sc = small()
+    plan = GreedyPolicy().plan(sc)
+    again = replay_plan(plan)
+    np.testing.assert_allclose(again.trajectory, plan.trajectory)
+    assert again.evaluate().sum_rate == pytest.approx(plan.evaluate().sum_rate, rel=1e-12)
+    ep, _ = run_episode(GreedyPolicy(), sc)
+    assert ep.scheme == "greedy" and ep.evaluate().sum_rate == pytest.approx(plan.evaluate().sum_rate, rel=1e-12)
