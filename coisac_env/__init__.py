@@ -6,15 +6,18 @@ and the evaluator all call.
 """
 
 from coisac_env.errors import InputError
+
+# The submodule is loaded here, before the name ``coisac_env.parallel_env`` is bound to the
+# factory function below (a later ``import coisac_env.parallel_env`` finds the module in
+# sys.modules and does not rebind it).
+from coisac_env.parallel_env import CoISACParallelEnv
 from coisac_env.plan import Plan, read_plan, straight_plan, write_plan
 from coisac_env.scenario import PRESETS, Scenario, get_scenario, load_scenario
 from coisac_env.sim import Randomizer, Simulator
 
 
-def parallel_env(**kwargs):
+def parallel_env(**kwargs) -> CoISACParallelEnv:
     """The PettingZoo ParallelEnv (:class:`coisac_env.parallel_env.CoISACParallelEnv`)."""
-    from coisac_env.parallel_env import CoISACParallelEnv
-
     return CoISACParallelEnv(**kwargs)
 
 
@@ -38,6 +41,7 @@ _register()
 __version__ = "0.1.0"
 
 __all__ = [
+    "CoISACParallelEnv",
     "InputError",
     "PRESETS",
     "Plan",

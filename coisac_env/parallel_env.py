@@ -1,0 +1,213 @@
+"""CoISAC as a PettingZoo ParallelEnv: one agent per UAV plus a scheduler, one shared reward.
+
+Agents ``uav_0 .. uav_{K-1}`` steer their own UAV from local observations; the ``scheduler``
+picks each slot's delta from the global observation (the same vector as CoISAC-v0's). The
+team reward, the slot mapping, the shields and the inner allocator are those of
+:class:`coisac_env.gym_env.CoISACEnv` (same :class:`~coisac_env.sim.Simulator`).
+
+PettingZoo has no environment registry; create it with ``coisac_env.parallel_env(...)`` or
+:class:`CoISACParallelEnv` (the same keyword arguments as CoISAC-v0).
+
+UAV agent spaces
+----------------
+
+Action ``Box(-1, 1, (2,))``: velocity in units of V_max (scaled back to the unit disc).
+Observation ``Box((2K + 2M + 7,))`` (coordinates normalised as in CoISAC-v0; relative ones
+divided by the same scale):
+
+| Index              | Observation                                                 |
+|--------------------|-------------------------------------------------------------|
+| 0, 1               | own position, normalised                                    |
+| 2, 3               | own end point minus own position, / scale                   |
+| 4                  | ||q^F - q|| / ((N-1-n) V_max tau), 0 on the last slot        |
+| 5 .. 2K+2          | other UAVs' positions minus own (in index order), / scale   |
+| 2K+3 .. 2K+2M+2    | BS positions minus own, / scale                             |
+| 2K+2M+3            | slot fraction n / (N - 1)                                   |
+| 2K+2M+4            | remaining MI fraction                                       |
+| 2K+2M+5            | own last log2(1 + gamma) / 20                               |
+| 2K+2M+6            | last delta                                                  |
+
+Scheduler: action ``Box(-1, 1, (1,))`` with delta = (a + 1) / 2; observation: CoISAC-v0's.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+from gymnasium import spaces
+from pettingzoo import ParallelEnv
+
+from coisac_env.gym_env import (
+    POS_BOUND,
+    RATE_NORM,
+    ObservationLayout,
+    action_to_controls,
+    make_simulator,
+    step_rewards,
+)
+from coisac_env.plan import Plan
+from coisac_env.scenario import Scenario
+from coisac_env.sim import Randomizer, Simulator
+
+__all__ = ["CoISACParallelEnv", "local_observations", "local_observation_space"]
+
+SCHEDULER = "scheduler"
+
+
+def local_observation_space(scenario: Scenario) -> spaces.Box:
+    k, m = scenario.num_uavs, scenario.num_bs
+    size = 2 * k + 2 * m + 7
+    low = np.full(size, -POS_BOUND, dtype=np.float32)
+    high = np.full(size, POS_BOUND, dtype=np.float32)
+    low[4], high[4] = 0.0, 1.0
+    low[-4:] = 0.0
+    high[-4:] = [1.0, 1.0, 5.0, 1.0]
+    return spaces.Box(low, high, dtype=np.float32)
+
+
+def local_observations(sim: Simulator, layout: ObservationLayout) -> np.ndarray:
+    """(E, K, 2K + 2M + 7) float32 local observations of every UAV of every environment."""
+    e, k = sim.n_envs, sim.scenario.num_uavs
+    s = layout.scale
+    pos = sim.pos
+    left = sim.moves_left()
+    reach = left[:, None] * sim.scenario.max_step_m
+    to_end = sim.end - pos
+    ratio = np.where(reach > 0, np.linalg.norm(to_end, axis=-1) / np.maximum(reach, 1e-300), 0.0)
+    rel = (pos[:, None, :, :] - pos[:, :, None, :]) / s  # (E, K, K, 2): [e, me, other]
+    others = rel[:, ~np.eye(k, dtype=bool)].reshape(e, k, 2 * (k - 1))
+    bs = ((sim.scenario.bs_xy[None, None] - pos[:, :, None, :]) / s).reshape(e, k, -1)
+    mi_frac = sim.mi_remaining() / sim.mi_min_bits if sim.mi_min_bits > 0 else np.zeros(e)
+    glob = np.stack([sim.slot / (sim.num_slots - 1), mi_frac], axis=-1)  # (E, 2)
+    obs = np.concatenate(
+        [
+            layout.norm(pos),
+            to_end / s,
+            ratio[..., None],
+            others,
+            bs,
+            np.broadcast_to(glob[:, None], (e, k, 2)),
+            (sim.last_rate / RATE_NORM)[..., None],
+            np.broadcast_to(sim.last_delta[:, None, None], (e, k, 1)),
+        ],
+        axis=-1,
+    )
+    space = local_observation_space(sim.scenario)
+    return np.clip(obs, space.low, space.high).astype(np.float32)
+
+
+class CoISACParallelEnv(ParallelEnv):
+    """PettingZoo view of the CoISAC mission (see the module docstring for the spaces).
+
+    Args: as :class:`coisac_env.gym_env.CoISACEnv` (``scenario``, ``mi_min_bits``, ``power``,
+    ``mi_shield``, ``randomize``, ``render_mode``, ``replay``, ``replay_mode``,
+    ``rate_scale``, ``separation_penalty``, ``mi_penalty``).
+
+    Every agent receives the same team reward (CoISAC-v0's reward); ``infos`` carry
+    CoISAC-v0's info for every agent; all agents terminate together after N steps and
+    ``agents`` is emptied.
+    """
+
+    metadata = {"render_modes": ["rgb_array"], "name": "coisac_parallel_v0"}
+
+    def __init__(
+        self,
+        scenario: str | Scenario = "paper-1",
+        mi_min_bits: float | None = None,
+        power: str = "optimized",
+        mi_shield: bool = False,
+        randomize: bool | Randomizer = False,
+        render_mode: str | None = None,
+        replay: Plan | dict | None = None,
+        replay_mode: str = "powers",
+        rate_scale: float | None = None,
+        separation_penalty: float = 1.0,
+        mi_penalty: float = 50.0,
+    ) -> None:
+        self.sim = make_simulator(scenario, 1, mi_min_bits, power, mi_shield, randomize, replay, replay_mode)
+        sc = self.sim.scenario
+        self.render_mode = render_mode
+        self.rate_scale = 1.0 / (10.0 * sc.num_uavs) if rate_scale is None else float(rate_scale)
+        self.separation_penalty = float(separation_penalty)
+        self.mi_penalty = float(mi_penalty)
+        self.layout = ObservationLayout(sc)
+        self.uav_agents = [f"uav_{k}" for k in range(sc.num_uavs)]
+        self.possible_agents = [*self.uav_agents, SCHEDULER]
+        self.agents: list[str] = []
+        # one space object per agent, built once (as the tutorial's cached space methods)
+        local = local_observation_space(sc)
+        self._observation_spaces = {a: local for a in self.uav_agents}
+        self._observation_spaces[SCHEDULER] = spaces.Box(self.layout.low, self.layout.high, dtype=np.float32)
+        self._action_spaces = {a: spaces.Box(-1.0, 1.0, shape=(2,), dtype=np.float32) for a in self.uav_agents}
+        self._action_spaces[SCHEDULER] = spaces.Box(-1.0, 1.0, shape=(1,), dtype=np.float32)
+        self._rng = np.random.default_rng()
+        self._last = None
+
+    def observation_space(self, agent: str) -> spaces.Box:
+        return self._observation_spaces[agent]
+
+    def action_space(self, agent: str) -> spaces.Box:
+        return self._action_spaces[agent]
+
+    def _observations(self) -> dict[str, np.ndarray]:
+        local = local_observations(self.sim, self.layout)[0]
+        obs = {a: local[k] for k, a in enumerate(self.uav_agents)}
+        obs[SCHEDULER] = self.layout.build(self.sim)[0]
+        return obs
+
+    def reset(self, seed: int | None = None, options: dict[str, Any] | None = None):
+        if seed is not None:
+            self._rng = np.random.default_rng(seed)
+        self.sim.reset(rngs=self._rng)
+        self.agents = list(self.possible_agents)
+        self._last = None
+        return self._observations(), {a: {} for a in self.agents}
+
+    def step(self, actions: dict[str, np.ndarray]):
+        k = self.sim.scenario.num_uavs
+        flat = np.zeros(2 * k + 1)
+        for i, a in enumerate(self.uav_agents):
+            flat[2 * i : 2 * i + 2] = np.asarray(actions.get(a, np.zeros(2)), dtype=float).reshape(2)
+        flat[2 * k] = float(np.asarray(actions.get(SCHEDULER, -1.0)).reshape(-1)[0])
+        vel, delta = action_to_controls(flat[None], self.sim.scenario)
+        res = self.sim.step(vel, delta)
+        self._last = res
+        reward = float(step_rewards(res, self.sim, self.rate_scale, self.separation_penalty, self.mi_penalty)[0])
+        done = bool(res.done[0])
+        info = {
+            "slot": int(res.slot[0]),
+            "rate_per_uav": res.rate_per_uav[0].copy(),
+            "sum_rate": float(res.sum_rate[0]),
+            "mi_slot_bits": float(res.mi_bits[0]),
+            "mi_bits": float(self.sim.mi_bits[0]),
+            "delta": float(res.delta[0]),
+            "separation_m": float(res.separation_m[0]),
+            "mi_shortfall_bits": float(res.mi_shortfall_bits[0]),
+            "episode_sum_rate": float(self.sim.total_rate[0]),
+        }
+        obs = self._observations()
+        agents = self.agents
+        rewards = {a: reward for a in agents}
+        terms = {a: done for a in agents}
+        truncs = {a: False for a in agents}
+        infos = {a: dict(info) for a in agents}
+        if done:
+            self.agents = []
+        return obs, rewards, terms, truncs, infos
+
+    def state(self) -> np.ndarray:
+        return self.layout.build(self.sim)[0]
+
+    def episode_plan(self, scheme: str = "env") -> Plan:
+        return self.sim.episode_plan(0, scheme=scheme)
+
+    def render(self):
+        if self.render_mode != "rgb_array":
+            return None
+        from coisac_env.render import render_frame
+
+        return render_frame(self.sim, 0, self._last)
+
+    def close(self) -> None:
+        pass

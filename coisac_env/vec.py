@@ -1,0 +1,240 @@
+"""Stable-Baselines3 VecEnvs over the batched simulator (no SuperSuit: its SB3 path is broken).
+
+* :class:`CoISACVecEnv` (``coisac_env.make_vec(n_envs, ...)``): ``n_envs`` CoISAC-v0 envs
+  stepped by one :class:`~coisac_env.sim.Simulator` with ``n_envs`` rows, i.e. one
+  vectorized physics call per step. It gives the same transitions as ``n_envs`` separate
+  CoISAC-v0 envs seeded ``seed + i`` (SB3's convention, tested).
+* :class:`SharedUAVVecEnv`: parameter sharing over the UAV agents of the PettingZoo view,
+  for MAPPO-style training with one SB3 policy: every UAV of every game is one VecEnv slot
+  (``num_envs = n_games * K``), with its local observation plus a one-hot agent id, and the
+  team reward. delta comes from ``scheduler``: ``"vote"`` (default; each UAV's action has a
+  third entry, delta = (mean vote + 1) / 2), a constant in [0, 1], or a callable
+  ``f(global_obs (n_games, D)) -> delta (n_games,)``.
+
+Both follow SB3's auto-reset semantics: when an episode ends, the returned observation is
+the first of the next episode and ``infos[i]["terminal_observation"]`` holds the last one
+(``"TimeLimit.truncated"`` is False: episodes end by termination after N steps).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+from stable_baselines3.common.vec_env import VecEnv
+
+from coisac_env.gym_env import ObservationLayout, action_to_controls, make_simulator, step_rewards
+from coisac_env.parallel_env import local_observation_space, local_observations
+from coisac_env.plan import Plan
+
+__all__ = ["CoISACVecEnv", "SharedUAVVecEnv"]
+
+_SIM_KEYS = ("scenario", "mi_min_bits", "power", "mi_shield", "randomize", "replay", "replay_mode")
+_REWARD_KEYS = ("rate_scale", "separation_penalty", "mi_penalty")
+
+
+class _BatchedBase(VecEnv):
+    """Shared machinery: one simulator of ``n_games`` rows, per-game generators, rewards."""
+
+    def __init__(self, n_games: int, num_envs: int, observation_space, action_space, **kwargs: Any) -> None:
+        unknown = set(kwargs) - set(_SIM_KEYS) - set(_REWARD_KEYS) - {"render_mode"}
+        if unknown:
+            raise TypeError(f"unknown keyword arguments: {sorted(unknown)}")
+        sim_kwargs = {k: kwargs[k] for k in _SIM_KEYS if k in kwargs}
+        sim_kwargs.setdefault("scenario", "paper-1")
+        self.sim = make_simulator(n_envs=n_games, **sim_kwargs)
+        sc = self.sim.scenario
+        rs = kwargs.get("rate_scale")
+        self.rate_scale = 1.0 / (10.0 * sc.num_uavs) if rs is None else float(rs)
+        self.separation_penalty = float(kwargs.get("separation_penalty", 1.0))
+        self.mi_penalty = float(kwargs.get("mi_penalty", 50.0))
+        self.render_mode = None
+        self.n_games = n_games
+        self.layout = ObservationLayout(sc)
+        self._rngs = [np.random.default_rng() for _ in range(n_games)]
+        self._actions: np.ndarray | None = None
+        super().__init__(num_envs, observation_space(sc, self.layout), action_space(sc))
+
+    def _game_seeds(self) -> list[int | None]:
+        raise NotImplementedError
+
+    def _reset_sim(self) -> None:
+        for g, seed in enumerate(self._game_seeds()):
+            if seed is not None:
+                self._rngs[g] = np.random.default_rng(seed)
+        self.sim.reset(rngs=self._rngs)
+        self._reset_seeds()
+        self._reset_options()
+
+    def _advance(self, vel: np.ndarray, delta: np.ndarray):
+        res = self.sim.step(vel, delta)
+        reward = step_rewards(res, self.sim, self.rate_scale, self.separation_penalty, self.mi_penalty)
+        return res, reward.astype(np.float32)
+
+    def episode_plan(self, game: int = 0, scheme: str = "env") -> Plan:
+        """Game ``game``'s current episode as a plan (before its auto-reset: see ``infos``)."""
+        return self.sim.episode_plan(game, scheme=scheme)
+
+    # --- VecEnv plumbing -------------------------------------------------------------------
+    def step_async(self, actions: np.ndarray) -> None:
+        self._actions = np.asarray(actions)
+
+    def close(self) -> None:
+        pass
+
+    def get_attr(self, attr_name: str, indices=None) -> list[Any]:
+        return [getattr(self, attr_name, None) for _ in self._get_indices(indices)]
+
+    def set_attr(self, attr_name: str, value: Any, indices=None) -> None:
+        setattr(self, attr_name, value)
+
+    def env_method(self, method_name: str, *method_args, indices=None, **method_kwargs) -> list[Any]:
+        return [getattr(self, method_name)(*method_args, **method_kwargs) for _ in self._get_indices(indices)]
+
+    def env_is_wrapped(self, wrapper_class: type[gym.Wrapper], indices=None) -> list[bool]:
+        return [False for _ in self._get_indices(indices)]
+
+    def get_images(self) -> Sequence[np.ndarray | None]:
+        return [None for _ in range(self.num_envs)]
+
+
+class CoISACVecEnv(_BatchedBase):
+    """``n_envs`` CoISAC-v0 environments in one batched simulator (SB3 VecEnv).
+
+    Args:
+        n_envs: number of environments.
+        **kwargs: CoISAC-v0's keyword arguments (``scenario``, ``mi_min_bits``, ``power``,
+            ``mi_shield``, ``randomize``, ``replay``, ``replay_mode``, ``rate_scale``,
+            ``separation_penalty``, ``mi_penalty``); no rendering.
+
+    ``infos[i]`` has ``sum_rate``, ``rate_per_uav``, ``mi_slot_bits``, ``mi_bits``, ``delta``,
+    ``separation_m``, ``mi_shortfall_bits``, ``episode_sum_rate`` (CoISAC-v0's meanings),
+    plus ``terminal_observation`` and ``TimeLimit.truncated`` at episode ends.
+    """
+
+    def __init__(self, n_envs: int, **kwargs: Any) -> None:
+        super().__init__(
+            n_envs,
+            n_envs,
+            lambda sc, layout: spaces.Box(layout.low, layout.high, dtype=np.float32),
+            lambda sc: spaces.Box(-1.0, 1.0, shape=(2 * sc.num_uavs + 1,), dtype=np.float32),
+            **kwargs,
+        )
+
+    def _game_seeds(self) -> list[int | None]:
+        return list(self._seeds)
+
+    def reset(self) -> np.ndarray:
+        self._reset_sim()
+        return self.layout.build(self.sim)
+
+    def step_wait(self):
+        vel, delta = action_to_controls(self._actions.reshape(self.num_envs, -1), self.sim.scenario)
+        res, reward = self._advance(vel, delta)
+        obs = self.layout.build(self.sim)
+        done = res.done.copy()
+        total = self.sim.total_rate.copy()
+        mi_total = self.sim.mi_bits.copy()
+        infos = [
+            {
+                "sum_rate": float(res.sum_rate[i]),
+                "rate_per_uav": res.rate_per_uav[i],
+                "mi_slot_bits": float(res.mi_bits[i]),
+                "mi_bits": float(mi_total[i]),
+                "delta": float(res.delta[i]),
+                "separation_m": float(res.separation_m[i]),
+                "mi_shortfall_bits": float(res.mi_shortfall_bits[i]),
+                "episode_sum_rate": float(total[i]),
+            }
+            for i in range(self.num_envs)
+        ]
+        if done.any():
+            for i in np.flatnonzero(done):
+                infos[i]["terminal_observation"] = obs[i].copy()
+                infos[i]["TimeLimit.truncated"] = False
+            self.sim.reset(mask=done, rngs=self._rngs)
+            obs = self.layout.build(self.sim)
+        return obs, reward, done, infos
+
+
+class SharedUAVVecEnv(_BatchedBase):
+    """Parameter sharing over UAV agents: ``n_games * K`` VecEnv slots, slot g * K + k is UAV k of game g.
+
+    Args:
+        n_games: number of parallel missions.
+        scheduler: ``"vote"``, a constant delta in [0, 1], or ``f(global_obs) -> delta``.
+        **kwargs: CoISAC-v0's keyword arguments.
+
+    Observation: the UAV's local observation (:mod:`coisac_env.parallel_env`) followed by a
+    one-hot agent id (K). Action: ``Box(-1, 1, (3,))`` with ``"vote"`` (velocity, delta
+    vote), else ``Box(-1, 1, (2,))``. Reward: the game's team reward, to every UAV.
+    """
+
+    def __init__(
+        self, n_games: int = 1, scheduler: str | float | Callable[[np.ndarray], np.ndarray] = "vote", **kwargs: Any
+    ) -> None:
+        if isinstance(scheduler, str) and scheduler != "vote":
+            raise ValueError(f"scheduler: expected 'vote', a number or a callable, got {scheduler!r}")
+        self.scheduler = scheduler
+        vote = scheduler == "vote"
+
+        def obs_space(sc, layout):
+            base = local_observation_space(sc)
+            low = np.concatenate([base.low, np.zeros(sc.num_uavs, dtype=np.float32)])
+            high = np.concatenate([base.high, np.ones(sc.num_uavs, dtype=np.float32)])
+            return spaces.Box(low, high, dtype=np.float32)
+
+        k = make_simulator(kwargs.get("scenario", "paper-1")).scenario.num_uavs
+        super().__init__(
+            n_games,
+            n_games * k,
+            obs_space,
+            lambda sc: spaces.Box(-1.0, 1.0, shape=(3 if vote else 2,), dtype=np.float32),
+            **kwargs,
+        )
+        self.k = k
+        self._ids = np.broadcast_to(np.eye(k, dtype=np.float32), (n_games, k, k))
+
+    def _game_seeds(self) -> list[int | None]:
+        # the seed of game g is the seed given to its first UAV slot
+        return [self._seeds[g * self.k] for g in range(self.n_games)]
+
+    def _obs(self) -> np.ndarray:
+        local = local_observations(self.sim, self.layout)  # (G, K, D)
+        return np.concatenate([local, self._ids], axis=-1).reshape(self.num_envs, -1)
+
+    def reset(self) -> np.ndarray:
+        self._reset_sim()
+        return self._obs()
+
+    def step_wait(self):
+        g, k = self.n_games, self.k
+        a = np.clip(self._actions.reshape(g, k, -1).astype(float), -1.0, 1.0)
+        if self.scheduler == "vote":
+            delta_a = a[..., 2].mean(axis=-1)
+        elif callable(self.scheduler):
+            delta_a = 2.0 * np.asarray(self.scheduler(self.layout.build(self.sim)), dtype=float).reshape(g) - 1.0
+        else:
+            delta_a = np.full(g, 2.0 * float(self.scheduler) - 1.0)
+        flat = np.concatenate([a[..., :2].reshape(g, 2 * k), delta_a[:, None]], axis=-1)
+        vel, delta = action_to_controls(flat, self.sim.scenario)
+        res, reward = self._advance(vel, delta)
+        obs = self._obs()
+        done = np.repeat(res.done, k)
+        rewards = np.repeat(reward, k)
+        infos = [
+            {"sum_rate": float(res.sum_rate[i // k]), "delta": float(res.delta[i // k]), "agent": f"uav_{i % k}"}
+            for i in range(self.num_envs)
+        ]
+        if res.done.any():
+            for i in np.flatnonzero(done):
+                infos[i]["terminal_observation"] = obs[i].copy()
+                infos[i]["TimeLimit.truncated"] = False
+                infos[i]["episode_sum_rate"] = float(self.sim.total_rate[i // k])
+                infos[i]["mi_bits"] = float(self.sim.mi_bits[i // k])
+            self.sim.reset(mask=res.done, rngs=self._rngs)
+            obs = self._obs()
+        return obs, rewards, done, infos
