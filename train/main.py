@@ -103,8 +103,8 @@ class TrainConfig:
 def make_training_env(cfg: TrainConfig, scenario: Scenario):
     """The SB3 VecEnv the model learns on.
 
-    ``ppo``: :func:`coisac_env.make_vec` (one batched simulator for all envs) when present,
-    else SB3's ``DummyVecEnv`` of CoISAC-v0 envs (``env_kwargs["vec"] = "dummy"`` forces it).
+    ``ppo``: :func:`coisac_env.make_vec` (one batched simulator for all envs), or SB3's
+    ``DummyVecEnv`` of CoISAC-v0 envs with ``env_kwargs["vec"] = "dummy"``.
     ``mappo``: the parameter-sharing adapter over the UAV agents (:mod:`agents.mappo`).
     """
     kw = dict(cfg.env_kwargs)
@@ -114,15 +114,13 @@ def make_training_env(cfg: TrainConfig, scenario: Scenario):
 
         return mappo.make_shared_vec_env(scenario, cfg.n_envs, seed=cfg.seed, **kw)
     if vec == "batched":
-        try:
-            import coisac_env
-            import coisac_env.vec  # noqa: F401
+        from stable_baselines3.common.vec_env import VecMonitor
 
-            env = coisac_env.make_vec(cfg.n_envs, scenario=scenario, **kw)
-            env.seed(cfg.seed)
-            return env
-        except ModuleNotFoundError:
-            pass
+        import coisac_env
+
+        env = coisac_env.make_vec(cfg.n_envs, scenario=scenario, **kw)
+        env.seed(cfg.seed)
+        return VecMonitor(env)
     from stable_baselines3.common.env_util import make_vec_env
 
     from coisac_env.gym_env import CoISACEnv

@@ -97,3 +97,21 @@ def test_replay_reproduces_a_plan_policy():
     assert again.evaluate().sum_rate == pytest.approx(plan.evaluate().sum_rate, rel=1e-12)
     ep, _ = run_episode(GreedyPolicy(), sc)
     assert ep.scheme == "greedy" and ep.evaluate().sum_rate == pytest.approx(plan.evaluate().sum_rate, rel=1e-12)
+
+
+def test_mappo_trains_and_its_episode_is_the_parallel_envs(tmp_path, monkeypatch):
+    monkeypatch.setenv("COISAC_NO_PROGRESS", "1")
+    from agents.registry import load_learned
+    from train.main import main
+
+    out = tmp_path / "mappo"
+    result = main([*SMALL, *TINY, "--algo", "mappo", "--timesteps", "192", "--eval-every", "0",
+                   "--checkpoint-every", "0", "--out", str(out)])  # fmt: skip
+    assert result["timesteps"] >= 192 and (out / "model.zip").is_file()
+    policy = load_learned("mappo", out / "model.zip")
+    assert type(policy).__name__ == "SharedPolicy"
+    plan, _ = run_episode(policy, small(), episode=10_000)
+    with open(out / "progress.csv") as fh:
+        last = list(csv.DictReader(fh))[-1]
+    assert float(last["sum_rate"]) == pytest.approx(plan.evaluate().sum_rate, rel=1e-9)
+    assert float(last["radar_mi"]) == pytest.approx(plan.evaluate().radar_mi, rel=1e-9)

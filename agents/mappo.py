@@ -1,0 +1,79 @@
+"""Multi-agent PPO with parameter sharing: one SB3 PPO policy flies every UAV.
+
+Training goes through :class:`coisac_env.vec.SharedUAVVecEnv`, the tested adapter from the
+PettingZoo view to SB3's ``VecEnv`` (SuperSuit's SB3 path is broken): every UAV of every
+game is one VecEnv slot, observing its local observation plus a one-hot agent id and
+receiving the team reward; with the default ``scheduler="vote"`` each UAV's action has a
+third entry and the slot's delta is (mean vote + 1) / 2. The PPO hyperparameters are those
+of :mod:`agents.ppo` (the rollout per update is ``n_steps * n_games * K`` agent steps).
+
+Evaluation runs the trained shared policy on the PettingZoo env itself
+(:class:`coisac_env.parallel_env.CoISACParallelEnv`): each ``uav_k`` acts on its local
+observation (+ id), and the ``scheduler`` agent gets the mean vote, exactly the adapter's
+mapping, so the episode plan is the parallel env's.
+"""
+
+from __future__ import annotations
+
+import time
+from typing import Any
+
+import numpy as np
+
+from coisac_env.plan import Plan
+from coisac_env.scenario import Scenario
+
+__all__ = ["make_shared_vec_env", "SharedPolicy"]
+
+
+def make_shared_vec_env(scenario: Scenario, n_games: int, seed: int = 0, **env_kwargs: Any):
+    """The parameter-sharing VecEnv (``n_games * K`` slots), seeded, with episode statistics."""
+    from stable_baselines3.common.vec_env import VecMonitor
+
+    from coisac_env.vec import SharedUAVVecEnv
+
+    env = SharedUAVVecEnv(n_games, scenario=scenario, **env_kwargs)
+    env.seed(seed)
+    return VecMonitor(env)
+
+
+class SharedPolicy:
+    """A shared-parameter SB3 model as a policy over the PettingZoo env.
+
+    Attributes:
+        name: label in tables.
+        model: the SB3 model trained on :class:`coisac_env.vec.SharedUAVVecEnv`.
+        env_kwargs: options of the parallel env (the MI shield, ...), set by the loader.
+    """
+
+    def __init__(self, model: Any, name: str = "mappo") -> None:
+        self.model = model
+        self.name = name
+        self.env_kwargs: dict[str, Any] = {}
+
+    def actions(self, obs: dict[str, np.ndarray], uav_agents: list[str]) -> dict[str, np.ndarray]:
+        """Every agent's action: the shared policy for each UAV, the mean vote for the scheduler."""
+        k = len(uav_agents)
+        ids = np.eye(k, dtype=np.float32)
+        batch = np.stack([np.concatenate([obs[a], ids[i]]) for i, a in enumerate(uav_agents)])
+        act, _ = self.model.predict(batch, deterministic=True)
+        act = np.clip(np.asarray(act, dtype=float), -1.0, 1.0)
+        out = {a: act[i, :2] for i, a in enumerate(uav_agents)}
+        if act.shape[-1] >= 3:
+            out["scheduler"] = np.array([act[:, 2].mean()])
+        return out
+
+    def run_episode(self, scenario: Scenario, episode: int, env_kwargs: dict[str, Any]) -> tuple[Plan, float]:
+        """One deterministic episode on the parallel env: (episode plan, decision time in s)."""
+        from coisac_env.parallel_env import CoISACParallelEnv
+
+        env = CoISACParallelEnv(scenario=scenario, **env_kwargs)
+        obs, _ = env.reset(seed=episode)
+        uavs = [a for a in env.possible_agents if a.startswith("uav_")]
+        spent = 0.0
+        while env.agents:
+            start = time.perf_counter()
+            actions = self.actions(obs, uavs)
+            spent += time.perf_counter() - start
+            obs, _, _, _, _ = env.step(actions)
+        return env.episode_plan(scheme=self.name), spent
