@@ -55,7 +55,8 @@ def add_compare_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", required=True, metavar="DIR", help="results folder")
     p.add_argument("--randomize", action="store_true", help="compare on random scenarios around --scenario")
     p.add_argument("--seeds", default="100-119", help="the random scenarios' seeds (with --randomize)")
-    p.add_argument("--spread", type=float, default=50.0, metavar="M", help="jitter of BSs, starts, ends (metres)")
+    p.add_argument("--spread", type=float, default=50.0, metavar="M", help="jitter of starts and ends (metres)")
+    p.add_argument("--randomize-bs", action="store_true", help="with --randomize, move the BSs too")
 
 
 def compare_main(args: argparse.Namespace | Sequence[str]) -> tuple[list[dict], list[dict]]:
@@ -75,7 +76,8 @@ def compare_main(args: argparse.Namespace | Sequence[str]) -> tuple[list[dict], 
     base = scenario_from_args(args)
     if args.randomize:
         seeds = parse_seeds(args.seeds)
-        scenarios = {f"seed-{s}": random_scenario(base, s, spread_m=args.spread) for s in seeds}
+        scenarios = {f"seed-{s}": random_scenario(base, s, spread_m=args.spread, bs=args.randomize_bs)
+                     for s in seeds}  # fmt: skip
     else:
         scenarios = {Path(args.scenario).stem: base}
     policies = parse_policies(args.policies, _pairs(args.aosca_opt, "--aosca-opt"), args.cache)
@@ -156,6 +158,6 @@ def demo_main(args: argparse.Namespace | Sequence[str] | None = None) -> tuple[l
         scenario=args.scenario, set=args.set, mi_min=args.mi_min, aosca_opt=[f"{k}={json.dumps(v)}" for k, v in
         options.items()], cache=cache, no_figures=args.no_figures,
         policies=f"ppo={args.run}/model.zip,aosca,greedy,straight", episodes=args.episodes, out=str(out),
-        randomize=False, seeds="", spread=50.0,
+        randomize=False, seeds="", spread=50.0, randomize_bs=False,
     )  # fmt: skip
     return compare_main(ns)

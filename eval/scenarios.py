@@ -1,9 +1,10 @@
 """Held-out random scenarios for ``coisac compare --randomize --seeds 100-119``.
 
-A random scenario moves the base scenario's BSs and the UAVs' start and end points by up to
-``spread_m`` in x and y (one ``numpy`` generator seeded by the scenario's seed), redrawing
-until the result is valid (separations at start and end, end points reachable). Every other
-field is the base scenario's.
+A random scenario is one draw of the env's own randomization
+(:class:`coisac_env.sim.Randomizer`, what ``randomize=True`` trains on): every start and end
+point moved uniformly within +-``spread_m`` in x and y, redrawn until separated and
+reachable; with ``bs=True`` the BSs are moved too. The draw comes from
+``numpy.random.default_rng(seed)``; every other field is the base scenario's.
 """
 
 from __future__ import annotations
@@ -12,25 +13,20 @@ import numpy as np
 
 from coisac_env.errors import InputError
 from coisac_env.scenario import Scenario
+from coisac_env.sim import Randomizer
 
 __all__ = ["random_scenario", "parse_seeds"]
 
 
-def random_scenario(base: Scenario, seed: int, spread_m: float = 50.0, tries: int = 100) -> Scenario:
-    """``base`` with BSs, starts and ends jittered uniformly in [-spread_m, spread_m]^2."""
-    rng = np.random.default_rng(seed)
-    for _ in range(tries):
-
-        def jitter(points: np.ndarray) -> list[list[float]]:
-            return (points + rng.uniform(-spread_m, spread_m, size=points.shape)).tolist()
-
-        try:
-            return base.with_overrides(
-                bs_positions_m=jitter(base.bs_xy), start_m=jitter(base.start_xy), end_m=jitter(base.end_xy)
-            )
-        except InputError:
-            continue
-    raise InputError(f"random scenario {seed}: no valid draw in {tries} tries (spread {spread_m} m)")
+def random_scenario(base: Scenario, seed: int, spread_m: float = 50.0, bs: bool = False) -> Scenario:
+    """``base`` with starts and ends (and BSs with ``bs``) jittered by the env's :class:`Randomizer`."""
+    start, end, bs_xy = Randomizer(jitter_m=spread_m, bs=bs, bs_jitter_m=spread_m).draw(
+        base, np.random.default_rng(seed)
+    )
+    overrides = {"start_m": start.tolist(), "end_m": end.tolist()}
+    if bs_xy is not None:
+        overrides["bs_positions_m"] = bs_xy.tolist()
+    return base.with_overrides(**overrides)
 
 
 def parse_seeds(text: str) -> list[int]:

@@ -5,6 +5,7 @@ from __future__ import annotations
 import csv
 import json
 
+import numpy as np
 import pytest
 
 from agents.heuristics import GreedyPolicy, StraightPolicy
@@ -89,3 +90,36 @@ def test_cli_compare_on_random_scenarios(tmp_path, capsys):
 def test_cli_compare_unknown_policy(tmp_path, capsys):
     assert coisac(["compare", "--policies", "greedy,oracle", "--out", str(tmp_path)]) == 2
     assert "unknown policy 'oracle'" in capsys.readouterr().err
+
+
+class _FakeResult:
+    def __init__(self, plan):
+        self.plan, self.status, self.history = plan, "converged", [1, 2, 3]
+
+
+def test_aosca_cache_keys_and_reuse(tmp_path, monkeypatch):
+    import types
+
+    from agents.aosca import AOSCAPolicy, cache_key
+
+    calls = []
+
+    def solve(scenario, scheme="proposed", **options):
+        calls.append((scheme, options))
+        return _FakeResult(GreedyPolicy().plan(scenario))
+
+    monkeypatch.setitem(__import__("sys").modules, "optimizer", types.SimpleNamespace(solve=solve))
+    sc = small()
+    pol = AOSCAPolicy(options={"max_iters": 2}, cache_dir=tmp_path)
+    first = pol.plan(sc)
+    assert calls == [("proposed", {"max_iters": 2})] and pol.last_status == "converged"
+    assert first.scheme == "aosca" and first.extra["iterations"] == 3
+    again = AOSCAPolicy(options={"max_iters": 2}, cache_dir=tmp_path).plan(sc)
+    assert len(calls) == 1  # loaded from the cache
+    np.testing.assert_array_equal(again.trajectory, first.trajectory)
+    assert again.extra["solve_time_s"] == first.extra["solve_time_s"]
+    variants = [(sc, "proposed", 2), (sc, "static", 2), (sc, "proposed", 3), (small(mi_min_bits=5.0), "proposed", 2)]
+    keys = {cache_key(s, scheme, {"max_iters": it}) for s, scheme, it in variants}
+    assert len(keys) == 4
+    AOSCAPolicy(name="static", scheme="static", cache_dir=tmp_path).plan(sc)
+    assert calls[-1] == ("static", {})
