@@ -1,6 +1,56 @@
 """The paper's AO-SCA algorithm and its benchmark schemes (cvxpy + Clarabel): the oracle.
 
-Not built yet: see issue 3. The package exists so that the layout is importable.
+>>> from optimizer import solve                                  # doctest: +SKIP
+>>> res = solve(get_scenario("paper-1"), scheme="proposed")        # doctest: +SKIP
+>>> res.status, res.plan.metrics["sum_rate"], res.plan_dict["format"]   # doctest: +SKIP
+
+``solve`` returns a :class:`Result`: ``.plan`` is a :class:`coisac_env.plan.Plan` (with
+metrics) or None when the MI budget is infeasible, ``.plan_dict`` its ``coisac-plan/1`` dict,
+``.history`` the per-iteration records, ``.status`` ``converged`` / ``max_iter`` / ``infeasible``.
 """
 
-__all__: list[str] = []
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Callable
+from typing import Any
+
+from coisac_env.errors import InputError
+from coisac_env.scenario import Scenario
+from optimizer.ao import AOOptions, IterationRecord, Result, run_ao
+from optimizer.blocks.trajectory import TrajectoryOptions
+from optimizer.schemes import SCHEMES, SchemeConfig
+
+__all__ = ["solve", "Result", "SCHEMES", "SchemeConfig", "AOOptions", "TrajectoryOptions", "IterationRecord"]
+
+
+def solve(
+    scenario: Scenario,
+    scheme: str = "proposed",
+    progress: Callable[[IterationRecord], None] | None = None,
+    **options: Any,
+) -> Result:
+    """Optimize one scenario with one scheme.
+
+    Args:
+        scenario: the system; its ``mi_min_bits`` is the MI budget.
+        scheme: one of :data:`SCHEMES` (``proposed``, ``static``, ``uniform-power``,
+            ``uniform-time``, ``best-server``).
+        progress: optional callback receiving each :class:`IterationRecord`.
+        **options: fields of :class:`AOOptions` (``max_iter``, ``tol``, ``mi_margin``,
+            ``sensing_objective``, ``max_beams``) and of :class:`TrajectoryOptions`
+            (``max_outer``, ``max_inner``, ``psi0_m``, ...).
+
+    Returns:
+        A :class:`Result`.
+    """
+    if scheme not in SCHEMES:
+        raise InputError(f"scheme: expected one of {', '.join(SCHEMES)}, got {scheme!r}")
+    ao_fields = {f.name for f in dataclasses.fields(AOOptions)} - {"trajectory"}
+    tr_fields = {f.name for f in dataclasses.fields(TrajectoryOptions)}
+    unknown = set(options) - ao_fields - tr_fields
+    if unknown:
+        raise InputError(f"unknown optimizer option(s): {', '.join(sorted(unknown))}")
+    tr = TrajectoryOptions(**{k: v for k, v in options.items() if k in tr_fields})
+    opts = AOOptions(**{k: v for k, v in options.items() if k in ao_fields}, trajectory=tr)
+    return run_ao(scenario, SCHEMES[scheme], opts, progress)

@@ -21,7 +21,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from coisac_env.physics.geometry import direction_cosines, fejer, steering_vector
+from coisac_env.physics.geometry import codebook_cosines, direction_cosines, fejer, slant_distance, steering_vector
 from coisac_env.scenario import ArrayConfig, Scenario
 
 __all__ = [
@@ -30,6 +30,9 @@ __all__ = [
     "directional_gain_gradient",
     "fejer_derivative",
     "directional_gain_and_grad",
+    "mrt_directional_gain_and_grad",
+    "mrt_gain_and_grad",
+    "radar_terms_and_grad",
 ]
 
 
@@ -161,3 +164,103 @@ def directional_gain_and_grad(
     dg_domega = (fx * dfy / np_)[..., None]
     grad = dg_dphi * jac[..., 0, :] + dg_domega * jac[..., 1, :]
     return g, grad
+
+
+# --- additions for the optimizer's trajectory block (issue 3) ---------------------------------
+def mrt_directional_gain_and_grad(traj: np.ndarray, scenario: Scenario) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Directional MRT gains g_mki = |a_mk^H a_mi|^2 / Np and their gradients in q_k and q_i.
+
+    Args:
+        traj: (..., N, K, 2) metres.
+        scenario: the system.
+
+    Returns:
+        g: (..., N, M, K, I) in [0, Np]; dg_own: (..., N, M, K, I, 2), dg/dq_k (receiver);
+        dg_beam: (..., N, M, K, I, 2), dg/dq_i (the UAV beam i follows), per metre.
+    """
+    phi, omega, _ = direction_cosines(traj, scenario.bs_xy, scenario.altitudes)
+    jac = direction_cosine_jacobian(traj, scenario.bs_xy, scenario.altitudes)  # (..., N, M, K, 2, 2)
+    arr = scenario.array
+    # receiver k (axis -2), beam toward i (axis -1)
+    g, dg_own = directional_gain_and_grad(
+        phi[..., :, None], omega[..., :, None], jac[..., :, None, :, :], phi[..., None, :], omega[..., None, :], arr
+    )
+    # exchange roles: the same g seen as a function of q_i (the Fejer kernel is even)
+    _, dg_beam = directional_gain_and_grad(
+        phi[..., None, :], omega[..., None, :], jac[..., None, :, :, :], phi[..., :, None], omega[..., :, None], arr
+    )
+    return g, dg_own, dg_beam
+
+
+def mrt_gain_and_grad(traj: np.ndarray, scenario: Scenario) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """MRT channel gains G_mki = beta_mk g_mki and their gradients in both UAVs' positions.
+
+    With MRT toward every UAV's own position (MODEL.md), g_mki = |a_mk^H a_mi|^2 / Np depends on
+    q_k (through a_mk) and on q_i (through the beam w_mi = a_mi / sqrt(Np)); it is symmetric in
+    the two directions (the Fejer kernel is even), so the q_i-derivative is the q_k-derivative
+    with the roles exchanged. The path gain beta_mk = beta0 / D_mk^2 depends on q_k only.
+
+    Args:
+        traj: (..., N, K, 2) metres.
+        scenario: the system.
+
+    Returns:
+        gains: (..., N, M, K, I=K), equal to :func:`coisac_env.physics.comm.channel_gains`;
+        d_own: (..., N, M, K, I, 2), dG_mki / dq_k (the receiving UAV), per metre;
+        d_beam: (..., N, M, K, I, 2), dG_mki / dq_i (the UAV the beam follows), per metre.
+        On the diagonal i = k the beam follows the receiver: g_mkk = Np, and d_own + d_beam is
+        the total derivative of beta_mk Np (use ``d_own`` alone off the diagonal only).
+    """
+    g, dg_own, dg_beam = mrt_directional_gain_and_grad(traj, scenario)
+    dist = slant_distance(traj, scenario.bs_xy, scenario.altitudes)
+    diff = traj[..., None, :, :] - scenario.bs_xy[:, None, :]  # (..., N, M, K, 2)
+    beta = scenario.beta0 / dist**2
+    dbeta = -2.0 * beta[..., None] * diff / dist[..., None] ** 2  # (..., N, M, K, 2)
+    gains = beta[..., None] * g
+    d_own = beta[..., None, None] * dg_own + dbeta[..., :, None, :] * g[..., None]
+    d_beam = beta[..., None, None] * dg_beam
+    return gains, d_own, d_beam
+
+
+def radar_terms_and_grad(traj: np.ndarray, scenario: Scenario) -> tuple[np.ndarray, np.ndarray]:
+    """Per-UAV terms of the sensing coefficients and their gradients in that UAV's position.
+
+    X_mjb = sum_k T_mjbk with T_mjbk = beta^s_jmk S_mkb S_jkb (transmitter j, receiver m,
+    beam b, via UAV k), so that :func:`coisac_env.physics.sensing.sensing_coefficients` has
+    signal_mb = X_mmb and cross_mjb = X_mjb (j != m). T_mjbk depends on q_k only.
+
+    Args:
+        traj: (..., N, K, 2) metres.
+        scenario: the system.
+
+    Returns:
+        terms: (..., N, M, J, B, K); grad: (..., N, M, J, B, K, 2), dT_mjbk / dq_k per metre.
+    """
+    phi, omega, dist = direction_cosines(traj, scenario.bs_xy, scenario.altitudes)
+    jac = direction_cosine_jacobian(traj, scenario.bs_xy, scenario.altitudes)
+    phi_b, omega_b = codebook_cosines(scenario)
+    s, ds = directional_gain_and_grad(
+        phi[..., None], omega[..., None], jac[..., None, :, :], phi_b, omega_b, scenario.array
+    )  # S_mkb: (..., N, M, K, B); dS: (..., N, M, K, B, 2)
+    diff = traj[..., None, :, :] - scenario.bs_xy[:, None, :]
+    inv = 1.0 / dist**2  # (..., N, M, K)
+    dinv = -2.0 * inv[..., None] ** 2 * diff  # d(1/D^2)/dq_k: (..., N, M, K, 2)
+    ref = scenario.radar_ref_gain
+    # beta^s_jmk = ref * inv_j * inv_m
+    beta = ref * inv[..., :, None, :] * inv[..., None, :, :]  # (..., N, J, M, K)
+    dbeta = ref * (
+        dinv[..., :, None, :, :] * inv[..., None, :, :, None] + inv[..., :, None, :, None] * dinv[..., None, :, :, :]
+    )
+    # T[m, j, b, k] = beta[j, m, k] * S[m, k, b] * S[j, k, b]
+    bt = np.swapaxes(beta, -3, -2)  # (..., N, M, J, K)
+    dbt = np.swapaxes(dbeta, -4, -3)  # (..., N, M, J, K, 2)
+    sm = np.swapaxes(s, -2, -1)[..., :, None, :, :]  # S[m, k, b] -> (..., N, M, 1, B, K)
+    sj = np.swapaxes(s, -2, -1)[..., None, :, :, :]  # S[j, k, b] -> (..., N, 1, J, B, K)
+    dsm = np.swapaxes(ds, -3, -2)[..., :, None, :, :, :]  # (..., N, M, 1, B, K, 2)
+    dsj = np.swapaxes(ds, -3, -2)[..., None, :, :, :, :]  # (..., N, 1, J, B, K, 2)
+    b4 = bt[..., :, :, None, :]  # (..., N, M, J, 1, K)
+    terms = b4 * sm * sj
+    grad = dbt[..., :, :, None, :, :] * (sm * sj)[..., None] + b4[..., None] * (
+        dsm * sj[..., None] + sm[..., None] * dsj
+    )
+    return terms, grad

@@ -1,0 +1,90 @@
+"""Solving one convex block: Clarabel first, SCS once on failure, failures returned as data.
+
+Every block returns a :class:`BlockResult` (status, value, time, iterations); a solver that
+raises or ends without an accurate optimum is retried once with SCS, and when that fails too
+the caller keeps its last valid iterate (the result says ``ok=False``).
+"""
+
+from __future__ import annotations
+
+import time
+import warnings
+from dataclasses import dataclass
+
+import cvxpy as cp
+
+__all__ = ["BlockResult", "solve_problem", "usable", "SOLVERS"]
+
+#: The solver order: the first is the main one, the others are single retries.
+SOLVERS = ("CLARABEL", "SCS")
+
+_GOOD = (cp.OPTIMAL,)
+
+#: Clarabel's tolerances: a little looser than its defaults (1e-8), which on these problems
+#: (logs of arguments up to ~1e5) often end in InsufficientProgress; every candidate is
+#: checked against the true physics anyway.
+CLARABEL_OPTIONS = {"tol_gap_abs": 1e-6, "tol_gap_rel": 1e-6, "tol_feas": 1e-7}
+#: SCS as the single retry: a bounded budget (it is slow on the larger exponential-cone blocks).
+SCS_OPTIONS = {"max_iters": 500, "eps_abs": 1e-6, "eps_rel": 1e-6}
+_USABLE = (cp.OPTIMAL, cp.OPTIMAL_INACCURATE)
+
+
+@dataclass(frozen=True)
+class BlockResult:
+    """The outcome of one block update.
+
+    Attributes:
+        status: the last solver status (``optimal``, ``optimal_inaccurate``, ``infeasible``,
+            ``solver_error``, ...), or ``closed_form`` / ``skipped``.
+        value: the block's own objective value at its output (surrogate units), NaN if none.
+        time_s: wall time of the block, seconds.
+        iterations: SCA iterations (or solver iterations for a single solve).
+        solver: the solver that produced the output ("" if none).
+        ok: True when the block produced a usable candidate.
+    """
+
+    status: str
+    value: float
+    time_s: float
+    iterations: int
+    solver: str = ""
+    ok: bool = True
+
+
+def solve_problem(problem: cp.Problem, solvers: tuple[str, ...] = SOLVERS, **kwargs) -> tuple[str, str, float]:
+    """Solve with the first solver; on an exception or an inaccurate/failed status retry once with the next.
+
+    Returns:
+        (status, solver name, wall time in seconds). ``status`` is ``solver_error`` when every
+        solver raised; a usable solution (``optimal`` or ``optimal_inaccurate``) leaves the
+        variables' values set.
+    """
+    t0 = time.perf_counter()
+    status, used = "solver_error", ""
+    saved: dict | None = None  # a first, merely inaccurate solution, kept if the retry is worse
+    for idx, name in enumerate(solvers[:2]):
+        try:
+            opts = {**CLARABEL_OPTIONS, **kwargs} if name == "CLARABEL" else dict(SCS_OPTIONS)
+            with warnings.catch_warnings():  # inaccuracy is recorded in the status instead
+                warnings.simplefilter("ignore", UserWarning)
+                problem.solve(solver=name, **opts)
+            status, used = str(problem.status), name
+        except (cp.error.SolverError, ArithmeticError, ValueError) as exc:
+            status, used = f"solver_error ({type(exc).__name__})", name
+            continue
+        if status in _GOOD:
+            return status, used, time.perf_counter() - t0
+        if status in (cp.INFEASIBLE, cp.UNBOUNDED) and idx == 0:
+            break  # a certificate, not a numerical failure: no retry
+        if status in _USABLE and saved is None:
+            saved = {"status": status, "solver": name, "values": [v.value for v in problem.variables()]}
+    if saved is not None and not usable(status):
+        for var, val in zip(problem.variables(), saved["values"], strict=True):
+            var.value = val
+        status, used = saved["status"], saved["solver"]
+    return status, used, time.perf_counter() - t0
+
+
+def usable(status: str) -> bool:
+    """True for statuses whose variable values may be used as a candidate."""
+    return status in _USABLE

@@ -1,0 +1,73 @@
+"""``coisac optimize``: run one scheme of the AO-SCA oracle and write its plan.
+
+    coisac optimize --scenario paper-1 --scheme proposed --mi-min 100 --p-max 10 --out plan.json
+
+Exit status 0 on success, 2 on bad input, 3 when the MI budget cannot be met (no plan written).
+"""
+
+from __future__ import annotations
+
+import argparse
+
+from coisac_env.cli import add_scenario_args, fail, scenario_from_args
+from coisac_env.errors import InputError
+
+__all__ = ["register", "cmd_optimize", "EXIT_INFEASIBLE"]
+
+EXIT_INFEASIBLE = 3
+
+
+def cmd_optimize(args: argparse.Namespace) -> int:
+    from tqdm import tqdm
+
+    from coisac_env.plan import write_json_atomic
+    from optimizer import solve
+
+    sc = scenario_from_args(args)
+    if args.p_max is not None:
+        if not args.p_max > 0:
+            raise InputError(f"--p-max: must be > 0, got {args.p_max!r}")
+        sc = sc.with_overrides(p_comm_max_w=args.p_max, p_sense_max_w=args.p_max)
+    if args.max_iter is not None and args.max_iter < 1:
+        raise InputError(f"--max-iter: must be >= 1, got {args.max_iter!r}")
+    options = {} if args.max_iter is None else {"max_iter": args.max_iter}
+    bar = tqdm(total=options.get("max_iter", 10) + 1, desc=args.scheme, unit="it", disable=args.quiet, leave=False)
+
+    def progress(rec) -> None:
+        bar.set_postfix(rate=f"{rec.objective:.2f}", mi=f"{rec.radar_mi:.2f}")
+        bar.update(1)
+
+    try:
+        res = solve(sc, args.scheme, progress=progress, **options)
+    finally:
+        bar.close()
+    if res.plan is None:
+        return fail(
+            f"infeasible: the radar-MI budget of {sc.mi_min_bits:g} bits cannot be met "
+            f"(largest MI found {res.best_mi:.4f} bits); no plan written",
+            status=EXIT_INFEASIBLE,
+        )
+    if args.out:
+        write_json_atomic(args.out, res.plan_dict)
+    m = res.plan.metrics
+    times = ", ".join(f"{k} {v:.2f}s" for k, v in res.block_times().items())
+    print(
+        f"{args.scheme}: sum rate {m['sum_rate']:.4f} bits/s/Hz, radar MI {m['radar_mi']:.4f} bits "
+        f"(budget {sc.mi_min_bits:g}), feasible {m['feasible']}, status {res.status}, "
+        f"{len(res.history) - 1} iterations, {res.time_s:.1f} s ({times})" + (f"; wrote {args.out}" if args.out else "")
+    )
+    return 0
+
+
+def register(subparsers) -> None:
+    """Add ``optimize`` to the ``coisac`` command line."""
+    from optimizer.schemes import SCHEMES
+
+    p = subparsers.add_parser("optimize", help="AO-SCA oracle: optimize a plan with one scheme")
+    add_scenario_args(p)
+    p.add_argument("--scheme", choices=list(SCHEMES), default="proposed", help="proposed or a benchmark")
+    p.add_argument("--p-max", type=float, default=None, metavar="W", help="sets p_comm_max_w and p_sense_max_w")
+    p.add_argument("--max-iter", type=int, default=None, metavar="N", help="AO iteration cap (default 10)")
+    p.add_argument("--out", metavar="PLAN.json", help="write the plan here (atomically)")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=cmd_optimize)
