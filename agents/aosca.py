@@ -79,6 +79,12 @@ class AOSCAPolicy:
         plan = result.plan
         self.last_solve_time_s = seconds
         self.last_status = str(getattr(result, "status", ""))
+        if plan is None:
+            best = getattr(result, "best_mi", float("nan"))
+            raise InputError(
+                f"{self.name}: the optimizer ({self.scheme}) found no plan meeting the MI budget "
+                f"{scenario.mi_min_bits:g} bits (status {self.last_status}, best MI {best:.4g} bits)"
+            )
         extra = {
             **plan.extra,
             "solve_time_s": seconds,

@@ -107,7 +107,7 @@ def compare_main(args: argparse.Namespace | Sequence[str]) -> tuple[list[dict], 
 def add_demo_args(p: argparse.ArgumentParser) -> None:
     _add_common(p)
     p.set_defaults(mi_min=60.0)
-    p.add_argument("--timesteps", type=int, default=40_000, help="PPO training steps (a few minutes)")
+    p.add_argument("--timesteps", type=int, default=150_000, help="PPO training steps (about two minutes)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--n-envs", type=int, default=8)
     p.add_argument("--out", default="results/demo", metavar="DIR", help="results folder")
@@ -115,8 +115,10 @@ def add_demo_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--episodes", type=int, default=1, help="evaluation episodes per policy")
 
 
+#: Env options of the demo's PPO: the MI shield keeps the budget met while the policy learns.
+DEMO_ENV_OPTIONS: dict[str, Any] = {"mi_shield": True}
 #: AO-SCA options of the demo: a modest iteration cap keeps the solve to about a minute.
-DEMO_AOSCA_OPTIONS: dict[str, Any] = {"max_iters": 15}
+DEMO_AOSCA_OPTIONS: dict[str, Any] = {"max_iter": 10}
 
 
 def demo_main(args: argparse.Namespace | Sequence[str] | None = None) -> tuple[list[dict], list[dict]]:
@@ -146,7 +148,8 @@ def demo_main(args: argparse.Namespace | Sequence[str] | None = None) -> tuple[l
     cfg = TrainConfig(
         scenario=sc.to_dict(), scenario_name=args.scenario, algo="ppo", timesteps=args.timesteps, seed=args.seed,
         out=args.run, n_envs=args.n_envs, eval_every=max(args.timesteps // 10, 1), eval_episodes=1,
-        checkpoint_every=0, hyperparameters=hyperparameters(), reference_plan=str(ref_path),
+        checkpoint_every=0, hyperparameters=hyperparameters(), env_kwargs=dict(DEMO_ENV_OPTIONS),
+        reference_plan=str(ref_path),
     )  # fmt: skip
     result = train(cfg)
     print(

@@ -123,3 +123,47 @@ def test_aosca_cache_keys_and_reuse(tmp_path, monkeypatch):
     assert len(keys) == 4
     AOSCAPolicy(name="static", scheme="static", cache_dir=tmp_path).plan(sc)
     assert calls[-1] == ("static", {})
+
+
+@pytest.fixture(scope="module")
+def aosca_small(tmp_path_factory):
+    import optimizer
+
+    sc = small()
+    result = optimizer.solve(sc, scheme="proposed", max_iter=2)
+    return sc, result, tmp_path_factory.mktemp("cache")
+
+
+def test_aosca_replay_reproduces_the_optimizers_sum_rate(aosca_small):
+    from agents.aosca import AOSCAPolicy
+    from agents.rollout import run_episode
+
+    sc, result, cache = aosca_small
+    target = result.plan.evaluate().sum_rate
+    pol = AOSCAPolicy(options={"max_iter": 2}, cache_dir=cache)
+    plan, seconds = run_episode(pol, sc)  # solves, caches, replays in CoISAC-v0 (replay_mode="full")
+    assert plan.scheme == "aosca" and seconds > 0
+    assert plan.evaluate().sum_rate == pytest.approx(target, rel=1e-6, abs=1e-6)
+    assert plan.evaluate().feasible
+    cached, again = run_episode(AOSCAPolicy(options={"max_iter": 2}, cache_dir=cache), sc)
+    assert cached.evaluate().sum_rate == pytest.approx(target, rel=1e-6, abs=1e-6)
+    assert again == pytest.approx(seconds)  # the cached solve time, not the load time
+
+
+def test_compare_with_aosca_reference(aosca_small, tmp_path, capsys):
+    sc, result, cache = aosca_small
+    out = tmp_path / "res"
+    args = ["compare", "--scenario", "paper-1", "--mi-min", "6", "--set", "num_slots=8", "--set", "codebook.q=3",
+            "--set", "codebook.l=4", "--policies", "aosca,greedy", "--aosca-opt", "max_iter=2", "--cache", str(cache),
+            "--episodes", "2", "--out", str(out), "--no-figures"]  # fmt: skip
+    assert coisac(args) == 0
+    text = capsys.readouterr().out
+    assert "/aosca" in text
+    data = json.loads((out / "results.json").read_text())
+    aosca = [r for r in data["summary"] if r["policy"] == "aosca"][0]
+    assert aosca["ratio"] == pytest.approx(1.0) and aosca["sum_rate"] == pytest.approx(result.plan.evaluate().sum_rate)
+    for row in data["episodes"]:
+        capsys.readouterr()
+        assert coisac(["evaluate", str(out / row["plan"]), "--json"]) == 0
+        ev = json.loads(capsys.readouterr().out)
+        assert row["sum_rate"] == pytest.approx(ev["sum_rate"], rel=1e-12)
