@@ -45,6 +45,7 @@ from coisac_env.allocation import (
     uniform_sensing_power,
 )
 from coisac_env.physics.comm import channel_gains, comm_sinr, uav_rates
+from coisac_env.physics.geometry import codebook_directions, slot_geometry
 from coisac_env.physics.sensing import sensing_coefficients, sensing_sinr, slot_mi
 from coisac_env.plan import Plan
 from coisac_env.scenario import Scenario
@@ -243,6 +244,7 @@ class Simulator:
                 raise ValueError("replay: the plan's scenario differs from the env's in N, K, M or Q*L")
             self._replay_sense = replay.sensing_power.reshape(scenario.num_slots, scenario.num_bs, -1)
         self._patterns = support_patterns(scenario.num_bs, scenario.num_uavs, scenario.p_comm_max_w)
+        self._codebook = codebook_directions(scenario)  # the same beams whatever the BS layout
         e, n, k, m, b = self.n_envs, scenario.num_slots, scenario.num_uavs, scenario.num_bs, scenario.num_beams
         self.pos = np.zeros((e, k, 2))
         self.start = np.broadcast_to(scenario.start_xy, (e, k, 2)).copy()
@@ -368,8 +370,9 @@ class Simulator:
             delta = self.replay.delta[n]
         delta = np.clip(np.asarray(delta, dtype=float).reshape(self.n_envs), 0.0, 1.0)
         traj = self.pos[:, None]  # (E, 1, K, 2): one slot per environment
-        gains = channel_gains(traj, sc)[:, 0]  # (E, M, K, K)
-        coef = sensing_coefficients(traj, sc)
+        geo = slot_geometry(traj, sc)  # shared by the comm and the sensing gains
+        gains = channel_gains(traj, sc, geo)[:, 0]  # (E, M, K, K)
+        coef = sensing_coefficients(traj, sc, self._codebook, geo)
         coef = coef._replace(signal=coef.signal[:, 0], cross=coef.cross[:, 0])  # (E, M, B), (E, M, J, B)
         raised = np.zeros(self.n_envs)
         if self.replay is not None:

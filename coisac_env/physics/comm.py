@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from coisac_env.physics.geometry import array_gain, direction_cosines
+from coisac_env.physics.geometry import SlotGeometry, fejer_from_phases, slot_geometry
 from coisac_env.scenario import Scenario
 
 __all__ = [
@@ -32,22 +32,27 @@ def path_gain(dist: np.ndarray, beta0: float) -> np.ndarray:
     return beta0 / dist**2
 
 
-def channel_gains(traj: np.ndarray, scenario: Scenario) -> np.ndarray:
+def channel_gains(traj: np.ndarray, scenario: Scenario, geometry: SlotGeometry | None = None) -> np.ndarray:
     """All BS-to-UAV gains under MRT beamforming.
 
     Args:
         traj: (..., N, K, 2) UAV positions, metres.
         scenario: the system.
+        geometry: optional :func:`~coisac_env.physics.geometry.slot_geometry` of ``traj``
+            (computed here if omitted; pass it to share it with the sensing gains).
 
     Returns:
         gains: (..., N, M, K, K) linear; gains[..., n, m, k, i] = |h_mk^H w^c_mi|^2 is the gain
         at UAV k of the beam BS m points at UAV i. The diagonal i = k is the desired gain
         beta_mk * Np.
     """
-    phi, omega, dist = direction_cosines(traj, scenario.bs_xy, scenario.altitudes)
-    beta = path_gain(dist, scenario.beta0)  # (..., N, M, K)
-    align = array_gain(phi[..., :, None], omega[..., :, None], phi[..., None, :], omega[..., None, :], scenario.array)
-    return beta[..., None] * align / scenario.array.num_elements
+    geo = slot_geometry(traj, scenario) if geometry is None else geometry
+    beta = path_gain(geo.dist, scenario.beta0)  # (..., N, M, K)
+    arr = scenario.array
+    d = geo.phases  # (8, ..., N, M, K)
+    fx = fejer_from_phases(d[:4, ..., :, None], d[:4, ..., None, :], arr.nx)
+    fy = fejer_from_phases(d[4:, ..., :, None], d[4:, ..., None, :], arr.ny)
+    return beta[..., None] * (fx * fy) / arr.num_elements
 
 
 def signal_interference(gains: np.ndarray, comm_power: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

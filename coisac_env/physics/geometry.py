@@ -12,9 +12,17 @@ a_x(Phi) = [exp(-j u i Phi)]_{i<Nx}, and the Kronecker structure of a = a_x kron
 
 so no steering vector is ever formed on the hot path; :func:`steering_vector` exists for the
 gradient formulas of the paper's Section III-C and for tests.
+
+The hot path (:func:`coisac_env.physics.comm.channel_gains`,
+:func:`coisac_env.physics.sensing.beam_gains`) evaluates F from per-direction phases instead
+of per-pair sines: with h = u (x1 - x2) / 2, sin(h) and sin(n h) follow from the sines and
+cosines of u x / 2 and n u x / 2 of each direction by the angle-difference formula
+(:func:`axis_phases`, :func:`fejer_from_phases`), so a pair costs multiply-adds only.
 """
 
 from __future__ import annotations
+
+from typing import NamedTuple
 
 import numpy as np
 
@@ -28,7 +36,22 @@ __all__ = [
     "array_gain",
     "codebook_angles",
     "codebook_cosines",
+    "Codebook",
+    "SlotGeometry",
+    "axis_phases",
+    "codebook_directions",
+    "slot_geometry",
+    "direction_phases",
+    "fejer_from_phases",
+    "array_gain_from_phases",
+    "FEJER_TAYLOR_BELOW",
 ]
+
+#: Below this |sin h| the phase-based Fejer kernel (:func:`fejer_from_phases`) uses its Taylor
+#: form in s = sin h, n^2 (1 - (n^2 - 1) s^2 / 3 + 2 (n^2 - 1)(n^2 - 4) s^4 / 45) (error O(n^6 s^6)).
+#: Above it the angle-difference ratio has a relative error of about 1e-16 / |s|, so 1e-4 keeps
+#: both branches near 1e-12 (a threshold of 1e-6 with the s^2 form alone reaches 2e-9).
+FEJER_TAYLOR_BELOW = 1e-4
 
 
 def slant_distance(traj: np.ndarray, bs_xy: np.ndarray, altitude: np.ndarray) -> np.ndarray:
@@ -140,3 +163,125 @@ def codebook_cosines(scenario: Scenario) -> tuple[np.ndarray, np.ndarray]:
     """
     theta, phi = codebook_angles(scenario.codebook)
     return np.sin(theta) * np.cos(phi), np.sin(theta) * np.sin(phi)
+
+
+def axis_phases(x: np.ndarray, n: int, u: float) -> np.ndarray:
+    """Per-direction phases for :func:`fejer_from_phases`.
+
+    Args:
+        x: (...) direction cosines along one array axis.
+        n: number of elements along the axis.
+        u: 2 pi d / lambda.
+
+    Returns:
+        (4, ...) sin(u x / 2), cos(u x / 2), sin(n u x / 2), cos(n u x / 2).
+    """
+    half = (0.5 * u) * np.asarray(x, dtype=float)
+    ang = np.stack([half, n * half])
+    return np.stack([np.sin(ang), np.cos(ang)], axis=1).reshape(4, *half.shape)
+
+
+def direction_phases(phi: np.ndarray, omega: np.ndarray, array: ArrayConfig) -> np.ndarray:
+    """(8, ...) :func:`axis_phases` of the x axis (Phi, Nx), then of the y axis (Omega, Ny)."""
+    u = 2.0 * np.pi * array.spacing_wavelengths
+    hx = (0.5 * u) * np.asarray(phi, dtype=float)
+    hy = (0.5 * u) * np.asarray(omega, dtype=float)
+    ang = np.stack([hx, array.nx * hx, hy, array.ny * hy])
+    return np.stack([np.sin(ang), np.cos(ang)], axis=1).reshape(8, *ang.shape[1:])
+
+
+class Codebook(NamedTuple):
+    """The codebook's beam directions, precomputed once per scenario (:func:`codebook_directions`).
+
+    Attributes:
+        phi, omega: (B,) direction cosines (:func:`codebook_cosines`).
+        phases: (8, B) their :func:`direction_phases`.
+    """
+
+    phi: np.ndarray
+    omega: np.ndarray
+    phases: np.ndarray
+
+
+def codebook_directions(scenario: Scenario) -> Codebook:
+    """The :class:`Codebook` of ``scenario`` (cosines and phases of every beam)."""
+    phi, omega = codebook_cosines(scenario)
+    return Codebook(phi, omega, direction_phases(phi, omega, scenario.array))
+
+
+class SlotGeometry(NamedTuple):
+    """Per-slot geometry shared by the comm and the sensing gains (:func:`slot_geometry`).
+
+    Attributes:
+        phi, omega, dist: (..., N, M, K) as returned by :func:`direction_cosines`.
+        phases: (8, ..., N, M, K) :func:`direction_phases` of (phi, omega).
+    """
+
+    phi: np.ndarray
+    omega: np.ndarray
+    dist: np.ndarray
+    phases: np.ndarray
+
+
+def slot_geometry(traj: np.ndarray, scenario: Scenario) -> SlotGeometry:
+    """Direction cosines, distances and phases of a trajectory (..., N, K, 2), computed once."""
+    phi, omega, dist = direction_cosines(traj, scenario.bs_xy, scenario.altitudes)
+    return SlotGeometry(phi, omega, dist, direction_phases(phi, omega, scenario.array))
+
+
+def _fejer_sin(sh: np.ndarray, snh: np.ndarray, n: int) -> np.ndarray:
+    """F_n from sin h and sin(n h): the ratio squared, the Taylor form where |sin h| is tiny."""
+    small = np.abs(sh) < FEJER_TAYLOR_BELOW
+    if small.any():
+        nn = float(n * n)
+        s2 = sh * sh
+        taylor = nn * (1.0 - s2 * ((nn - 1.0) / 3.0 - s2 * (2.0 * (nn - 1.0) * (nn - 4.0) / 45.0)))
+        ratio = snh / np.where(small, 1.0, sh)
+        return np.where(small, taylor, ratio * ratio)
+    ratio = snh / sh
+    return ratio * ratio
+
+
+def fejer_from_phases(p1: np.ndarray, p2: np.ndarray, n: int) -> np.ndarray:
+    """F_n(x1 - x2) from :func:`axis_phases` p1 = phases(x1), p2 = phases(x2) (broadcastable).
+
+    sin h = s1 c2 - c1 s2 and sin(n h) = S1 C2 - C1 S2 with h = u (x1 - x2) / 2; F = (sin(n h) /
+    sin h)^2, or its Taylor form in sin h where |sin h| < FEJER_TAYLOR_BELOW (next to the main
+    and grating lobes: F is pi-periodic in h and depends on sin^2 h only). Agrees with
+    :func:`fejer` to about 1e-11 relative, 1e-11 n^2 absolute near nulls
+    (tests/unit/test_fast_paths.py).
+    """
+    return _fejer_sin(p1[0] * p2[1] - p1[1] * p2[0], p1[2] * p2[3] - p1[3] * p2[2], n)
+
+
+def array_gain_from_phases(d1: np.ndarray, d2: np.ndarray, array: ArrayConfig) -> np.ndarray:
+    """|a_1^H a_2|^2 = F_Nx F_Ny between every direction of d1 and every direction of d2.
+
+    Args:
+        d1: (8, ...) :func:`direction_phases` of the first directions.
+        d2: (8, B) :func:`direction_phases` of the second ones (e.g. a codebook).
+        array: the array.
+
+    Returns:
+        (..., B): the same numbers as :func:`array_gain` of every pair (to about 1e-11
+        relative), computed as (sin(Nx hx) sin(Ny hy) / (sin hx sin hy))^2, each sine by the
+        angle-difference formula (one small contraction per sine); the few entries with
+        |sin hx sin hy| < FEJER_TAYLOR_BELOW are recomputed per axis as in
+        :func:`fejer_from_phases`.
+    """
+    v = np.moveaxis(d1, 0, -1)  # (..., 8): pairs (sin, cos) of hx, Nx hx, hy, Ny hy
+    # sin(a - b) = sin a cos b - cos a sin b: contract (sin a, cos a) with (cos b, -sin b)
+    sines = [
+        np.einsum("...i,ib->...b", v[..., 2 * q : 2 * q + 2], np.stack([d2[2 * q + 1], -d2[2 * q]])) for q in range(4)
+    ]
+    shx, snx, shy, sny = sines
+    den = shx * shy
+    flag = np.abs(den) < FEJER_TAYLOR_BELOW
+    if not flag.any():
+        ratio = (snx * sny) / den
+        return ratio * ratio
+    ratio = (snx * sny) / np.where(flag, 1.0, den)
+    out = ratio * ratio
+    idx = np.nonzero(flag)
+    out[idx] = _fejer_sin(shx[idx], snx[idx], array.nx) * _fejer_sin(shy[idx], sny[idx], array.ny)
+    return out

@@ -20,7 +20,14 @@ from typing import NamedTuple
 
 import numpy as np
 
-from coisac_env.physics.geometry import array_gain, codebook_cosines, direction_cosines
+from coisac_env.physics.geometry import (
+    Codebook,
+    SlotGeometry,
+    array_gain_from_phases,
+    codebook_directions,
+    direction_phases,
+    slot_geometry,
+)
 from coisac_env.scenario import Scenario
 
 __all__ = [
@@ -35,21 +42,33 @@ __all__ = [
 
 
 def beam_gains(
-    phi: np.ndarray, omega: np.ndarray, scenario: Scenario, codebook: tuple[np.ndarray, np.ndarray] | None = None
+    phi: np.ndarray,
+    omega: np.ndarray,
+    scenario: Scenario,
+    codebook: tuple[np.ndarray, np.ndarray] | Codebook | None = None,
+    phases: np.ndarray | None = None,
 ) -> np.ndarray:
     """Codebook beam gains S_mkb = |a_mk^H w_b|^2 = |a_mk^H a_b|^2 / Np.
 
     Args:
         phi, omega: (..., N, M, K) direction cosines of the UAVs seen from each BS.
         scenario: the system (array and codebook).
-        codebook: optional precomputed (phi_b, omega_b), each (B,).
+        codebook: optional precomputed (phi_b, omega_b), each (B,), or a
+            :class:`~coisac_env.physics.geometry.Codebook` (cosines and phases).
+        phases: optional (8, ..., N, M, K) :func:`~coisac_env.physics.geometry.direction_phases`
+            of (phi, omega).
 
     Returns:
         (..., N, M, K, B) in [0, Np].
     """
-    phi_b, omega_b = codebook_cosines(scenario) if codebook is None else codebook
-    align = array_gain(phi[..., None], omega[..., None], phi_b, omega_b, scenario.array)
-    return align / scenario.array.num_elements
+    arr = scenario.array
+    if codebook is None:
+        codebook = codebook_directions(scenario)
+    elif not isinstance(codebook, Codebook):
+        phi_b, omega_b = codebook
+        codebook = Codebook(phi_b, omega_b, direction_phases(phi_b, omega_b, arr))
+    d = direction_phases(phi, omega, arr) if phases is None else phases
+    return array_gain_from_phases(d, codebook.phases, arr) / arr.num_elements
 
 
 def radar_gains(dist: np.ndarray, radar_ref_gain: float) -> np.ndarray:
@@ -80,13 +99,26 @@ class SensingCoefficients(NamedTuple):
     noise_w: float
 
 
-def sensing_coefficients(traj: np.ndarray, scenario: Scenario) -> SensingCoefficients:
-    """The coefficients of every sensing SINR for a trajectory (..., N, K, 2)."""
-    phi, omega, dist = direction_cosines(traj, scenario.bs_xy, scenario.altitudes)
-    s = beam_gains(phi, omega, scenario)  # (..., N, M, K, B)
-    bs = radar_gains(dist, scenario.radar_ref_gain)  # (..., N, J, M, K)
-    # cross[m, j, b] = sum_k bs[j, m, k] * S[m, k, b] * S[j, k, b]
-    cross = np.einsum("...jmk,...mkb,...jkb->...mjb", bs, s, s)
+def sensing_coefficients(
+    traj: np.ndarray,
+    scenario: Scenario,
+    codebook: tuple[np.ndarray, np.ndarray] | Codebook | None = None,
+    geometry: SlotGeometry | None = None,
+) -> SensingCoefficients:
+    """The coefficients of every sensing SINR for a trajectory (..., N, K, 2).
+
+    Args:
+        traj: (..., N, K, 2) UAV positions, metres.
+        scenario: the system.
+        codebook: optional precomputed codebook (as :func:`beam_gains` takes it).
+        geometry: optional :func:`~coisac_env.physics.geometry.slot_geometry` of ``traj``.
+    """
+    geo = slot_geometry(traj, scenario) if geometry is None else geometry
+    s = beam_gains(geo.phi, geo.omega, scenario, codebook, geo.phases)  # (..., N, M, K, B)
+    # cross[m, j, b] = sum_k beta^s_jmk S_mkb S_jkb = g sum_k t_mkb t_jkb, t_mkb = S_mkb / D_mk^2
+    t = s * (1.0 / geo.dist**2)[..., None]
+    cross = np.einsum("...mkb,...jkb->...mjb", t, t)
+    cross *= scenario.radar_ref_gain
     m = scenario.num_bs
     diag = np.arange(m)
     signal = cross[..., diag, diag, :].copy()

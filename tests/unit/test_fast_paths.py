@@ -1,0 +1,117 @@
+"""The hot-path physics and allocator against their reference forms.
+
+The phase-based Fejer kernel against :func:`fejer` (lobes, nulls, tiny offsets), the gains with
+precomputed geometry/codebook against the plain calls, and the sensing coefficients against the
+radar-gain einsum of MODEL.md.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from coisac_env.physics import (
+    array_gain,
+    beam_gains,
+    channel_gains,
+    codebook_cosines,
+    direction_cosines,
+    fejer,
+    radar_gains,
+    sensing_coefficients,
+)
+from coisac_env.physics.geometry import (
+    axis_phases,
+    codebook_directions,
+    direction_phases,
+    fejer_from_phases,
+    slot_geometry,
+)
+from coisac_env.scenario import ArrayConfig, get_scenario
+
+
+def _pairs(n: int, u: float, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    """(x1, x2) with x1 - x2 at and around the main and grating lobes and the nulls."""
+    x2 = rng.uniform(-1, 1, size=40)
+    lobes = [2 * math.pi * k / u for k in range(-3, 4)]
+    nulls = [2 * math.pi * k / (n * u) for k in range(1, 2 * n) if k % n]
+    offsets = [0.0, 1e-13, -1e-10, 3e-8, -1e-7, 9e-7, 1.1e-6, -2e-6, 5e-6, 9e-5, 1.1e-4, 1e-3, 3e-2]
+    diffs = np.array([c + o for c in lobes + nulls for o in offsets] + list(rng.uniform(-2.5, 2.5, 100)))
+    return (x2[:, None] + diffs).ravel(), np.repeat(x2, len(diffs))
+
+
+@pytest.mark.parametrize("n", [1, 2, 3, 5, 8, 16])
+@pytest.mark.parametrize("d_over_lambda", [0.25, 0.5, 0.9, 1.5])
+def test_phase_fejer_matches_fejer_at_lobes_nulls_and_tiny_offsets(n, d_over_lambda):
+    u = 2 * math.pi * d_over_lambda
+    x1, x2 = _pairs(n, u, np.random.default_rng(n))
+    got = fejer_from_phases(axis_phases(x1, n, u), axis_phases(x2, n, u), n)
+    ref = fejer(x1 - x2, n, u)
+    np.testing.assert_allclose(got, ref, rtol=1e-10, atol=1e-10 * n * n)
+    assert np.all(got >= -1e-12) and np.all(got <= n * n * (1 + 1e-12))
+    same = fejer_from_phases(axis_phases(x2, n, u), axis_phases(x2, n, u), n)
+    np.testing.assert_array_equal(same, n * n)  # F(0) = n^2 exactly
+
+
+def test_beam_and_channel_gains_match_the_closed_form_array_gain(random_scenario, random_plan):
+    rng = np.random.default_rng(5)
+    for _ in range(10):
+        sc = random_scenario(rng)
+        traj = random_plan(rng, sc)[0]
+        phi, omega, dist = direction_cosines(traj, sc.bs_xy, sc.altitudes)
+        pb, ob = codebook_cosines(sc)
+        ref = array_gain(phi[..., None], omega[..., None], pb, ob, sc.array) / sc.array.num_elements
+        np.testing.assert_allclose(beam_gains(phi, omega, sc), ref, rtol=1e-10, atol=1e-11 * sc.array.num_elements)
+        align = array_gain(phi[..., :, None], omega[..., :, None], phi[..., None, :], omega[..., None, :], sc.array)
+        ref_c = (sc.beta0 / dist**2)[..., None] * align / sc.array.num_elements
+        got_c = channel_gains(traj, sc)
+        scale = np.max(ref_c, axis=-1, keepdims=True)
+        np.testing.assert_allclose(got_c, ref_c, rtol=1e-10, atol=0)
+        assert np.all(np.abs(got_c - ref_c) <= 1e-10 * scale)
+
+
+def test_beam_gain_fallback_next_to_a_beam_direction():
+    """UAV directions within 1e-9..1e-3 of a beam (both axes) take the per-axis fallback."""
+    arr = ArrayConfig(nx=8, ny=8)
+    sc = get_scenario("paper-1")
+    cb = codebook_directions(sc)
+    offsets = np.array([0.0, 1e-12, 1e-9, 1e-7, 3e-5, 1e-4, 1e-3])
+    phi = cb.phi[17] + offsets
+    omega = cb.omega[17] - offsets
+    got = beam_gains(phi, omega, sc, cb)
+    ref = array_gain(phi[:, None], omega[:, None], cb.phi, cb.omega, arr) / 64
+    np.testing.assert_allclose(got, ref, rtol=1e-10, atol=1e-11 * 64)
+    assert got[0, 17] == 64.0
+
+
+def test_precomputed_geometry_and_codebook_give_identical_results(random_scenario, random_plan):
+    rng = np.random.default_rng(2)
+    for _ in range(5):
+        sc = random_scenario(rng)
+        traj = random_plan(rng, sc)[0]
+        geo = slot_geometry(traj, sc)
+        cb = codebook_directions(sc)
+        np.testing.assert_array_equal(channel_gains(traj, sc, geo), channel_gains(traj, sc))
+        plain = sensing_coefficients(traj, sc)
+        for coef in (sensing_coefficients(traj, sc, cb, geo), sensing_coefficients(traj, sc, codebook_cosines(sc))):
+            np.testing.assert_array_equal(coef.signal, plain.signal)
+            np.testing.assert_array_equal(coef.cross, plain.cross)
+        np.testing.assert_array_equal(geo.phases, direction_phases(geo.phi, geo.omega, sc.array))
+
+
+def test_sensing_coefficients_match_the_radar_gain_einsum(random_scenario, random_plan):
+    rng = np.random.default_rng(9)
+    for _ in range(8):
+        sc = random_scenario(rng)
+        traj = random_plan(rng, sc)[0]
+        phi, omega, dist = direction_cosines(traj, sc.bs_xy, sc.altitudes)
+        s = beam_gains(phi, omega, sc)
+        bs = radar_gains(dist, sc.radar_ref_gain)
+        ref = np.einsum("...jmk,...mkb,...jkb->...mjb", bs, s, s)
+        coef = sensing_coefficients(traj, sc)
+        diag = np.arange(sc.num_bs)
+        np.testing.assert_allclose(coef.signal, ref[..., diag, diag, :], rtol=1e-12, atol=1e-300)
+        ref[..., diag, diag, :] = 0.0
+        np.testing.assert_allclose(coef.cross, ref, rtol=1e-12, atol=1e-300)
