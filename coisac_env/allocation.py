@@ -89,20 +89,18 @@ def comm_objective(gains: np.ndarray, comm_power: np.ndarray, noise_w: float) ->
 
 
 def project_capped_simplex(x: np.ndarray, cap: float) -> np.ndarray:
-    """Euclidean projection of each row x[..., :] onto {y >= 0, sum(y) <= cap}."""
-    y = np.maximum(x, 0.0)
-    over = y.sum(axis=-1) > cap
-    if not np.any(over):
-        return y
-    # Projection onto the simplex sum = cap (Duchi et al. 2008), for the rows over the cap.
-    u = -np.sort(-x, axis=-1)
-    css = np.cumsum(u, axis=-1) - cap
-    idx = np.arange(1, x.shape[-1] + 1)
-    cond = u - css / idx > 0
-    rho = cond.shape[-1] - 1 - np.argmax(cond[..., ::-1], axis=-1)
-    theta = np.take_along_axis(css, rho[..., None], axis=-1) / (rho[..., None] + 1.0)
-    proj = np.maximum(x - theta, 0.0)
-    return np.where(over[..., None], proj, y)
+    """Euclidean projection of each row x[..., :] onto {y >= 0, sum(y) <= cap}.
+
+    max(x - theta, 0) with theta = max(0, max_j (sum_{i<=j} u_i - cap) / j), u = x sorted in
+    decreasing order: for rows over the cap this is the simplex projection of Duchi et al.
+    (2008) (the maximum is attained at their rho), for the others theta = 0, i.e. max(x, 0).
+    """
+    u = np.sort(x, axis=-1)[..., ::-1]
+    css = np.cumsum(u, axis=-1)
+    css -= cap
+    css /= np.arange(1.0, x.shape[-1] + 1.0)
+    theta = np.maximum(css.max(axis=-1, keepdims=True), 0.0)
+    return np.maximum(x - theta, 0.0)
 
 
 def support_patterns(num_bs: int, num_uavs: int, p_max: float, limit: int = 4096) -> np.ndarray:
@@ -125,10 +123,25 @@ def support_patterns(num_bs: int, num_uavs: int, p_max: float, limit: int = 4096
     return subsets[idx]
 
 
-def _take(pick: np.ndarray, a: np.ndarray) -> np.ndarray:
-    """a[pick[...], ...] along a's first axis (of length 2), pick (...,) broadcast to a[0]."""
-    cond = pick.reshape(pick.shape + (1,) * (a.ndim - 1 - pick.ndim))
-    return np.where(cond, a[1], a[0])
+def _ascent_matrices(gains: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Flattened gain matrices of :func:`ascend_comm_power` for gains (..., M, K, K).
+
+    Returns:
+        p: (..., M K, 2K): eta_flat @ p = [T_k - sigma^2, I_k - sigma^2] (total and
+            interference received power, per UAV k), eta_flat[m K + i] = eta_mi.
+        q: (..., 4K, 2 M K): [1/T, 1/I, 1/T^2, 1/I^2] @ q = [gradient, -diagonal Hessian] of
+            sum_k ln(T_k / I_k) in eta_flat.
+    """
+    m, k = gains.shape[-3], gains.shape[-1]
+    total = np.swapaxes(gains, -2, -1).reshape(*gains.shape[:-3], m * k, k)  # [(m, i), k] = G_mki
+    off = total * np.tile(1.0 - np.eye(k), (m, 1))  # zero where i == k
+    p = np.concatenate([total, off], axis=-1)
+    sign = np.concatenate([np.ones(k), -np.ones(k)])
+    zero = np.zeros_like(p)
+    q = np.concatenate(
+        [np.concatenate([p * sign, zero], axis=-1), np.concatenate([zero, (p * p) * sign], axis=-1)], axis=-2
+    )
+    return p, np.swapaxes(q, -2, -1).copy()
 
 
 def ascend_comm_power(
@@ -138,7 +151,8 @@ def ascend_comm_power(
 
     Each iteration proposes two projected steps, a curvature-scaled (diagonal Newton) one and
     a plain gradient one, each with its own step length (doubled on success, quartered on
-    failure), and moves to the better one only if it improves the objective.
+    failure; the Newton one capped at 1), and moves to the better one only if it improves the
+    objective.
 
     Args:
         gains: (..., M, K, K); init: (..., M, K) feasible powers, W.
@@ -146,39 +160,73 @@ def ascend_comm_power(
     Returns:
         eta (..., M, K) W and its objective (...,).
     """
-    diag, off = _split_gains(gains)
-    d2, o2 = diag**2, off**2
-    eta = np.array(init, dtype=float)
-    sig, inn = _comm_terms(diag, off, eta, noise_w)
-    tot = sig + inn
-    val = np.log2(tot / inn).sum(axis=-1)
-    batch = val.shape
-    newton = np.ones(batch)
-    plain = None
+    m, k = gains.shape[-3], gains.shape[-1]
+    init = np.asarray(init, dtype=float)
+    batch = np.broadcast_shapes(gains.shape[:-3], init.shape[:-2])
+    gains = np.broadcast_to(gains, (*batch, m, k, k))
+    p, q = _ascent_matrices(gains)
+    eta, val, ti = _ascend(
+        p, q, p_max, noise_w, np.broadcast_to(init, (*batch, m, k)).reshape(*batch, 1, m * k), iterations
+    )
+    return eta.reshape(*batch, m, k), val[..., 0]
+
+
+def _ascend(p, q, p_max, noise_w, eta, iterations, tol=0.0):
+    """The ascent on flat powers eta (..., S, M K) with :func:`_ascent_matrices` p, q.
+
+    Returns eta (..., S, M K), its objective (..., S) in bits and [T, I] (..., S, 2K). With
+    tol > 0 it stops once no start improves by more than tol (relative) in an iteration.
+    """
+    k2 = p.shape[-1]
+    k, mk = k2 // 2, p.shape[-2]
+    batch = eta.shape[:-1]
+    width = mk + k2 + 1
+    # rows: the current point, the Newton and the plain proposal; columns: eta | T, I | value
+    z = np.empty((*batch, 3, width))
+    z[..., 0, :mk] = eta
+    ti = eta @ p + noise_w
+    z[..., 0, mk:-1] = ti
+    z[..., 0, -1] = np.log2(ti[..., :k] / ti[..., k:]).sum(axis=-1)
+    flat = z.reshape(-1, 3, width)
+    rows = np.arange(flat.shape[0])
+    y = np.empty((*batch, 2 * k2))
+    dirs = np.empty((*batch, 2, mk))
+    p_c = p[..., None, :, :]
+    steps = None  # (..., S, 2): Newton and plain step lengths
+    step_cap = np.array([1.0, np.inf])
     for _ in range(iterations):
-        inv_t, inv_i = 1.0 / tot, 1.0 / inn
-        # d/d eta_mi of ln-rate: sum_k G_mki / T_k - sum_{k != i} G_mki / I_k  (I_k with noise)
-        grad = np.einsum("...mki,...k->...mi", off, inv_t - inv_i) + diag * inv_t[..., None, :]
-        hess = np.einsum("...mki,...k->...mi", o2, inv_i**2 - inv_t**2) - d2 * (inv_t**2)[..., None, :]
-        curv = np.maximum(-hess, np.abs(grad) / (0.25 * p_max))
-        if plain is None:
-            plain = 0.25 * p_max / np.maximum(np.sqrt((grad**2).sum(axis=(-2, -1))), 1e-300)
-        cand = project_capped_simplex(
-            np.stack([eta + newton[..., None, None] * grad / curv, eta + plain[..., None, None] * grad]), p_max
-        )
-        c_sig, c_inn = _comm_terms(diag, off, cand, noise_w)
-        c_tot = c_sig + c_inn
-        c_val = np.log2(c_tot / c_inn).sum(axis=-1)  # (2, ...)
-        ok_newton, ok_plain = c_val[0] > val, c_val[1] > val
-        pick = c_val[1] > c_val[0]
-        better = ok_newton | ok_plain
-        eta = np.where(better[..., None, None], _take(pick, cand), eta)
-        tot = np.where(better[..., None], _take(pick, c_tot), tot)
-        inn = np.where(better[..., None], _take(pick, c_inn), inn)
-        val = np.where(better, _take(pick, c_val), val)
-        newton = np.where(ok_newton, np.minimum(newton * 2.0, 1.0), newton * 0.25)
-        plain = np.where(ok_plain, plain * 2.0, plain * 0.25)
-    return eta, val
+        cur = z[..., 0, :]
+        eta, val = cur[..., :mk], cur[..., -1]
+        np.divide(1.0, cur[..., mk:-1], out=y[..., :k2])
+        np.multiply(y[..., :k2], y[..., :k2], out=y[..., k2:])
+        gh = y @ q  # (..., S, 2 M K): gradient, -diagonal Hessian
+        grad = gh[..., :mk]
+        curv = np.maximum(gh[..., mk:], np.abs(grad) * (4.0 / p_max))
+        if steps is None:
+            plain = 0.25 * p_max / np.maximum(np.sqrt((grad * grad).sum(axis=-1)), 1e-300)
+            steps = np.empty((*batch, 2))
+            steps[..., 0] = 1.0
+            steps[..., 1] = plain
+        np.divide(grad, curv, out=dirs[..., 0, :])
+        dirs[..., 1, :] = grad
+        dirs *= steps[..., None]
+        dirs += eta[..., None, :]
+        cand = project_capped_simplex(dirs.reshape(*batch, 2, mk // k, k), p_max).reshape(*batch, 2, mk)
+        z[..., 1:, :mk] = cand
+        c_ti = cand @ p_c
+        c_ti += noise_w
+        z[..., 1:, mk:-1] = c_ti
+        c_val = np.log2(c_ti[..., :k] / c_ti[..., k:]).sum(axis=-1)  # (..., S, 2)
+        z[..., 1:, -1] = c_val
+        ok = c_val > val[..., None]
+        old = val.copy() if tol > 0 else None
+        # keep the current point unless a proposal is strictly better; ties go to Newton
+        pick = z[..., :, -1].argmax(axis=-1)
+        z[..., 0, :] = flat[rows, pick.reshape(-1)].reshape(*batch, width)
+        steps = np.minimum(steps * np.where(ok, 2.0, 0.25), step_cap)
+        if tol > 0 and np.all(z[..., 0, -1] - old <= tol * np.abs(old)):
+            break
+    return z[..., 0, :mk].copy(), z[..., 0, -1].copy(), z[..., 0, mk:-1].copy()
 
 
 def optimize_comm_power(
@@ -188,6 +236,7 @@ def optimize_comm_power(
     iterations: int = 12,
     num_starts: int = 4,
     patterns: np.ndarray | None = None,
+    tol: float = 0.0,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Communication powers maximizing one slot's sum of log2(1 + gamma_k).
 
@@ -207,30 +256,31 @@ def optimize_comm_power(
         iterations: ascent iterations per start.
         num_starts: how many of the best patterns to start from (besides uniform).
         patterns: optional precomputed (V, M, K) patterns (default :func:`support_patterns`).
+        tol: stop the ascent early once no start of any batch entry improves by more than
+            ``tol`` (relative) in an iteration; 0 runs all ``iterations``.
 
     Returns:
         eta: (..., M, K) W, and its objective (...,) in bits/s/Hz (before the (1 - delta) factor).
     """
     m, k = gains.shape[-3], gains.shape[-1]
+    batch = gains.shape[:-3]
     if patterns is None:
         patterns = support_patterns(m, k, p_max)
-    starts = [uniform_comm_power(gains, p_max)[None]]
+    p, q = _ascent_matrices(gains)  # (..., M K, 2K), (..., 4K, 2 M K)
+    starts = [np.full((*batch, 1, m * k), p_max / k)]
     num_starts = min(num_starts, len(patterns))
     if num_starts > 0:
         flat = patterns.reshape(len(patterns), m * k)  # (V, M K)
-        g_full = np.swapaxes(gains, -3, -2).reshape(*gains.shape[:-3], k, m * k)  # [k, (m, i)]
-        d_full = g_full * np.tile(np.eye(k), (1, m))  # keep i == k
-        t = g_full @ flat.T + noise_w  # (..., K, V) total received power incl. noise
-        s = d_full @ flat.T  # (..., K, V)
-        score = np.log2(t / (t - s)).sum(axis=-2)  # (..., V)
+        ti = flat @ p + noise_w  # (..., V, 2K): total and interference power per pattern
+        score = np.log2(ti[..., :k] / ti[..., k:]).sum(axis=-1)  # (..., V)
         best = np.argsort(-score, axis=-1)[..., :num_starts]  # (..., S)
-        starts.append(np.moveaxis(patterns[best], -3, 0))
-    init = np.concatenate(starts, axis=0)  # (1 + S, ..., M, K)
-    eta, val = ascend_comm_power(gains[None], p_max, noise_w, init, iterations)
-    idx = np.argmax(val, axis=0)  # (...,)
-    eta = np.take_along_axis(eta, idx[None, ..., None, None], axis=0)[0]
-    val = np.take_along_axis(val, idx[None], axis=0)[0]
-    return eta, val
+        starts.append(flat[best])
+    init = np.concatenate(starts, axis=-2)  # (..., 1 + S, M K)
+    eta, val, _ = _ascend(p, q, p_max, noise_w, init, iterations, tol)
+    idx = np.argmax(val, axis=-1)  # (...,)
+    eta = np.take_along_axis(eta, idx[..., None, None], axis=-2)[..., 0, :]
+    val = np.take_along_axis(val, idx[..., None], axis=-1)[..., 0]
+    return eta.reshape(*batch, m, k), val
 
 
 # --- sensing power ---------------------------------------------------------------------------

@@ -115,3 +115,62 @@ def test_sensing_coefficients_match_the_radar_gain_einsum(random_scenario, rando
         np.testing.assert_allclose(coef.signal, ref[..., diag, diag, :], rtol=1e-12, atol=1e-300)
         ref[..., diag, diag, :] = 0.0
         np.testing.assert_allclose(coef.cross, ref, rtol=1e-12, atol=1e-300)
+
+
+# --- allocator ------------------------------------------------------------------------------
+def _reference_ascent(gains, p_max, noise_w, init, iterations):
+    """The allocator's ascent written plainly (per-BS einsums, one proposal at a time)."""
+    k = gains.shape[-1]
+    diag = np.diagonal(gains, axis1=-2, axis2=-1)
+    off = gains * (1.0 - np.eye(k))
+
+    def terms(eta):
+        sig = np.einsum("...mk,...mk->...k", diag, eta)
+        return sig + np.einsum("...mki,...mi->...k", off, eta) + noise_w, np.einsum(
+            "...mki,...mi->...k", off, eta
+        ) + noise_w
+
+    def project(x):
+        y = np.maximum(x, 0.0)
+        if y.sum() <= p_max:
+            return y
+        u = -np.sort(-x)
+        css = np.cumsum(u) - p_max
+        rho = np.flatnonzero(u - css / np.arange(1, len(x) + 1) > 0)[-1]
+        return np.maximum(x - css[rho] / (rho + 1.0), 0.0)
+
+    eta = np.array(init, dtype=float)
+    tot, inn = terms(eta)
+    val = np.log2(tot / inn).sum()
+    newton, plain = 1.0, None
+    for _ in range(iterations):
+        grad = np.einsum("mki,k->mi", off, 1 / tot - 1 / inn) + diag / tot
+        hess = np.einsum("mki,k->mi", off**2, 1 / inn**2 - 1 / tot**2) - diag**2 / tot**2
+        curv = np.maximum(-hess, np.abs(grad) / (0.25 * p_max))
+        if plain is None:
+            plain = 0.25 * p_max / max(np.sqrt((grad**2).sum()), 1e-300)
+        cands = [np.array([project(r) for r in eta + s * d]) for s, d in ((newton, grad / curv), (plain, grad))]
+        vals = [np.log2(np.divide(*terms(c))).sum() for c in cands]
+        ok = [v > val for v in vals]
+        best = int(vals[1] > vals[0])
+        if vals[best] > val:
+            eta, val = cands[best], vals[best]
+            tot, inn = terms(eta)
+        newton = min(2 * newton, 1.0) if ok[0] else newton * 0.25
+        plain = plain * 2 if ok[1] else plain * 0.25
+    return eta, val
+
+
+def test_vectorized_ascent_matches_the_plain_ascent():
+    from coisac_env.allocation import ascend_comm_power, uniform_comm_power
+
+    sc = get_scenario("paper-1")
+    rng = np.random.default_rng(3)
+    pos = rng.uniform([-50, -250], [550, 300], size=(40, sc.num_uavs, 2))
+    gains = channel_gains(pos, sc)
+    init = uniform_comm_power(gains, sc.p_comm_max_w)
+    eta, val = ascend_comm_power(gains, sc.p_comm_max_w, sc.noise_uav_w, init, iterations=8)
+    for s in range(len(pos)):
+        ref_eta, ref_val = _reference_ascent(gains[s], sc.p_comm_max_w, sc.noise_uav_w, init[s], 8)
+        assert val[s] == pytest.approx(ref_val, rel=1e-12)
+        np.testing.assert_allclose(eta[s], ref_eta, rtol=1e-9, atol=1e-9 * sc.p_comm_max_w)
