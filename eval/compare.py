@@ -216,7 +216,8 @@ def save_figures(out: str | Path, episodes: Sequence[Episode], max_scenarios: in
     paths = []
     for name, plans in list(by_scenario.items())[:max_scenarios]:
         fig = plot_plans(plans)
-        fig.suptitle(f"scenario {name}")
+        fig.suptitle(f"scenario {name}: " + ", ".join(plans))
+        fig.tight_layout(rect=(0, 0, 1, 0.95))
         paths.append(save_figure(fig, Path(out) / f"compare_{name}.png"))
     return paths
 

@@ -73,6 +73,9 @@ def compare_main(args: argparse.Namespace | Sequence[str]) -> tuple[list[dict], 
         args = p.parse_args(args)
     if args.episodes < 1:
         raise InputError(f"--episodes: must be >= 1, got {args.episodes}")
+    import torch
+
+    torch.set_num_threads(1)  # decision times of one core, as in training; the machine is shared
     base = scenario_from_args(args)
     if args.randomize:
         seeds = parse_seeds(args.seeds)

@@ -115,3 +115,19 @@ def test_mappo_trains_and_its_episode_is_the_parallel_envs(tmp_path, monkeypatch
         last = list(csv.DictReader(fh))[-1]
     assert float(last["sum_rate"]) == pytest.approx(plan.evaluate().sum_rate, rel=1e-9)
     assert float(last["radar_mi"]) == pytest.approx(plan.evaluate().radar_mi, rel=1e-9)
+
+
+def test_demo_runs_end_to_end_on_a_tiny_budget(tmp_path, monkeypatch, capsys):
+    monkeypatch.setenv("COISAC_NO_PROGRESS", "1")
+    from eval.main import demo_main
+
+    out, run_dir = tmp_path / "demo", tmp_path / "run"
+    argv = [*SMALL, "--timesteps", "128", "--n-envs", "2", "--aosca-opt", "max_iter=1",
+            "--cache", str(tmp_path / "cache"), "--out", str(out), "--run", str(run_dir)]  # fmt: skip
+    summary, rows = demo_main(argv)
+    text = capsys.readouterr().out
+    assert [r["policy"] for r in summary] == ["ppo", "aosca", "greedy", "straight"]
+    assert "/aosca" in text and (out / "compare_paper-1.png").is_file() and (out / "aosca.json").is_file()
+    assert (run_dir / "model.zip").is_file() and (run_dir / "learning_curve.png").is_file()
+    with open(run_dir / "progress.csv") as fh:
+        assert all(r["ratio"] for r in csv.DictReader(fh))  # the AO-SCA plan is the curve's reference
