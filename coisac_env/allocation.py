@@ -309,10 +309,15 @@ def _waterfill(levels: np.ndarray, budget: np.ndarray) -> np.ndarray:
     css = np.cumsum(srt, axis=-1)
     j = np.arange(1, levels.shape[-1] + 1)
     mu = (budget[..., None] + css) / j  # water level if the j lowest levels are active
-    active = mu > srt  # True for a prefix
-    count = active.sum(axis=-1)
-    mu_star = np.take_along_axis(mu, (np.maximum(count, 1) - 1)[..., None], axis=-1)
-    return np.maximum(mu_star - levels, 0.0)
+    count = (mu > srt).sum(axis=-1)  # the active levels are a prefix
+    rows = mu.reshape(-1, mu.shape[-1])
+    mu_star = rows[np.arange(len(rows)), (np.maximum(count, 1) - 1).reshape(-1)].reshape(count.shape)
+    return np.maximum(mu_star[..., None] - levels, 0.0)
+
+
+def _sensing_value(coef: SensingCoefficients, eta: np.ndarray, interference: np.ndarray) -> np.ndarray:
+    """:func:`sensing_objective` given the interference sum_j cross_mjb eta_jb of ``eta``."""
+    return np.log2(1.0 + coef.signal * eta / (interference + coef.noise_w)).sum(axis=(-2, -1))
 
 
 def optimize_sensing_power(
@@ -336,13 +341,15 @@ def optimize_sensing_power(
     """
     budget = np.broadcast_to(sensing_budget(delta, scenario)[..., None], coef.signal.shape[:-1])
     best = uniform_sensing_power(delta, scenario)
-    best_val = sensing_objective(coef, best)
     eta = best
+    # the interference of each iterate serves both its objective and the next round's levels
+    interference = np.einsum("...mjb,...jb->...mb", coef.cross, eta)
+    best_val = _sensing_value(coef, eta, interference)
     signal = np.maximum(coef.signal, 1e-300)
     for _ in range(rounds):
-        interference = np.einsum("...mjb,...jb->...mb", coef.cross, eta)
         eta = _waterfill((interference + coef.noise_w) / signal, budget)
-        val = sensing_objective(coef, eta)
+        interference = np.einsum("...mjb,...jb->...mb", coef.cross, eta)
+        val = _sensing_value(coef, eta, interference)
         better = val > best_val
         best = np.where(better[..., None, None], eta, best)
         best_val = np.where(better, val, best_val)

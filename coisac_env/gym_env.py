@@ -114,27 +114,21 @@ class ObservationLayout:
 
     def build(self, sim: Simulator) -> np.ndarray:
         """(E, D) observations of every environment of ``sim``."""
-        e = sim.n_envs
-        left = sim.moves_left()  # (E,)
-        dist_end = np.linalg.norm(sim.end - sim.pos, axis=-1)  # (E, K)
-        reach = left[:, None] * sim.scenario.max_step_m
-        ratio = np.where(reach > 0, dist_end / np.maximum(reach, 1e-300), 0.0)
-        mi_frac = sim.mi_remaining() / sim.mi_min_bits if sim.mi_min_bits > 0 else np.zeros(e)
-        bs = np.broadcast_to(self.norm(sim.scenario.bs_xy).reshape(-1), (e, 2 * self.m))
-        obs = np.concatenate(
-            [
-                self.norm(sim.pos).reshape(e, -1),
-                self.norm(sim.end).reshape(e, -1),
-                bs,
-                ratio,
-                (sim.slot / (sim.num_slots - 1))[:, None],
-                mi_frac[:, None],
-                sim.last_rate / RATE_NORM,
-                sim.last_delta[:, None],
-            ],
-            axis=-1,
-        )
-        return np.clip(obs, self.low, self.high).astype(np.float32)
+        e, k, m = sim.n_envs, self.k, self.m
+        obs = np.empty((e, self.size))
+        obs[:, : 2 * k] = ((sim.pos - self.centre) / self.scale).reshape(e, -1)
+        obs[:, 2 * k : 4 * k] = ((sim.end - self.centre) / self.scale).reshape(e, -1)
+        obs[:, 4 * k : 4 * k + 2 * m] = ((sim.scenario.bs_xy - self.centre) / self.scale).reshape(-1)
+        to_end = sim.end - sim.pos
+        dist_end = np.sqrt((to_end * to_end).sum(axis=-1))  # (E, K)
+        reach = sim.moves_left()[:, None] * sim.scenario.max_step_m
+        c = 4 * k + 2 * m
+        obs[:, c : c + k] = np.where(reach > 0, dist_end / np.maximum(reach, 1e-300), 0.0)
+        obs[:, c + k] = sim.slot / (sim.num_slots - 1)
+        obs[:, c + k + 1] = sim.mi_remaining() / sim.mi_min_bits if sim.mi_min_bits > 0 else 0.0
+        obs[:, c + k + 2 : c + 2 * k + 2] = sim.last_rate / RATE_NORM
+        obs[:, c + 2 * k + 2] = sim.last_delta
+        return np.clip(obs, self.low, self.high, out=obs).astype(np.float32)
 
 
 def step_rewards(

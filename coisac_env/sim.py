@@ -84,6 +84,8 @@ def project_two_discs(p: np.ndarray, ca: np.ndarray, ra: np.ndarray, cb: np.ndar
     va, vb = p - ca, p - cb
     da, db = norm(va), norm(vb)
     in_a, in_b = da <= ra + eps, db <= rb + eps
+    if np.all(in_a & in_b):  # nothing to project (and every point passes the check below)
+        return np.array(p, dtype=float)
     pa = ca + va * np.minimum(1.0, ra / np.maximum(da, 1e-300))[..., None]
     pb = cb + vb * np.minimum(1.0, rb / np.maximum(db, 1e-300))[..., None]
     ok_pa = norm(pa - cb) <= rb + eps
@@ -428,7 +430,7 @@ class Simulator:
                 nxt = self.replay.trajectory[np.minimum(n + 1, self.num_slots - 1)]
             else:
                 vel = np.asarray(velocity, dtype=float).reshape(self.n_envs, sc.num_uavs, 2)
-                vel = np.nan_to_num(vel, nan=0.0, posinf=0.0, neginf=0.0)
+                vel = np.where(np.isfinite(vel), vel, 0.0)  # NaN and +-inf -> 0
                 speed = np.sqrt(np.einsum("...d,...d->...", vel, vel))
                 vel = vel * np.minimum(1.0, sc.v_max_mps / np.maximum(speed, 1e-300))[..., None]
                 proposal = self.pos + vel * sc.slot_s
@@ -443,7 +445,8 @@ class Simulator:
                 )
                 last = n + 1 == self.num_slots - 1
                 nxt = np.where(last[:, None, None], self.end, nxt)
-                shield_m = np.linalg.norm(nxt - proposal, axis=-1).sum(axis=-1)
+                moved = nxt - proposal
+                shield_m = np.sqrt((moved * moved).sum(axis=-1)).sum(axis=-1)
             self.pos = np.where(moving[:, None, None], nxt, self.pos)
             shield_m = np.where(moving, shield_m, 0.0)
         self.slot = n + 1
