@@ -131,3 +131,18 @@ def test_demo_runs_end_to_end_on_a_tiny_budget(tmp_path, monkeypatch, capsys):
     assert (run_dir / "model.zip").is_file() and (run_dir / "learning_curve.png").is_file()
     with open(run_dir / "progress.csv") as fh:
         assert all(r["ratio"] for r in csv.DictReader(fh))  # the AO-SCA plan is the curve's reference
+
+
+def test_same_seed_same_run(run, tmp_path, monkeypatch):
+    out, _ = run
+    monkeypatch.setenv("COISAC_NO_PROGRESS", "1")
+    from train.main import main
+
+    again = tmp_path / "again"
+    main([*SMALL, *TINY, "--timesteps", "256", "--eval-every", "128", "--checkpoint-every", "0",
+          "--env-opt", "mi_shield=true", "--seed", "3", "--out", str(again)])  # fmt: skip
+    with open(again / "progress.csv") as fh:
+        mine = [(r["timesteps"], r["sum_rate"], r["radar_mi"]) for r in csv.DictReader(fh)]
+    with open(out / "progress.csv") as fh:
+        first = [(r["timesteps"], r["sum_rate"], r["radar_mi"]) for r in csv.DictReader(fh)][:3]
+    assert mine == first
