@@ -96,7 +96,13 @@ def project_capped_simplex(x: np.ndarray, cap: float) -> np.ndarray:
     (2008) (the maximum is attained at their rho), for the others theta = 0, i.e. max(x, 0).
     """
     u = np.sort(x, axis=-1)[..., ::-1]
-    css = np.cumsum(u, axis=-1)
+    k = x.shape[-1]
+    if k <= 8 and x.size > 64 * k:  # many short rows: column-wise running sums beat cumsum's row loop
+        css = u.copy()
+        for j in range(1, k):
+            css[..., j] += css[..., j - 1]
+    else:
+        css = np.cumsum(u, axis=-1)
     css -= cap
     css /= np.arange(1.0, x.shape[-1] + 1.0)
     theta = np.maximum(css.max(axis=-1, keepdims=True), 0.0)

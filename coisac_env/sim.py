@@ -92,13 +92,16 @@ def project_two_discs(p: np.ndarray, ca: np.ndarray, ra: np.ndarray, cb: np.ndar
     ok_pb = norm(pb - ca) <= ra + eps
     axis = cb - ca
     d = np.maximum(norm(axis), 1e-12)
-    a = (ra**2 - rb**2 + d**2) / (2.0 * d)
-    h = np.sqrt(np.maximum(ra**2 - a**2, 0.0))
     unit = axis / d[..., None]
-    perp = np.stack([-unit[..., 1], unit[..., 0]], axis=-1)
-    base = ca + a[..., None] * unit
-    c1, c2 = base + h[..., None] * perp, base - h[..., None] * perp
-    corner = np.where((norm(c1 - p) <= norm(c2 - p))[..., None], c1, c2)
+    if np.all(in_a & in_b | ok_pa | ok_pb):
+        corner = pb  # never selected below
+    else:
+        a = (ra**2 - rb**2 + d**2) / (2.0 * d)
+        h = np.sqrt(np.maximum(ra**2 - a**2, 0.0))
+        perp = np.stack([-unit[..., 1], unit[..., 0]], axis=-1)
+        base = ca + a[..., None] * unit
+        c1, c2 = base + h[..., None] * perp, base - h[..., None] * perp
+        corner = np.where((norm(c1 - p) <= norm(c2 - p))[..., None], c1, c2)
     out = np.where((in_a & in_b)[..., None], p, np.where(ok_pa[..., None], pa, np.where(ok_pb[..., None], pb, corner)))
     bad = (norm(out - ca) > ra * (1 + 1e-12) + 1e-9) | (norm(out - cb) > rb * (1 + 1e-12) + 1e-9)
     if np.any(bad):
