@@ -13,9 +13,11 @@ from __future__ import annotations
 
 import dataclasses
 from collections.abc import Callable
+from pathlib import Path
 from typing import Any
 
 from coisac_env.errors import InputError
+from coisac_env.plan import Plan
 from coisac_env.scenario import Scenario
 from optimizer.ao import AOOptions, IterationRecord, Result, run_ao
 from optimizer.blocks.trajectory import TrajectoryOptions
@@ -28,6 +30,7 @@ def solve(
     scenario: Scenario,
     scheme: str = "proposed",
     progress: Callable[[IterationRecord], None] | None = None,
+    init_plan: Plan | str | Path | None = None,
     **options: Any,
 ) -> Result:
     """Optimize one scenario with one scheme.
@@ -36,13 +39,17 @@ def solve(
         scenario: the system; its ``mi_min_bits`` is the MI budget.
         scheme: one of :data:`SCHEMES` (``proposed``, ``static``, ``uniform-power``,
             ``uniform-time``, ``best-server``).
-        progress: optional callback receiving each :class:`IterationRecord`.
+        progress: optional callback receiving each :class:`IterationRecord` (of every start).
+        init_plan: an extra start (a :class:`coisac_env.plan.Plan` or a ``coisac-plan/1``
+            file, e.g. a learned policy's episode plan): its trajectory, and its powers and
+            delta when they are feasible. Ignored by the static scheme (fixed trajectory).
         **options: fields of :class:`AOOptions` (``max_iter``, ``tol``, ``mi_margin``,
-            ``sensing_objective``, ``max_beams``) and of :class:`TrajectoryOptions`
-            (``max_outer``, ``max_inner``, ``psi0_m``, ...).
+            ``sensing_objective``, ``max_beams``, ``init``, ``allocator_start``) and of
+            :class:`TrajectoryOptions` (``max_outer``, ``max_inner``, ``psi0_m``, ...).
 
     Returns:
-        A :class:`Result`.
+        A :class:`Result`: the best feasible result over the starts (``Result.start`` names
+        it, ``Result.starts`` lists each start's final objective).
     """
     if scheme not in SCHEMES:
         raise InputError(f"scheme: expected one of {', '.join(SCHEMES)}, got {scheme!r}")
@@ -52,5 +59,10 @@ def solve(
     if unknown:
         raise InputError(f"unknown optimizer option(s): {', '.join(sorted(unknown))}")
     tr = TrajectoryOptions(**{k: v for k, v in options.items() if k in tr_fields})
-    opts = AOOptions(**{k: v for k, v in options.items() if k in ao_fields}, trajectory=tr)
-    return run_ao(scenario, SCHEMES[scheme], opts, progress)
+    ao = {k: v for k, v in options.items() if k in ao_fields}
+    if isinstance(ao.get("init"), str):
+        ao["init"] = (ao["init"],)
+    elif ao.get("init") is not None:
+        ao["init"] = tuple(ao["init"])
+    opts = AOOptions(**ao, trajectory=tr)
+    return run_ao(scenario, SCHEMES[scheme], opts, progress, init_plan=init_plan)

@@ -13,14 +13,19 @@ import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from coisac_env.allocation import optimize_sensing_power
+from coisac_env.errors import InputError
 from coisac_env.physics.comm import best_server_mask, channel_gains
-from coisac_env.physics.metrics import Evaluation, evaluate
-from coisac_env.plan import Plan, straight_line_trajectory
+from coisac_env.physics.metrics import Evaluation, evaluate, flat_beams
+from coisac_env.physics.sensing import sensing_coefficients, sensing_sinr, slot_mi
+from coisac_env.plan import Plan, read_plan
 from coisac_env.scenario import Scenario
+from coisac_env.trajectories import greedy_trajectory, straight_line_trajectory
 from optimizer._solve import BlockResult
 from optimizer.blocks.comm_power import CommPowerBlock
 from optimizer.blocks.sensing_power import solve_sensing_power
@@ -28,7 +33,10 @@ from optimizer.blocks.time_division import solve_delta
 from optimizer.blocks.trajectory import TrajectoryOptions, mi_max_step, trajectory_block
 from optimizer.schemes import SchemeConfig
 
-__all__ = ["AOOptions", "IterationRecord", "Result", "run_ao"]
+__all__ = ["AOOptions", "IterationRecord", "Result", "run_ao", "INIT_TRAJECTORIES", "start_names"]
+
+#: the named initial trajectories of :attr:`AOOptions.init`
+INIT_TRAJECTORIES = ("straight", "bs-visit")
 
 
 @dataclass(frozen=True)
@@ -42,6 +50,17 @@ class AOOptions:
             has room to move (the true budget R_min is what acceptance checks).
         sensing_objective: ``max_mi`` (default) or ``min_power`` (the paper's P2.3 objective).
         max_beams: beams per (slot, BS) kept in the sensing block (None: all).
+        init: the initial trajectories to start the loop from, each run separately with its
+            own ``max_iter`` (the best feasible result wins): ``straight`` (constant-speed
+            straight lines) and ``bs-visit`` (:func:`coisac_env.trajectories.greedy_trajectory`:
+            each UAV detours to a distinct BS, hovers, leaves in time). None: both for schemes
+            that optimize the trajectory, only ``straight`` for the static scheme (which
+            ignores any other).
+        allocator_start: start the comm block from the better of the current powers and the
+            env's allocator (:func:`coisac_env.allocation.optimize_comm_power`) per slot, and
+            offer the env's water-filled sensing powers
+            (:func:`coisac_env.allocation.optimize_sensing_power`) as a candidate before the
+            sensing block (accepted under the usual rules).
         trajectory: options of Algorithm 1.
     """
 
@@ -50,6 +69,8 @@ class AOOptions:
     mi_margin: float = 2e-3
     sensing_objective: str = "max_mi"
     max_beams: int | None = 32
+    init: tuple[str, ...] | None = None
+    allocator_start: bool = True
     trajectory: TrajectoryOptions = field(default_factory=TrajectoryOptions)
 
 
@@ -84,6 +105,11 @@ class Result:
         time_s: wall time, seconds.
         evaluation: the physics' evaluation of the final iterate (also when infeasible).
         best_mi: the largest radar MI found (bits); for an infeasible budget, how close it got.
+        start: the name of the start whose result was returned (``straight``, ``bs-visit``,
+            ``init_plan``).
+        starts: one dict per start tried: name, status, objective (its final sum rate, None
+            when infeasible), radar_mi, iterations, time_s, how it was initialized.
+        start_histories: every start's history (``history`` is the winner's).
     """
 
     plan: Plan | None
@@ -93,6 +119,9 @@ class Result:
     time_s: float
     evaluation: Evaluation | None = None
     best_mi: float = float("nan")
+    start: str = ""
+    starts: list[dict[str, Any]] = field(default_factory=list)
+    start_histories: dict[str, list[IterationRecord]] = field(default_factory=dict)
 
     @property
     def feasible(self) -> bool:
@@ -104,9 +133,10 @@ class Result:
         return None if self.plan is None else self.plan.to_dict()
 
     def block_times(self) -> dict[str, float]:
-        """Total wall time per block over the run, seconds."""
+        """Total wall time per block over the run (every start), seconds."""
         out: dict[str, float] = {}
-        for rec in self.history:
+        histories = list(self.start_histories.values()) or [self.history]
+        for rec in (r for h in histories for r in h):
             for name, info in rec.blocks.items():
                 out[name] = out.get(name, 0.0) + float(info.get("time_s", 0.0))
         return out
@@ -146,10 +176,10 @@ def _mi_at(sc, traj, delta, eta_c, eta_s) -> float:
     return evaluate(sc, traj, delta, eta_c, eta_s, check=False).radar_mi
 
 
-def _initial_state(sc: Scenario, cfg: SchemeConfig, opts: AOOptions) -> tuple[_State, bool, float]:
-    """Straight lines, uniform powers and the smallest uniform delta meeting the MI budget."""
+def _initial_state(sc: Scenario, cfg: SchemeConfig, opts: AOOptions, traj: np.ndarray) -> tuple[_State, bool, float]:
+    """The trajectory ``traj``, uniform powers and the smallest uniform delta meeting the MI budget."""
     n, m, k = sc.num_slots, sc.num_bs, sc.num_uavs
-    traj = straight_line_trajectory(sc)
+    traj = np.array(traj, dtype=float)
     eta_c = _best_server_powers(sc, traj) if cfg.best_server else np.full((n, m, k), sc.p_comm_max_w / k)
     target = sc.mi_min_bits * (1 + opts.mi_margin)
     ones = np.ones(n)
@@ -199,39 +229,159 @@ def _info(res: BlockResult, accepted: bool) -> dict[str, Any]:
     }
 
 
+def start_names(cfg: SchemeConfig, opts: AOOptions) -> tuple[str, ...]:
+    """The named initial trajectories a scheme runs (see :attr:`AOOptions.init`)."""
+    if not cfg.optimize_trajectory:
+        return ("straight",)
+    names = INIT_TRAJECTORIES if opts.init is None else tuple(opts.init)
+    bad = [x for x in names if x not in INIT_TRAJECTORIES]
+    if bad or not names:
+        raise InputError(f"init: expected a non-empty tuple of {', '.join(INIT_TRAJECTORIES)}, got {names!r}")
+    return tuple(dict.fromkeys(names))
+
+
+def _named_trajectory(sc: Scenario, name: str) -> np.ndarray:
+    return straight_line_trajectory(sc) if name == "straight" else greedy_trajectory(sc)
+
+
+def _named_state(sc: Scenario, cfg: SchemeConfig, opts: AOOptions, name: str) -> tuple[_State, bool, float, str]:
+    return (*_initial_state(sc, cfg, opts, _named_trajectory(sc, name)), "uniform")
+
+
+def load_init_plan(scenario: Scenario, init_plan: Plan | str | Path) -> Plan:
+    """A start plan (a :class:`Plan` or a ``coisac-plan/1`` file), checked against the scenario's sizes."""
+    plan = init_plan if isinstance(init_plan, Plan) else read_plan(init_plan)
+    sc, ps = scenario, plan.scenario
+    sizes = ("num_slots", "num_uavs", "num_bs", "num_beams")
+    for name in sizes:
+        if getattr(ps, name) != getattr(sc, name):
+            raise InputError(f"init_plan: {name} is {getattr(ps, name)}, the scenario has {getattr(sc, name)}")
+    return plan
+
+
+def _plan_state(sc: Scenario, cfg: SchemeConfig, opts: AOOptions, plan: Plan) -> tuple[_State, bool, float, str]:
+    """A start from a plan: its own trajectory, powers and delta when they are feasible for this
+    scenario and scheme, else its trajectory with the usual initialization."""
+    compatible = cfg.optimize_comm and cfg.optimize_sensing and not cfg.uniform_delta and not cfg.best_server
+    traj = np.array(plan.trajectory, dtype=float)
+    if compatible:
+        eta_s = flat_beams(plan.sensing_power, sc).copy()
+        ev = evaluate(sc, traj, plan.delta, plan.comm_power, eta_s)
+        if ev.feasible and ev.radar_mi >= sc.mi_min_bits:
+            return _State(traj, plan.delta.copy(), plan.comm_power.copy(), eta_s), True, ev.radar_mi, "plan"
+    state, ok, mi = _initial_state(sc, cfg, opts, traj)
+    return state, ok, mi, "plan trajectory"
+
+
+def _sensing_allocator_candidate(sc: Scenario, state: _State) -> np.ndarray:
+    """Per slot, the better (by the slot's MI) of the current sensing powers and the env's water-filling."""
+    coef = sensing_coefficients(state.traj, sc)
+    eta_a = optimize_sensing_power(coef, state.delta, sc)[0]
+    mi_cur = slot_mi(sensing_sinr(coef, state.eta_s), state.delta)
+    mi_a = slot_mi(sensing_sinr(coef, eta_a), state.delta)
+    return np.where((mi_a > mi_cur)[:, None, None], eta_a, state.eta_s)
+
+
 def run_ao(
     scenario: Scenario,
     cfg: SchemeConfig,
     options: AOOptions | None = None,
     progress: Callable[[IterationRecord], None] | None = None,
+    init_plan: Plan | str | Path | None = None,
 ) -> Result:
-    """Run one scheme's alternating optimization.
+    """Run one scheme's alternating optimization from every start; return the best.
+
+    The starts are the named trajectories of :attr:`AOOptions.init` (see :func:`start_names`)
+    and, for schemes that optimize the trajectory, ``init_plan`` (its trajectory, and its
+    powers and delta when they are feasible). Each start runs the whole loop with its own
+    ``max_iter`` and its own monotone acceptance; the feasible result with the largest sum
+    rate wins (ties: the earlier start).
 
     Args:
         scenario: the system (its ``mi_min_bits`` is the budget).
         cfg: the scheme configuration.
         options: :class:`AOOptions`.
-        progress: called with each :class:`IterationRecord` as it completes.
+        progress: called with each :class:`IterationRecord` as it completes (every start).
+        init_plan: an extra start: a :class:`coisac_env.plan.Plan` or a plan file.
 
     Returns:
-        A :class:`Result`.
+        A :class:`Result` (``start``, ``starts`` and ``start_histories`` say which start won
+        and how each ended).
     """
     t0 = time.perf_counter()
     sc = scenario
     opts = options or AOOptions()
+    starts: list[tuple[str, Callable[[], tuple[_State, bool, float, str]]]] = []
+    for name in start_names(cfg, opts):
+        starts.append((name, lambda name=name: _named_state(sc, cfg, opts, name)))
+    skipped = []
+    if init_plan is not None:
+        plan0 = load_init_plan(sc, init_plan)
+        if cfg.optimize_trajectory:
+            starts.append(("init_plan", lambda: _plan_state(sc, cfg, opts, plan0)))
+        else:
+            skipped.append({"name": "init_plan", "status": "skipped", "objective": None, "radar_mi": None,
+                            "iterations": 0, "time_s": 0.0, "init": "fixed trajectory scheme"})  # fmt: skip
+    results: list[tuple[str, Result]] = []
+    summary: list[dict[str, Any]] = []
+    for name, make in starts:
+        res = _run_start(sc, cfg, opts, make, progress, name)
+        results.append((name, res))
+        summary.append(
+            {
+                "name": name,
+                "status": res.status,
+                "objective": None if res.plan is None else float(res.evaluation.sum_rate),
+                "radar_mi": float(res.best_mi),
+                "iterations": len(res.history) - 1,
+                "time_s": res.time_s,
+                "init": res.history[0].blocks["init"].get("from", ""),
+            }
+        )
+    summary += skipped
+    feasible = [(n, r) for n, r in results if r.plan is not None]
+    if feasible:
+        name, best = max(feasible, key=lambda nr: nr[1].evaluation.sum_rate)  # max keeps the first of ties
+    else:
+        name, best = max(results, key=lambda nr: nr[1].best_mi)
+    wall = time.perf_counter() - t0
+    plan = best.plan
+    if plan is not None:
+        info = {"optimizer": {"status": best.status, "iterations": len(best.history) - 1, "time_s": wall,
+                              "start": name, "starts": summary}}  # fmt: skip
+        plan = Plan(sc, plan.trajectory, plan.delta, plan.comm_power, plan.sensing_power, cfg.name, plan.metrics, info)
+    return Result(
+        plan, best.status, best.history, cfg.name, wall, best.evaluation,
+        max(r.best_mi for _, r in results) if plan is None else best.best_mi,
+        name, summary, {n: r.history for n, r in results},
+    )  # fmt: skip
+
+
+def _run_start(
+    sc: Scenario,
+    cfg: SchemeConfig,
+    opts: AOOptions,
+    make: Callable[[], tuple[_State, bool, float, str]],
+    progress: Callable[[IterationRecord], None] | None,
+    start: str,
+) -> Result:
+    """The alternating loop from one start (its Result has no start bookkeeping)."""
+    t0 = time.perf_counter()
     target = sc.mi_min_bits * (1 + opts.mi_margin)
-    state, ok, mi0 = _initial_state(sc, cfg, opts)
+    state, ok, mi0, how = make()
     state.ev = evaluate(sc, state.traj, state.delta, state.eta_c, state.eta_s)
-    init_info = {"init": {"status": "ok" if ok else "infeasible", "time_s": time.perf_counter() - t0, "accepted": ok}}
+    ok = ok and state.ev.feasible
+    init_info = {"init": {"status": "ok" if ok else "infeasible", "time_s": time.perf_counter() - t0,
+                          "accepted": ok, "start": start, "from": how}}  # fmt: skip
     history = [IterationRecord(0, state.ev.sum_rate, state.ev.radar_mi, init_info)]
     if progress:
         progress(history[0])
-    if not ok or not state.ev.feasible:
+    if not ok:
         return Result(
             None, "infeasible", history, cfg.name, time.perf_counter() - t0, state.ev, max(mi0, state.ev.radar_mi)
         )
 
-    comm_block = CommPowerBlock(sc) if cfg.optimize_comm else None
+    comm_block = CommPowerBlock(sc, allocator_start=opts.allocator_start) if cfg.optimize_comm else None
     psi = opts.trajectory.psi0_m or sc.max_step_m
     project = (lambda q, e: _best_server_powers(sc, q, e)) if cfg.best_server else None
     status = "max_iter"
@@ -246,13 +396,18 @@ def run_ao(
         blocks[name] = _info(res, accepted)
 
     for it in range(1, opts.max_iter + 1):
-        start = state.ev.sum_rate
+        start_rate = state.ev.sum_rate
         blocks: dict[str, dict[str, Any]] = {}
         if comm_block is not None:
             mask = best_server_mask(channel_gains(state.traj, sc)) if cfg.best_server else None
             eta_c, res = comm_block.solve(state.traj, state.delta, state.eta_c, mask)
             consider("comm_power", _State(state.traj, state.delta, eta_c, state.eta_s), res, blocks)
         if cfg.optimize_sensing:
+            if opts.allocator_start:
+                t1 = time.perf_counter()
+                eta_s = _sensing_allocator_candidate(sc, state)
+                res = BlockResult("closed_form", float("nan"), time.perf_counter() - t1, 1, "water-filling", True)
+                consider("sensing_init", _State(state.traj, state.delta, state.eta_c, eta_s), res, blocks)
             eta_s, res = solve_sensing_power(
                 sc,
                 state.traj,
@@ -276,12 +431,8 @@ def run_ao(
         history.append(rec)
         if progress:
             progress(rec)
-        if state.ev.sum_rate - start <= opts.tol * max(abs(start), 1e-12):
+        if state.ev.sum_rate - start_rate <= opts.tol * max(abs(start_rate), 1e-12):
             status = "converged"
             break
     plan = Plan(sc, state.traj, state.delta, state.eta_c, state.eta_s, scheme=cfg.name).with_metrics()
-    plan = Plan(
-        sc, plan.trajectory, plan.delta, plan.comm_power, plan.sensing_power, cfg.name, plan.metrics,
-        {"optimizer": {"status": status, "iterations": len(history) - 1, "time_s": time.perf_counter() - t0}},
-    )  # fmt: skip
     return Result(plan, status, history, cfg.name, time.perf_counter() - t0, state.ev, state.ev.radar_mi)

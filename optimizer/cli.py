@@ -1,6 +1,7 @@
 """``coisac optimize``: run one scheme of the AO-SCA oracle and write its plan.
 
     coisac optimize --scenario paper-1 --scheme proposed --mi-min 100 --p-max 10 --out plan.json
+    coisac optimize --scenario paper-1 --mi-min 60 --init-plan runs/ppo-paper1/best_plan.json --out plan.json
 
 Exit status 0 on success, 2 on bad input, 3 when the MI budget cannot be met (no plan written).
 """
@@ -31,14 +32,21 @@ def cmd_optimize(args: argparse.Namespace) -> int:
     if args.max_iter is not None and args.max_iter < 1:
         raise InputError(f"--max-iter: must be >= 1, got {args.max_iter!r}")
     options = {} if args.max_iter is None else {"max_iter": args.max_iter}
-    bar = tqdm(total=options.get("max_iter", 10) + 1, desc=args.scheme, unit="it", disable=args.quiet, leave=False)
+    if args.init:
+        options["init"] = tuple(x.strip() for x in args.init.split(",") if x.strip())
+    init_plan = None
+    if args.init_plan:
+        from optimizer.ao import load_init_plan
+
+        init_plan = load_init_plan(sc, args.init_plan)  # InputError (exit 2) on a bad file
+    bar = tqdm(desc=args.scheme, unit="it", disable=args.quiet, leave=False)
 
     def progress(rec) -> None:
         bar.set_postfix(rate=f"{rec.objective:.2f}", mi=f"{rec.radar_mi:.2f}")
         bar.update(1)
 
     try:
-        res = solve(sc, args.scheme, progress=progress, **options)
+        res = solve(sc, args.scheme, progress=progress, init_plan=init_plan, **options)
     finally:
         bar.close()
     if res.plan is None:
@@ -56,6 +64,12 @@ def cmd_optimize(args: argparse.Namespace) -> int:
         f"(budget {sc.mi_min_bits:g}), feasible {m['feasible']}, status {res.status}, "
         f"{len(res.history) - 1} iterations, {res.time_s:.1f} s ({times})" + (f"; wrote {args.out}" if args.out else "")
     )
+    if len(res.starts) > 1:
+        each = ", ".join(
+            f"{s['name']} {s['objective']:.2f}" if s["objective"] is not None else f"{s['name']} {s['status']}"
+            for s in res.starts
+        )
+        print(f"  best of {len(res.starts)} starts: {res.start} ({each})")
     return 0
 
 
@@ -68,6 +82,18 @@ def register(subparsers) -> None:
     p.add_argument("--scheme", choices=list(SCHEMES), default="proposed", help="proposed or a benchmark")
     p.add_argument("--p-max", type=float, default=None, metavar="W", help="sets p_comm_max_w and p_sense_max_w")
     p.add_argument("--max-iter", type=int, default=None, metavar="N", help="AO iteration cap (default 10)")
+    p.add_argument(
+        "--init",
+        metavar="NAMES",
+        default=None,
+        help="comma-separated initial trajectories: straight, bs-visit (default both; static: straight)",
+    )
+    p.add_argument(
+        "--init-plan",
+        metavar="PLAN.json",
+        default=None,
+        help="an extra start: a plan file (e.g. a learned policy's); its powers and delta too if feasible",
+    )
     p.add_argument("--out", metavar="PLAN.json", help="write the plan here (atomically)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_optimize)

@@ -10,6 +10,16 @@ and the second (concave) term is replaced by its tangent at the current point (t
 there, so the surrogate is a concave minorant and every SCA step does not decrease the true
 rate. The convex problem is built once with Parameters (DPP) and re-solved with new values.
 The best-server benchmark passes a 0/1 mask that caps the powers of non-serving BSs at 0.
+
+Start. SCA is a local method: from uniform powers it converges to a point where every BS
+serves every UAV, while the best allocations often switch links off (at high SINR a little
+interference costs more than a lot of extra signal brings). So, by default
+(``allocator_start=True``), each slot's SCA starts from the better (by the true slot rate) of
+the given powers and the env's per-slot allocator
+(:func:`coisac_env.allocation.optimize_comm_power`, which scores the BS-to-UAV support
+patterns), masked by the best-server mask when there is one. The objective is separable over
+slots at fixed trajectory and delta, so the per-slot choice is the best of both, and the block
+is never worse than either: in particular never worse than the env's allocator.
 """
 
 from __future__ import annotations
@@ -20,6 +30,7 @@ import time
 import cvxpy as cp
 import numpy as np
 
+from coisac_env.allocation import optimize_comm_power
 from coisac_env.physics.comm import channel_gains, comm_sinr, slot_rates
 from coisac_env.scenario import Scenario
 from optimizer._solve import BlockResult, solve_problem, usable
@@ -55,11 +66,13 @@ class CommPowerBlock:
         scenario: the system.
         max_sca: cap on SCA iterations per call.
         tol: relative improvement of the true sum rate below which SCA stops.
+        allocator_start: start each slot from the better of the given powers and
+            :func:`coisac_env.allocation.optimize_comm_power` (see the module docstring).
     """
 
-    def __init__(self, scenario: Scenario, max_sca: int = 8, tol: float = 1e-4) -> None:
+    def __init__(self, scenario: Scenario, max_sca: int = 8, tol: float = 1e-4, allocator_start: bool = True) -> None:
         sc = self.scenario = scenario
-        self.max_sca, self.tol = max_sca, tol
+        self.max_sca, self.tol, self.allocator_start = max_sca, tol, allocator_start
         n, m, k = sc.num_slots, sc.num_bs, sc.num_uavs
         self.shape = (n, m, k)
         self.x = cp.Variable((n, m * k), nonneg=True, name="x_comm")
@@ -82,6 +95,18 @@ class CommPowerBlock:
     def _true_rate(self, gains: np.ndarray, eta: np.ndarray, delta: np.ndarray) -> float:
         return float(slot_rates(comm_sinr(gains, eta, self.scenario.noise_uav_w), delta).sum())
 
+    def start_point(self, gains: np.ndarray, x0: np.ndarray, cap: np.ndarray) -> np.ndarray:
+        """Per slot, the better of x0 and the env allocator's powers (units of P^c_max, masked by cap)."""
+        sc = self.scenario
+        p = sc.p_comm_max_w
+        eta_a, _ = optimize_comm_power(gains, p, sc.noise_uav_w)
+        x_a = np.clip(eta_a / p, 0.0, None) * cap
+        x_a /= np.maximum(1.0, x_a.sum(axis=-1, keepdims=True))
+        no_sensing = np.zeros(len(x0))  # per-slot rate before the (1 - delta) weight
+        r0 = slot_rates(comm_sinr(gains, x0 * p, sc.noise_uav_w), no_sensing)
+        ra = slot_rates(comm_sinr(gains, x_a * p, sc.noise_uav_w), no_sensing)
+        return np.where((ra > r0)[:, None, None], x_a, x0)
+
     def solve(
         self, traj: np.ndarray, delta: np.ndarray, eta0: np.ndarray, mask: np.ndarray | None = None
     ) -> tuple[np.ndarray, BlockResult]:
@@ -94,7 +119,8 @@ class CommPowerBlock:
             mask: optional (N, M, K) boolean, the links allowed to carry power.
 
         Returns:
-            eta: (N, M, K) W, never worse than ``eta0`` in true sum rate; and the block result.
+            eta: (N, M, K) W, never worse than ``eta0`` in true sum rate (nor, with
+            ``allocator_start``, than the env's allocator); and the block result.
         """
         t0 = time.perf_counter()
         sc = self.scenario
@@ -108,6 +134,9 @@ class CommPowerBlock:
         cap = np.ones(self.shape) if mask is None else np.asarray(mask, dtype=float)
         self.cap.value = cap.reshape(n, m * k)
         x0 = np.clip(np.asarray(eta0, dtype=float) / p, 0.0, None) * cap
+        given = self._true_rate(gains, x0 * p, delta)
+        if self.allocator_start:
+            x0 = self.start_point(gains, x0, cap)
         best = self._true_rate(gains, x0 * p, delta)
         status, solver, value, it = "skipped", "", float("nan"), 0
         eye = np.eye(k, dtype=bool)
@@ -129,5 +158,5 @@ class CommPowerBlock:
             gain, best, x0 = rate - best, rate, x
             if gain <= self.tol * max(abs(best), 1e-12):
                 break
-        ok = usable(status) or it > 1
+        ok = usable(status) or it > 1 or best > given
         return x0 * p, BlockResult(status, value, time.perf_counter() - t0, it, solver, ok)

@@ -6,9 +6,11 @@ import numpy as np
 import pytest
 
 from coisac_env.cli import main
+from coisac_env.errors import InputError
 from coisac_env.physics import best_server_mask, channel_gains, evaluate
-from coisac_env.plan import Plan, read_plan, straight_line_trajectory
+from coisac_env.plan import Plan, read_plan, straight_line_trajectory, write_plan
 from coisac_env.scenario import get_scenario
+from coisac_env.trajectories import greedy_trajectory
 from optimizer import SCHEMES, solve
 
 SMALL = {"num_slots": 8, "codebook": {"q": 3, "l": 4}, "mi_min_bits": 5.0}
@@ -71,6 +73,89 @@ def test_proposed_at_least_static(results):
     assert results["proposed"].plan.metrics["sum_rate"] >= results["static"].plan.metrics["sum_rate"] * (1 - 1e-3)
 
 
+@pytest.fixture(scope="module")
+def single_starts(small):
+    return {name: solve(small, "proposed", max_iter=3, init=(name,)) for name in ("straight", "bs-visit")}
+
+
+def test_multi_start_at_least_each_single_start(small, results, single_starts):
+    multi = results["proposed"]
+    assert [s["name"] for s in multi.starts] == ["straight", "bs-visit"]
+    assert multi.start in ("straight", "bs-visit")
+    for name, single in single_starts.items():
+        _check_plan(small, single.plan)
+        assert single.start == name and len(single.starts) == 1
+        assert multi.plan.metrics["sum_rate"] >= single.plan.metrics["sum_rate"] * (1 - 1e-9), name
+    # the history is the winner's, each start's final objective is recorded, and the plan says so
+    won = {s["name"]: s for s in multi.starts}[multi.start]
+    assert won["objective"] == pytest.approx(multi.plan.metrics["sum_rate"], rel=1e-12)
+    assert multi.history[0].blocks["init"]["start"] == multi.start
+    assert set(multi.start_histories) == {"straight", "bs-visit"}
+    assert multi.plan_dict["optimizer"]["start"] == multi.start
+    assert len(multi.plan_dict["optimizer"]["starts"]) == 2
+    for hist in multi.start_histories.values():
+        objs = [rec.objective for rec in hist]
+        assert all(b >= a for a, b in zip(objs, objs[1:], strict=False)), objs
+
+
+def test_static_keeps_the_straight_line(small, results):
+    assert [s["name"] for s in results["static"].starts] == ["straight"]
+    res = solve(small, "static", max_iter=1, init=("bs-visit",))
+    np.testing.assert_allclose(res.plan.trajectory, straight_line_trajectory(small))
+
+
+def _env_plan(sc) -> Plan:
+    """A plan as a learned policy would hand it over: the BS-visiting motion through the env."""
+    from agents.heuristics import GreedyPolicy
+
+    plan = GreedyPolicy().plan(sc)
+    assert plan.evaluate().feasible
+    return plan
+
+
+def test_init_plan_never_below_its_own_sum_rate(small, tmp_path):
+    start = _env_plan(small)
+    own = start.evaluate().sum_rate
+    res = solve(small, "proposed", max_iter=2, init_plan=start)
+    _check_plan(small, res.plan)
+    assert res.plan.metrics["sum_rate"] >= own * (1 - 1e-12)
+    entry = {s["name"]: s for s in res.starts}["init_plan"]
+    assert entry["init"] == "plan" and entry["objective"] >= own * (1 - 1e-12)
+    assert res.start_histories["init_plan"][0].objective == pytest.approx(own, rel=1e-12)
+    # the same from a file, and for a benchmark (which takes the trajectory only)
+    path = write_plan(tmp_path / "start.json", start)
+    res_f = solve(small, "proposed", max_iter=2, init_plan=str(path))
+    assert res_f.plan.metrics["sum_rate"] == pytest.approx(res.plan.metrics["sum_rate"], rel=1e-9)
+    res_b = solve(small, "best-server", max_iter=1, init_plan=path)
+    _check_plan(small, res_b.plan)
+    assert {s["name"]: s for s in res_b.starts}["init_plan"]["init"] == "plan trajectory"
+    skipped = {s["name"]: s for s in solve(small, "static", max_iter=1, init_plan=path).starts}["init_plan"]
+    assert skipped["status"] == "skipped"
+
+
+def test_init_plan_infeasible_values_fall_back_to_its_trajectory(small):
+    sc = small
+    traj = greedy_trajectory(sc)
+    zero = Plan(sc, traj, np.zeros(sc.num_slots), np.zeros((sc.num_slots, sc.num_bs, sc.num_uavs)),
+                np.zeros((sc.num_slots, sc.num_bs, sc.num_beams)))  # fmt: skip
+    assert not zero.evaluate().feasible  # no MI at all
+    res = solve(sc, "proposed", max_iter=1, init_plan=zero, init=("straight",))
+    _check_plan(sc, res.plan)
+    entry = {s["name"]: s for s in res.starts}["init_plan"]
+    assert entry["init"] == "plan trajectory" and entry["objective"] is not None
+
+
+def test_init_plan_and_init_errors(small):
+    other = get_scenario("paper-1", num_slots=6, codebook={"q": 3, "l": 4})
+    with pytest.raises(InputError, match="num_slots"):
+        solve(small, "proposed", init_plan=Plan(other, straight_line_trajectory(other), np.zeros(6),
+                                                np.zeros((6, 3, 3)), np.zeros((6, 3, 12))))  # fmt: skip
+    with pytest.raises(InputError, match="init"):
+        solve(small, "proposed", init=("zigzag",))
+    with pytest.raises(InputError):
+        solve(small, "proposed", init_plan="/nonexistent/plan.json")
+
+
 def test_per_uav_altitudes(small):
     sc = small.with_overrides(altitude_m=[70.0, 85.0, 100.0])
     res = solve(sc, "proposed", max_iter=2)
@@ -107,6 +192,23 @@ def test_cli_optimize(tmp_path, capsys):
     assert "infeasible" in capsys.readouterr().err
     assert main([*args, "--p-max", "-1", "--quiet"]) == 2
     assert main([*args, "--set", "bogus=1", "--quiet"]) == 2
+
+
+def test_cli_optimize_init_plan(tmp_path, capsys):
+    args = ["optimize", "--scenario", "paper-1", "--set", "num_slots=8", "--set", 'codebook={"q":3,"l":4}']
+    base = tmp_path / "base.json"
+    assert main([*args, "--mi-min", "5", "--max-iter", "1", "--init", "straight", "--quiet", "--out", str(base)]) == 0
+    own = read_plan(base).evaluate().sum_rate
+    capsys.readouterr()
+    out = tmp_path / "warm.json"
+    assert (
+        main([*args, "--mi-min", "5", "--max-iter", "1", "--init-plan", str(base), "--quiet", "--out", str(out)]) == 0
+    )
+    assert "init_plan" in capsys.readouterr().out
+    warm = read_plan(out)
+    assert warm.evaluate().feasible and warm.evaluate().sum_rate >= own * (1 - 1e-12)
+    assert main([*args, "--init-plan", str(tmp_path / "missing.json"), "--quiet"]) == 2
+    assert main([*args, "--init", "zigzag", "--quiet"]) == 2
 
 
 @pytest.mark.slow

@@ -4,7 +4,9 @@ import numpy as np
 import pytest
 from scipy.optimize import linprog, minimize
 
+from coisac_env.allocation import optimize_comm_power
 from coisac_env.physics import (
+    best_server_mask,
     channel_gains,
     comm_sinr,
     evaluate,
@@ -15,6 +17,7 @@ from coisac_env.physics import (
 )
 from coisac_env.plan import straight_line_trajectory
 from coisac_env.scenario import get_scenario
+from coisac_env.trajectories import greedy_trajectory
 from optimizer.blocks.comm_power import CommPowerBlock, rate_surrogate
 from optimizer.blocks.sensing_power import mi_surrogate, solve_sensing_power
 from optimizer.blocks.time_division import knapsack_delta, solve_delta, uniform_delta
@@ -38,13 +41,14 @@ def _rate(sc, traj, delta, eta):
     return float(slot_rates(comm_sinr(channel_gains(traj, sc), eta, sc.noise_uav_w), delta).sum())
 
 
+@pytest.mark.parametrize("allocator_start", [False, True])
 @pytest.mark.parametrize("m_bs", [1, 2])
-def test_comm_sca_fixed_point_against_scipy(m_bs):
+def test_comm_sca_fixed_point_against_scipy(m_bs, allocator_start):
     sc = _small(m_bs, n_slots=2)
     traj = straight_line_trajectory(sc)
     delta = np.array([0.2, 1.0])  # slot 1 carries no rate: the instance is slot 0 alone
     k, p = sc.num_uavs, sc.p_comm_max_w
-    block = CommPowerBlock(sc, max_sca=30, tol=1e-9)
+    block = CommPowerBlock(sc, max_sca=30, tol=1e-9, allocator_start=allocator_start)
     eta, res = block.solve(traj, delta, np.full((2, m_bs, k), p / k))
     assert res.ok
     sca = _rate(sc, traj[:1], delta[:1], eta[:1])
@@ -69,6 +73,37 @@ def test_comm_sca_fixed_point_against_scipy(m_bs):
         best = max(best, max(vals))
     assert sca >= best * (1 - 1e-3)
     assert np.all(eta.sum(axis=-1) <= p * (1 + 1e-9))
+
+
+@pytest.mark.parametrize("traj_kind", ["straight", "bs-visit", "random"])
+def test_comm_block_at_least_the_env_allocator(traj_kind):
+    sc = get_scenario("paper-1", num_slots=8, codebook={"q": 3, "l": 4}, mi_min_bits=5.0)
+    n, m, k, p = sc.num_slots, sc.num_bs, sc.num_uavs, sc.p_comm_max_w
+    rng = np.random.default_rng(7)
+    traj = {"straight": straight_line_trajectory(sc), "bs-visit": greedy_trajectory(sc)}.get(traj_kind)
+    if traj is None:
+        traj = straight_line_trajectory(sc) + rng.normal(0, 30, (n, k, 2))
+    delta = rng.uniform(0, 0.6, n)
+    gains = channel_gains(traj, sc)
+    eta_a, val_a = optimize_comm_power(gains, p, sc.noise_uav_w)
+    alloc = float(((1 - delta) * val_a).sum())
+    assert _rate(sc, traj, delta, eta_a) == pytest.approx(alloc, rel=1e-9)
+    uniform = np.full((n, m, k), p / k)
+    eta, res = CommPowerBlock(sc).solve(traj, delta, uniform)
+    assert res.ok
+    out = _rate(sc, traj, delta, eta)
+    assert out >= alloc * (1 - 1e-9)
+    assert out >= _rate(sc, traj, delta, uniform) * (1 - 1e-9)
+    assert np.all(eta >= 0) and np.all(eta.sum(axis=-1) <= p * (1 + 1e-9))
+    # without the allocator start: never below its own start, and not above the combined block
+    eta_u, _ = CommPowerBlock(sc, allocator_start=False).solve(traj, delta, uniform)
+    assert _rate(sc, traj, delta, eta_u) >= _rate(sc, traj, delta, uniform) * (1 - 1e-9)
+    # with a best-server mask the start is masked: powers stay on serving links, never below eta0
+    mask = best_server_mask(gains)
+    eta0 = np.where(mask, p, 0.0)
+    eta_m, _ = CommPowerBlock(sc).solve(traj, delta, eta0, mask)
+    assert np.all(eta_m[~mask] == 0.0)
+    assert _rate(sc, traj, delta, eta_m) >= _rate(sc, traj, delta, eta0) * (1 - 1e-9)
 
 
 def test_rate_surrogate_tight_value_and_gradient():
