@@ -54,6 +54,44 @@ DELTA_FLOOR = 1e-3
 _LN2 = np.log(2.0)
 
 
+def _many_short_rows(x: np.ndarray) -> bool:
+    """True when x has short last rows (< 8) in bulk: numpy's per-row reduction loop then
+    costs more than one vectorized operation per column (which gives the same numbers)."""
+    return x.shape[-1] < 8 and x.size > 64 * x.shape[-1]
+
+
+def _row_sum(x: np.ndarray) -> np.ndarray:
+    """x.sum(axis=-1), bitwise (short rows are summed in order, as numpy does below 8)."""
+    if not _many_short_rows(x):
+        return x.sum(axis=-1)
+    out = x[..., 0].copy()
+    for j in range(1, x.shape[-1]):
+        out += x[..., j]
+    return out
+
+
+def _row_max(x: np.ndarray) -> np.ndarray:
+    """x.max(axis=-1) for finite x."""
+    if not _many_short_rows(x):
+        return x.max(axis=-1)
+    out = x[..., 0].copy()
+    for j in range(1, x.shape[-1]):
+        np.maximum(out, x[..., j], out=out)
+    return out
+
+
+def _row_argmax(x: np.ndarray) -> np.ndarray:
+    """x.argmax(axis=-1) (first maximum) for finite x."""
+    if not _many_short_rows(x):
+        return x.argmax(axis=-1)
+    best, idx = x[..., 0].copy(), np.zeros(x.shape[:-1], dtype=np.intp)
+    for j in range(1, x.shape[-1]):
+        up = x[..., j] > best
+        idx[up] = j
+        np.maximum(best, x[..., j], out=best)
+    return idx
+
+
 # --- communication power ---------------------------------------------------------------------
 
 
@@ -105,7 +143,7 @@ def project_capped_simplex(x: np.ndarray, cap: float) -> np.ndarray:
         css = np.cumsum(u, axis=-1)
     css -= cap
     css /= np.arange(1.0, x.shape[-1] + 1.0)
-    theta = np.maximum(css.max(axis=-1, keepdims=True), 0.0)
+    theta = np.maximum(_row_max(css)[..., None], 0.0)
     return np.maximum(x - theta, 0.0)
 
 
@@ -192,7 +230,7 @@ def _ascend(p, q, p_max, noise_w, eta, iterations, tol=0.0):
     z[..., 0, :mk] = eta
     ti = eta @ p + noise_w
     z[..., 0, mk:-1] = ti
-    z[..., 0, -1] = np.log2(ti[..., :k] / ti[..., k:]).sum(axis=-1)
+    z[..., 0, -1] = _row_sum(np.log2(ti[..., :k] / ti[..., k:]))
     flat = z.reshape(-1, 3, width)
     rows = np.arange(flat.shape[0])
     y = np.empty((*batch, 2 * k2))
@@ -200,11 +238,16 @@ def _ascend(p, q, p_max, noise_w, eta, iterations, tol=0.0):
     p_c = p[..., None, :, :]
     steps = None  # (..., S, 2): Newton and plain step lengths
     step_cap = np.array([1.0, np.inf])
+    # views into the buffers, made once (numpy call overhead dominates for one environment)
+    cur = z[..., 0, :]
+    eta, val, cur_ti = cur[..., :mk], cur[..., -1], cur[..., mk:-1]
+    eta_b, val_b = eta[..., None, :], val[..., None]
+    y_inv, y_sq = y[..., :k2], y[..., k2:]
+    d_newton, d_plain, d_rows = dirs[..., 0, :], dirs[..., 1, :], dirs.reshape(*batch, 2, mk // k, k)
+    c_eta, c_tiv, c_val, every = z[..., 1:, :mk], z[..., 1:, mk:-1], z[..., 1:, -1], z[..., :, -1]
     for _ in range(iterations):
-        cur = z[..., 0, :]
-        eta, val = cur[..., :mk], cur[..., -1]
-        np.divide(1.0, cur[..., mk:-1], out=y[..., :k2])
-        np.multiply(y[..., :k2], y[..., :k2], out=y[..., k2:])
+        np.divide(1.0, cur_ti, out=y_inv)
+        np.multiply(y_inv, y_inv, out=y_sq)
         gh = y @ q  # (..., S, 2 M K): gradient, -diagonal Hessian
         grad = gh[..., :mk]
         curv = np.maximum(gh[..., mk:], np.abs(grad) * (4.0 / p_max))
@@ -213,24 +256,23 @@ def _ascend(p, q, p_max, noise_w, eta, iterations, tol=0.0):
             steps = np.empty((*batch, 2))
             steps[..., 0] = 1.0
             steps[..., 1] = plain
-        np.divide(grad, curv, out=dirs[..., 0, :])
-        dirs[..., 1, :] = grad
+        np.divide(grad, curv, out=d_newton)
+        d_plain[...] = grad
         dirs *= steps[..., None]
-        dirs += eta[..., None, :]
-        cand = project_capped_simplex(dirs.reshape(*batch, 2, mk // k, k), p_max).reshape(*batch, 2, mk)
-        z[..., 1:, :mk] = cand
+        dirs += eta_b
+        cand = project_capped_simplex(d_rows, p_max).reshape(*batch, 2, mk)
+        c_eta[...] = cand
         c_ti = cand @ p_c
         c_ti += noise_w
-        z[..., 1:, mk:-1] = c_ti
-        c_val = np.log2(c_ti[..., :k] / c_ti[..., k:]).sum(axis=-1)  # (..., S, 2)
-        z[..., 1:, -1] = c_val
-        ok = c_val > val[..., None]
+        c_tiv[...] = c_ti
+        ratio = c_ti[..., :k] / c_ti[..., k:]
+        c_val[...] = _row_sum(np.log2(ratio, out=ratio))  # (..., S, 2)
+        ok = c_val > val_b
         old = val.copy() if tol > 0 else None
         # keep the current point unless a proposal is strictly better; ties go to Newton
-        pick = z[..., :, -1].argmax(axis=-1)
-        z[..., 0, :] = flat[rows, pick.reshape(-1)].reshape(*batch, width)
+        cur[...] = flat[rows, _row_argmax(every).reshape(-1)].reshape(cur.shape)
         steps = np.minimum(steps * np.where(ok, 2.0, 0.25), step_cap)
-        if tol > 0 and np.all(z[..., 0, -1] - old <= tol * np.abs(old)):
+        if tol > 0 and np.all(val - old <= tol * np.abs(old)):
             break
     return z[..., 0, :mk].copy(), z[..., 0, -1].copy(), z[..., 0, mk:-1].copy()
 
@@ -278,7 +320,7 @@ def optimize_comm_power(
     if num_starts > 0:
         flat = patterns.reshape(len(patterns), m * k)  # (V, M K)
         ti = flat @ p + noise_w  # (..., V, 2K): total and interference power per pattern
-        score = np.log2(ti[..., :k] / ti[..., k:]).sum(axis=-1)  # (..., V)
+        score = _row_sum(np.log2(ti[..., :k] / ti[..., k:]))  # (..., V)
         best = np.argsort(-score, axis=-1)[..., :num_starts]  # (..., S)
         starts.append(flat[best])
     init = np.concatenate(starts, axis=-2)  # (..., 1 + S, M K)
