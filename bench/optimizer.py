@@ -2,6 +2,10 @@
 """Wall time of the proposed scheme on paper-1 (R_min = 100 bits) and each block's share.
 
 /work/venv/bin/python bench/optimizer.py [--scenario paper-1] [--mi-min 100] [--scheme proposed]
+    [--max-iter N] [--init straight,bs-visit] [--init-plan PLAN.json]
+
+Block shares are summed over every start of the multi-start; each start's wall time and final
+sum rate are listed too.
 """
 
 from __future__ import annotations
@@ -25,16 +29,24 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--mi-min", type=float, default=100.0)
     ap.add_argument("--scheme", default="proposed")
     ap.add_argument("--max-iter", type=int, default=None)
+    ap.add_argument("--init", default=None, help="comma-separated initial trajectories (default: the scheme's)")
+    ap.add_argument("--init-plan", default=None, help="an extra start: a plan file")
     args = ap.parse_args(argv)
     sc = get_scenario(args.scenario, mi_min_bits=args.mi_min)
     opts = {} if args.max_iter is None else {"max_iter": args.max_iter}
+    if args.init:
+        opts["init"] = tuple(args.init.split(","))
     t0 = time.perf_counter()
-    res = solve(sc, args.scheme, **opts)
+    res = solve(sc, args.scheme, init_plan=args.init_plan, **opts)
     wall = time.perf_counter() - t0
     m = res.plan.metrics if res.plan else {"sum_rate": float("nan"), "radar_mi": res.best_mi}
     print(f"{args.scheme} on {args.scenario}, R_min = {args.mi_min:g} bits: wall {wall:.1f} s, "
           f"{len(res.history) - 1} AO iterations, status {res.status}, "
-          f"sum rate {m['sum_rate']:.3f}, MI {m['radar_mi']:.3f}")  # fmt: skip
+          f"sum rate {m['sum_rate']:.3f}, MI {m['radar_mi']:.3f}, start {res.start}")  # fmt: skip
+    for st in res.starts:
+        obj = "-" if st["objective"] is None else f"{st['objective']:.3f}"
+        it = f"{st['iterations']} it"
+        print(f"  start {st['name']:10s} {st['time_s']:7.2f} s  {it}  {st['status']:9s} sum rate {obj}")
     times = res.block_times()
     total = sum(times.values())
     for name, t in sorted(times.items(), key=lambda kv: -kv[1]):
