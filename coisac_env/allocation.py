@@ -27,6 +27,7 @@ cvxpy on the step path. The rates and MI are always computed by :mod:`coisac_env
 
 from __future__ import annotations
 
+import functools
 import itertools
 
 import numpy as np
@@ -177,15 +178,22 @@ def _ascent_matrices(gains: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
             sum_k ln(T_k / I_k) in eta_flat.
     """
     m, k = gains.shape[-3], gains.shape[-1]
-    total = np.swapaxes(gains, -2, -1).reshape(*gains.shape[:-3], m * k, k)  # [(m, i), k] = G_mki
-    off = total * np.tile(1.0 - np.eye(k), (m, 1))  # zero where i == k
-    p = np.concatenate([total, off], axis=-1)
-    sign = np.concatenate([np.ones(k), -np.ones(k)])
-    zero = np.zeros_like(p)
-    q = np.concatenate(
-        [np.concatenate([p * sign, zero], axis=-1), np.concatenate([zero, (p * p) * sign], axis=-1)], axis=-2
-    )
-    return p, np.swapaxes(q, -2, -1).copy()
+    mk = m * k
+    off_mask, sign = _flat_masks(m, k)
+    p = np.empty((*gains.shape[:-3], mk, 2 * k))
+    p[..., :k] = np.swapaxes(gains, -2, -1).reshape(*gains.shape[:-3], mk, k)  # [(m, i), k] = G_mki
+    np.multiply(p[..., :k], off_mask, out=p[..., k:])  # zero where i == k
+    q = np.zeros((*gains.shape[:-3], 4 * k, 2 * mk))
+    ps = p * sign
+    q[..., : 2 * k, :mk] = np.swapaxes(ps, -2, -1)
+    q[..., 2 * k :, mk:] = np.swapaxes(p * ps, -2, -1)
+    return p, q
+
+
+@functools.lru_cache(maxsize=16)
+def _flat_masks(m: int, k: int) -> tuple[np.ndarray, np.ndarray]:
+    """(M K, K) 1 - [i == k] and the (2K,) signs [+1]*K + [-1]*K of :func:`_ascent_matrices`."""
+    return np.tile(1.0 - np.eye(k), (m, 1)), np.concatenate([np.ones(k), -np.ones(k)])
 
 
 def ascend_comm_power(

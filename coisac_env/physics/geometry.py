@@ -196,17 +196,25 @@ class Codebook(NamedTuple):
     Attributes:
         phi, omega: (B,) direction cosines (:func:`codebook_cosines`).
         phases: (8, B) their :func:`direction_phases`.
+        weights: (4, 2, B) the :func:`array_gain_from_phases` contraction weights of ``phases``.
     """
 
     phi: np.ndarray
     omega: np.ndarray
     phases: np.ndarray
+    weights: np.ndarray
+
+
+def _sine_weights(d2: np.ndarray) -> np.ndarray:
+    """(4, 2, ...) [cos b, -sin b] for each of the four (sin, cos) pairs of phases d2 (8, ...)."""
+    return np.stack([d2[1::2], -d2[0::2]], axis=1)
 
 
 def codebook_directions(scenario: Scenario) -> Codebook:
     """The :class:`Codebook` of ``scenario`` (cosines and phases of every beam)."""
     phi, omega = codebook_cosines(scenario)
-    return Codebook(phi, omega, direction_phases(phi, omega, scenario.array))
+    phases = direction_phases(phi, omega, scenario.array)
+    return Codebook(phi, omega, phases, _sine_weights(phases))
 
 
 class SlotGeometry(NamedTuple):
@@ -254,13 +262,16 @@ def fejer_from_phases(p1: np.ndarray, p2: np.ndarray, n: int) -> np.ndarray:
     return _fejer_sin(p1[0] * p2[1] - p1[1] * p2[0], p1[2] * p2[3] - p1[3] * p2[2], n)
 
 
-def array_gain_from_phases(d1: np.ndarray, d2: np.ndarray, array: ArrayConfig) -> np.ndarray:
+def array_gain_from_phases(
+    d1: np.ndarray, d2: np.ndarray, array: ArrayConfig, weights: np.ndarray | None = None
+) -> np.ndarray:
     """|a_1^H a_2|^2 = F_Nx F_Ny between every direction of d1 and every direction of d2.
 
     Args:
         d1: (8, ...) :func:`direction_phases` of the first directions.
         d2: (8, B) :func:`direction_phases` of the second ones (e.g. a codebook).
         array: the array.
+        weights: optional precomputed contraction weights of d2 (:attr:`Codebook.weights`).
 
     Returns:
         (..., B): the same numbers as :func:`array_gain` of every pair (to about 1e-11
@@ -271,9 +282,8 @@ def array_gain_from_phases(d1: np.ndarray, d2: np.ndarray, array: ArrayConfig) -
     """
     v = np.moveaxis(d1, 0, -1)  # (..., 8): pairs (sin, cos) of hx, Nx hx, hy, Ny hy
     # sin(a - b) = sin a cos b - cos a sin b: contract (sin a, cos a) with (cos b, -sin b)
-    sines = [
-        np.einsum("...i,ib->...b", v[..., 2 * q : 2 * q + 2], np.stack([d2[2 * q + 1], -d2[2 * q]])) for q in range(4)
-    ]
+    w = _sine_weights(d2) if weights is None else weights
+    sines = [np.einsum("...i,ib->...b", v[..., 2 * q : 2 * q + 2], w[q]) for q in range(4)]
     shx, snx, shy, sny = sines
     den = shx * shy
     flag = np.abs(den) < FEJER_TAYLOR_BELOW

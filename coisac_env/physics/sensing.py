@@ -62,13 +62,14 @@ def beam_gains(
         (..., N, M, K, B) in [0, Np].
     """
     arr = scenario.array
+    d = direction_phases(phi, omega, arr) if phases is None else phases
     if codebook is None:
         codebook = codebook_directions(scenario)
     elif not isinstance(codebook, Codebook):
         phi_b, omega_b = codebook
-        codebook = Codebook(phi_b, omega_b, direction_phases(phi_b, omega_b, arr))
-    d = direction_phases(phi, omega, arr) if phases is None else phases
-    return array_gain_from_phases(d, codebook.phases, arr) / arr.num_elements
+        beams = direction_phases(phi_b, omega_b, arr)
+        return array_gain_from_phases(d, beams, arr) / arr.num_elements
+    return array_gain_from_phases(d, codebook.phases, arr, codebook.weights) / arr.num_elements
 
 
 def radar_gains(dist: np.ndarray, radar_ref_gain: float) -> np.ndarray:
