@@ -2,7 +2,8 @@
 
 :class:`AOSCAPolicy` is a plan policy (:class:`agents.base.PlanPolicy`): ``plan(scenario)``
 runs :func:`optimizer.solve` for the scenario and returns its plan. Solves are cached on disk
-as ``coisac-plan/1`` files named by a hash of (scenario, scheme, options), so that a
+as ``coisac-plan/1`` files named by a hash of (scenario, scheme, options, the optimizer's
+source code), so that a
 comparison over many scenarios solves each one once; the cached file also keeps the solve's
 wall time, status and iteration count (``extra`` keys ``solve_time_s``, ``status``,
 ``iterations``), which the comparison reports as the oracle's decision time.
@@ -28,9 +29,32 @@ __all__ = ["AOSCAPolicy", "cache_key", "DEFAULT_CACHE"]
 DEFAULT_CACHE = Path("results") / "cache" / "aosca"
 
 
-def cache_key(scenario: Scenario, scheme: str, options: Mapping[str, Any]) -> str:
-    """A stable hash (16 hex digits) of the scenario, the scheme and the solver options."""
-    blob = json.dumps({"scenario": scenario.to_dict(), "scheme": scheme, "options": dict(options)}, sort_keys=True)
+def optimizer_fingerprint() -> str:
+    """A hash of the optimizer's source files (and the env allocator it may start from).
+
+    Part of the cache key, so that a changed optimizer never serves plans of the old one.
+    """
+    import optimizer
+
+    root = Path(optimizer.__file__).parent
+    files = sorted(root.rglob("*.py"))
+    alloc = Path(__file__).resolve().parents[1] / "coisac_env" / "allocation.py"
+    if alloc.is_file():
+        files.append(alloc)
+    digest = hashlib.sha256()
+    for f in files:
+        digest.update(f.relative_to(f.parents[1]).as_posix().encode())
+        digest.update(f.read_bytes())
+    return digest.hexdigest()[:16]
+
+
+def cache_key(scenario: Scenario, scheme: str, options: Mapping[str, Any], fingerprint: str | None = None) -> str:
+    """A stable hash (16 hex digits) of the scenario, the scheme, the solver options and the
+    optimizer's code (:func:`optimizer_fingerprint` unless ``fingerprint`` is given)."""
+    code = optimizer_fingerprint() if fingerprint is None else fingerprint
+    blob = json.dumps(
+        {"scenario": scenario.to_dict(), "scheme": scheme, "options": dict(options), "code": code}, sort_keys=True
+    )
     return hashlib.sha256(blob.encode()).hexdigest()[:16]
 
 

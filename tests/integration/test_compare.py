@@ -108,7 +108,10 @@ def test_aosca_cache_keys_and_reuse(tmp_path, monkeypatch):
         calls.append((scheme, options))
         return _FakeResult(GreedyPolicy().plan(scenario))
 
-    monkeypatch.setitem(__import__("sys").modules, "optimizer", types.SimpleNamespace(solve=solve))
+    import optimizer as real
+
+    fake = types.SimpleNamespace(solve=solve, __file__=real.__file__)
+    monkeypatch.setitem(__import__("sys").modules, "optimizer", fake)
     sc = small()
     pol = AOSCAPolicy(options={"max_iters": 2}, cache_dir=tmp_path)
     first = pol.plan(sc)
@@ -119,8 +122,9 @@ def test_aosca_cache_keys_and_reuse(tmp_path, monkeypatch):
     np.testing.assert_array_equal(again.trajectory, first.trajectory)
     assert again.extra["solve_time_s"] == first.extra["solve_time_s"]
     variants = [(sc, "proposed", 2), (sc, "static", 2), (sc, "proposed", 3), (small(mi_min_bits=5.0), "proposed", 2)]
-    keys = {cache_key(s, scheme, {"max_iters": it}) for s, scheme, it in variants}
-    assert len(keys) == 4
+    keys = {cache_key(s, scheme, {"max_iters": it}, fingerprint="a") for s, scheme, it in variants}
+    keys.add(cache_key(sc, "proposed", {"max_iters": 2}, fingerprint="b"))  # another optimizer version
+    assert len(keys) == 5
     AOSCAPolicy(name="static", scheme="static", cache_dir=tmp_path).plan(sc)
     assert calls[-1] == ("static", {})
 
