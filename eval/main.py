@@ -85,7 +85,11 @@ def compare_main(args: argparse.Namespace | Sequence[str]) -> tuple[list[dict], 
         scenarios = {Path(args.scenario).stem: base}
     policies = parse_policies(args.policies, _pairs(args.aosca_opt, "--aosca-opt"), args.cache)
     reference = "aosca" if "aosca" in policies else None
+    from agents.aosca import AOSCAPolicy, optimizer_fingerprint
+
+    fingerprint = optimizer_fingerprint() if any(isinstance(p, AOSCAPolicy) for p in policies.values()) else None
     config = {
+        "optimizer_fingerprint": fingerprint,
         "scenario": args.scenario, "mi_min_bits": base.mi_min_bits, "policies": args.policies,
         "episodes": args.episodes, "randomize": bool(args.randomize),
         "seeds": args.seeds if args.randomize else None, "aosca_options": _pairs(args.aosca_opt, "--aosca-opt"),
