@@ -71,6 +71,16 @@ def _row_sum(x: np.ndarray) -> np.ndarray:
     return out
 
 
+def _row_prod(x: np.ndarray) -> np.ndarray:
+    """x.prod(axis=-1) (short rows multiplied in order)."""
+    if not _many_short_rows(x):
+        return x.prod(axis=-1)
+    out = x[..., 0].copy()
+    for j in range(1, x.shape[-1]):
+        out *= x[..., j]
+    return out
+
+
 def _row_max(x: np.ndarray) -> np.ndarray:
     """x.max(axis=-1) for finite x."""
     if not _many_short_rows(x):
@@ -285,6 +295,26 @@ def _ascend(p, q, p_max, noise_w, eta, iterations, tol=0.0):
     return z[..., 0, :mk].copy(), z[..., 0, -1].copy(), z[..., 0, mk:-1].copy()
 
 
+def _best_patterns(ratio: np.ndarray, count: int) -> np.ndarray:
+    """Indices (..., count) of the patterns with the largest sum_k log2(ratio_k), best first.
+
+    ratio: (..., V, K) T_k / I_k >= 1 of each pattern. Ranked by the product of the ratios (the
+    same order, without a logarithm per entry) when no product overflows, for large batches.
+    """
+    if ratio.size <= 16384 or ratio.shape[-1] >= 8:  # a few envs: the plain ranking is cheaper
+        return np.argsort(-_row_sum(np.log2(ratio)), axis=-1)[..., :count]
+    score = _row_prod(ratio)
+    if not np.isfinite(score).all():
+        score = _row_sum(np.log2(ratio))
+    v = score.shape[-1]
+    if count < v:
+        top = np.argpartition(-score, count - 1, axis=-1)[..., :count]  # the best, unordered
+    else:
+        top = np.broadcast_to(np.arange(v), score.shape).copy()
+    order = np.argsort(-np.take_along_axis(score, top, axis=-1), axis=-1, kind="stable")
+    return np.take_along_axis(top, order, axis=-1)
+
+
 def optimize_comm_power(
     gains: np.ndarray,
     p_max: float,
@@ -328,8 +358,7 @@ def optimize_comm_power(
     if num_starts > 0:
         flat = patterns.reshape(len(patterns), m * k)  # (V, M K)
         ti = flat @ p + noise_w  # (..., V, 2K): total and interference power per pattern
-        score = _row_sum(np.log2(ti[..., :k] / ti[..., k:]))  # (..., V)
-        best = np.argsort(-score, axis=-1)[..., :num_starts]  # (..., S)
+        best = _best_patterns(ti[..., :k] / ti[..., k:], num_starts)  # (..., S)
         starts.append(flat[best])
     init = np.concatenate(starts, axis=-2)  # (..., 1 + S, M K)
     eta, val, _ = _ascend(p, q, p_max, noise_w, init, iterations, tol)
