@@ -174,3 +174,21 @@ def test_vectorized_ascent_matches_the_plain_ascent():
         ref_eta, ref_val = _reference_ascent(gains[s], sc.p_comm_max_w, sc.noise_uav_w, init[s], 8)
         assert val[s] == pytest.approx(ref_val, rel=1e-12)
         np.testing.assert_allclose(eta[s], ref_eta, rtol=1e-9, atol=1e-9 * sc.p_comm_max_w)
+
+
+def test_large_batch_pattern_ranking_matches_the_log_sum_ranking():
+    from coisac_env.allocation import _best_patterns, support_patterns
+
+    sc = get_scenario("paper-1")
+    rng = np.random.default_rng(4)
+    pos = rng.uniform([-50, -250], [550, 300], size=(64, sc.num_uavs, 2))
+    gains = channel_gains(pos, sc)  # (64, M, K, K)
+    flat = support_patterns(sc.num_bs, sc.num_uavs, sc.p_comm_max_w).reshape(-1, sc.num_bs * sc.num_uavs)
+    g = np.swapaxes(gains, -2, -1).reshape(64, -1, sc.num_uavs)  # [(m, i), k]
+    total = flat @ g + sc.noise_uav_w
+    interference = flat @ (g * np.tile(1.0 - np.eye(sc.num_uavs), (sc.num_bs, 1))) + sc.noise_uav_w
+    ratio = total / interference  # (64, V, K)
+    assert ratio.size > 16384  # the product path
+    ref = np.argsort(-np.log2(ratio).sum(axis=-1), axis=-1)[:, :4]
+    np.testing.assert_array_equal(_best_patterns(ratio, 4), ref)
+    np.testing.assert_array_equal(_best_patterns(ratio[:2], 4), ref[:2])  # the small-batch path
