@@ -1,4 +1,4 @@
-"""The alternating loop: comm power, sensing power, delta, trajectory, until the rate settles.
+"""The alternating loop: comm, sensing power, sensing time, delta, trajectory, until the rate settles.
 
 Every block's output is a *candidate*: it is accepted only if the physics (:func:`evaluate`)
 finds it feasible (every constraint of (P1), the MI budget included) and its true sum rate is
@@ -29,6 +29,7 @@ from coisac_env.trajectories import greedy_trajectory, straight_line_trajectory
 from optimizer._solve import BlockResult
 from optimizer.blocks.comm_power import CommPowerBlock
 from optimizer.blocks.sensing_power import solve_sensing_power
+from optimizer.blocks.sensing_time import solve_sensing_time
 from optimizer.blocks.time_division import solve_delta
 from optimizer.blocks.trajectory import TrajectoryOptions, mi_max_step, trajectory_block
 from optimizer.schemes import SchemeConfig
@@ -61,6 +62,10 @@ class AOOptions:
             offer the env's water-filled sensing powers
             (:func:`coisac_env.allocation.optimize_sensing_power`) as a candidate before the
             sensing block (accepted under the usual rules).
+        sensing_time: run the joint time-division + sensing-power block
+            (:mod:`optimizer.blocks.sensing_time`) after the sensing block, before the delta
+            LP, in every scheme that optimizes the sensing powers (one delta for all slots in
+            ``uniform-time``). False: the paper's P2.3 then P3 only.
         trajectory: options of Algorithm 1.
     """
 
@@ -71,6 +76,7 @@ class AOOptions:
     max_beams: int | None = 32
     init: tuple[str, ...] | None = None
     allocator_start: bool = True
+    sensing_time: bool = True
     trajectory: TrajectoryOptions = field(default_factory=TrajectoryOptions)
 
 
@@ -418,6 +424,11 @@ def _run_start(
                 max_beams=opts.max_beams,
             )
             consider("sensing_power", _State(state.traj, state.delta, state.eta_c, eta_s), res, blocks)
+            if opts.sensing_time:
+                delta, eta_s, res = solve_sensing_time(
+                    sc, state.traj, state.eta_c, state.eta_s, target, uniform=cfg.uniform_delta
+                )
+                consider("sensing_time", _State(state.traj, delta, state.eta_c, eta_s), res, blocks)
         delta, res = solve_delta(sc, state.traj, state.eta_c, state.eta_s, target, uniform=cfg.uniform_delta)
         eta_s = state.eta_s if cfg.optimize_sensing else _uniform_sensing(sc, delta)
         consider("time_division", _State(state.traj, delta, state.eta_c, eta_s), res, blocks)
