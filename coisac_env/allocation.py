@@ -146,16 +146,27 @@ def project_capped_simplex(x: np.ndarray, cap: float) -> np.ndarray:
     """
     u = np.sort(x, axis=-1)[..., ::-1]
     k = x.shape[-1]
-    if k <= 8 and x.size > 64 * k:  # many short rows: column-wise running sums beat cumsum's row loop
+    if _many_short_rows(x):  # column-wise running sums and maxima beat numpy's per-row loops
         css = u.copy()
         for j in range(1, k):
             css[..., j] += css[..., j - 1]
+        css -= cap
+        css /= _counts(k)
+        theta = _row_max(css)[..., None]
     else:
         css = np.cumsum(u, axis=-1)
-    css -= cap
-    css /= np.arange(1.0, x.shape[-1] + 1.0)
-    theta = np.maximum(_row_max(css)[..., None], 0.0)
-    return np.maximum(x - theta, 0.0)
+        css -= cap
+        css /= _counts(k)
+        theta = css.max(axis=-1, keepdims=True)
+    np.maximum(theta, 0.0, out=theta)
+    out = x - theta
+    return np.maximum(out, 0.0, out=out)
+
+
+@functools.lru_cache(maxsize=16)
+def _counts(k: int) -> np.ndarray:
+    """1, 2, ..., k as floats."""
+    return np.arange(1.0, k + 1.0)
 
 
 def support_patterns(num_bs: int, num_uavs: int, p_max: float, limit: int = 4096) -> np.ndarray:
