@@ -1,9 +1,10 @@
 """The physics of CoISAC: pure, vectorized numpy functions (the single source of truth).
 
-Modules: :mod:`geometry` (distances, direction cosines, steering vectors, codebook),
-:mod:`comm` (gains, SINR, rates), :mod:`sensing` (beam and radar gains, sensing SINR, MI),
-:mod:`constraints` (feasibility of (P1)), :mod:`gradients` (Section III-C),
-:mod:`metrics` (one plan's figures of merit).
+Modules: :mod:`geometry` (distances, direction cosines, steering vectors, codebook, the
+phase-form Fejer kernel), :mod:`comm` (gains, SINR, rates), :mod:`sensing` (beam and radar
+gains, sensing SINR, MI), :mod:`constraints` (feasibility of (P1)), :mod:`gradients`
+(Section III-C), :mod:`metrics` (one plan's figures of merit). Every public name of those
+modules (their ``__all__``) is re-exported here; tests/unit/test_physics_exports.py keeps it so.
 """
 
 from coisac_env.physics.comm import (
@@ -15,14 +16,29 @@ from coisac_env.physics.comm import (
     slot_rates,
     uav_rates,
 )
-from coisac_env.physics.constraints import CONSTRAINTS, Violation, check_constraints
+from coisac_env.physics.constraints import (
+    CONSTRAINTS,
+    POS_TOL_M,
+    REL_TOL,
+    Violation,
+    check_constraints,
+)
 from coisac_env.physics.geometry import (
+    FEJER_TAYLOR_BELOW,
+    Codebook,
+    SlotGeometry,
     array_gain,
+    array_gain_from_phases,
+    axis_phases,
     codebook_angles,
     codebook_cosines,
+    codebook_directions,
     direction_cosines,
+    direction_phases,
     fejer,
+    fejer_from_phases,
     slant_distance,
+    slot_geometry,
     steering_vector,
 )
 from coisac_env.physics.gradients import (
@@ -30,9 +46,16 @@ from coisac_env.physics.gradients import (
     directional_gain_and_grad,
     directional_gain_gradient,
     fejer_derivative,
+    mrt_directional_gain_and_grad,
+    mrt_gain_and_grad,
+    radar_terms_and_grad,
     steering_vector_jacobian,
 )
-from coisac_env.physics.metrics import Evaluation, evaluate, flat_beams
+from coisac_env.physics.metrics import (
+    Evaluation,
+    evaluate,
+    flat_beams,
+)
 from coisac_env.physics.sensing import (
     SensingCoefficients,
     beam_gains,
@@ -45,32 +68,46 @@ from coisac_env.physics.sensing import (
 
 __all__ = [
     "CONSTRAINTS",
+    "Codebook",
     "Evaluation",
+    "FEJER_TAYLOR_BELOW",
+    "POS_TOL_M",
+    "REL_TOL",
     "SensingCoefficients",
+    "SlotGeometry",
     "Violation",
     "array_gain",
+    "array_gain_from_phases",
+    "axis_phases",
     "beam_gains",
     "best_server_mask",
     "channel_gains",
     "check_constraints",
     "codebook_angles",
     "codebook_cosines",
+    "codebook_directions",
     "comm_sinr",
     "direction_cosine_jacobian",
     "direction_cosines",
+    "direction_phases",
     "directional_gain_and_grad",
     "directional_gain_gradient",
     "evaluate",
     "fejer",
     "fejer_derivative",
+    "fejer_from_phases",
     "flat_beams",
+    "mrt_directional_gain_and_grad",
+    "mrt_gain_and_grad",
     "path_gain",
     "radar_gains",
     "radar_mi",
+    "radar_terms_and_grad",
     "sensing_coefficients",
     "sensing_sinr",
     "signal_interference",
     "slant_distance",
+    "slot_geometry",
     "slot_mi",
     "slot_rates",
     "steering_vector",
