@@ -12,6 +12,11 @@ scheme                    trajectory  comm power   sensing power  delta        a
 ``uniform-time``          optimized   optimized    optimized      one value    cooperative
 ``best-server``           optimized   optimized    optimized      per slot     strongest BS
 ========================  ==========  ===========  =============  ===========  ============
+
+Every scheme that optimizes the sensing powers also runs the joint time-division +
+sensing-power block (:mod:`optimizer.blocks.sensing_time`, ``AOOptions.sensing_time``): per
+slot for ``proposed``, ``static`` and ``best-server``, one common delta for ``uniform-time``.
+``uniform-power`` keeps its uniform powers, so its delta block stays the LP alone.
 """
 
 from __future__ import annotations
