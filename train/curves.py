@@ -4,6 +4,7 @@ reference), radar MI against the budget, and violations, over env steps."""
 from __future__ import annotations
 
 import csv
+import json
 from collections.abc import Mapping
 from pathlib import Path
 
@@ -18,6 +19,15 @@ def read_progress(path: str | Path) -> dict[str, list[float]]:
             for key, value in row.items():
                 cols.setdefault(key, []).append(float(value) if value not in ("", None) else float("nan"))
     return cols
+
+
+def _agents_per_step(progress: str | Path) -> int:
+    """K for a MAPPO run (its timesteps count agent steps, K per env step), else 1."""
+    cfg = Path(progress).parent / "config.json"
+    if not cfg.is_file():
+        return 1
+    data = json.loads(cfg.read_text())
+    return len(data.get("scenario", {}).get("start_m", [0])) if data.get("algo") == "mappo" else 1
 
 
 def plot_runs(
@@ -40,7 +50,7 @@ def plot_runs(
         p = read_progress(path)
         if not p:
             continue
-        x = p["timesteps"]
+        x = [t / _agents_per_step(path) for t in p["timesteps"]]
         ratio = p.get("ratio", [])
         if reference_sum_rate:
             ratio = [r / reference_sum_rate for r in p["sum_rate"]]
@@ -58,7 +68,7 @@ def plot_runs(
         axes[0].axhline(100, color="black", ls=":", lw=1)
     axes[1].set_ylabel("radar MI (bits); dashed: budget")
     axes[2].set_ylabel("violations (count)")
-    axes[2].set_xlabel("env steps")
+    axes[2].set_xlabel("env steps (slots simulated; MAPPO's agent steps / K)")
     for ax in axes:
         ax.grid(alpha=0.3)
     axes[0].legend(fontsize=8)
