@@ -41,17 +41,25 @@ OPTIMIZER_SCHEMES = {
 HEURISTICS = ("greedy", "straight")
 
 
-@dataclass(frozen=True)
+@dataclass
 class FilePlanPolicy:
-    """A plan read from a file: valid only for the scenario it was made for."""
+    """A plan read from a file: valid only for the scenario it was made for.
+
+    Its decision time is the solve time the file records (``optimizer.time_s`` as written by
+    ``coisac optimize``, or ``solve_time_s``), else 0.
+    """
 
     name: str
     path: str
+    last_solve_time_s: float = 0.0
 
     def plan(self, scenario: Scenario) -> Plan:
         plan = read_plan(self.path)
         if plan.scenario != scenario:
             raise InputError(f"policy {self.name}: {self.path!r} is a plan for another scenario")
+        info = plan.extra.get("optimizer")
+        seconds = info.get("time_s") if isinstance(info, dict) else plan.extra.get("solve_time_s")
+        self.last_solve_time_s = float(seconds) if isinstance(seconds, (int, float)) else 0.0
         return Plan(plan.scenario, plan.trajectory, plan.delta, plan.comm_power, plan.sensing_power,
                     self.name, dict(plan.metrics), dict(plan.extra))  # fmt: skip
 
