@@ -265,8 +265,23 @@ def _latest_checkpoint(out: Path) -> Path | None:
     return candidates[-1][1] if candidates else None
 
 
+#: The files a run writes: a new (not resumed) run in the same folder starts without them.
+RUN_FILES = ("progress.csv", "best.json", "best_model.zip", "best_plan.json", "eval_plan.json", "model.zip",
+             "state.json", "learning_curve.png")  # fmt: skip
+
+
+def _clear_run(out: Path) -> None:
+    for name in RUN_FILES:
+        (out / name).unlink(missing_ok=True)
+    for p in (out / "checkpoints").glob("model_*.zip"):
+        p.unlink()
+
+
 def train(cfg: TrainConfig, resume: bool = False) -> dict[str, Any]:
     """Train, evaluate periodically, save everything in ``cfg.out``; returns a summary.
+
+    Without ``resume``, the run files of an earlier run in ``cfg.out`` (:data:`RUN_FILES`,
+    checkpoints) are removed first, so that ``progress.csv`` is this run's alone.
 
     Returns:
         ``{"out", "timesteps", "wall_s", "final": last evaluation row, "best": best.json or None}``.
@@ -289,6 +304,8 @@ def train(cfg: TrainConfig, resume: bool = False) -> dict[str, Any]:
         for key in ("scenario", "algo", "hyperparameters", "env_kwargs", "n_envs"):
             if saved.get(key) != asdict(cfg)[key]:
                 raise InputError(f"--resume: {key} differs from the run's config.json; use another --out")
+    if not resume:
+        _clear_run(out)
     write_json_atomic(out / "config.json", asdict(cfg))
 
     env = make_training_env(cfg, scenario)

@@ -146,3 +146,16 @@ def test_same_seed_same_run(run, tmp_path, monkeypatch):
     with open(out / "progress.csv") as fh:
         first = [(r["timesteps"], r["sum_rate"], r["radar_mi"]) for r in csv.DictReader(fh)][:3]
     assert mine == first
+
+
+def test_a_new_run_in_the_same_folder_starts_over(tmp_path, monkeypatch):
+    monkeypatch.setenv("COISAC_NO_PROGRESS", "1")
+    from train.main import main
+
+    out = tmp_path / "r"
+    argv = [*SMALL, *TINY, "--timesteps", "128", "--eval-every", "0", "--checkpoint-every", "128", "--out", str(out)]
+    main(argv)
+    main(argv)
+    with open(out / "progress.csv") as fh:
+        assert len(list(csv.DictReader(fh))) == 1
+    assert [p.name for p in (out / "checkpoints").iterdir()] == ["model_128.zip"]
