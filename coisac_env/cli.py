@@ -42,10 +42,10 @@ def add_scenario_args(parser: argparse.ArgumentParser, default: str | None = "pa
 
 def scenario_from_args(args: argparse.Namespace, name: str | None = None):
     """The scenario named by ``--scenario`` (or ``name``) with ``--set`` and ``--mi-min`` applied."""
-    from coisac_env.scenario import load_scenario, parse_override
+    from coisac_env.scenario import load_scenario, parse_pairs
 
     sc = load_scenario(name if name is not None else args.scenario)
-    overrides = dict(parse_override(item) for item in getattr(args, "set", []) or [])
+    overrides = parse_pairs(getattr(args, "set", None), "--set")
     if getattr(args, "mi_min", None) is not None:
         overrides["mi_min_bits"] = args.mi_min
     return sc.with_overrides(**overrides) if overrides else sc
@@ -99,7 +99,9 @@ def cmd_scenario_list(args: argparse.Namespace) -> int:
     from coisac_env.scenario import PRESETS
 
     for name, sc in PRESETS.items():
-        print(f"{name:10s} K={sc.num_uavs} M={sc.num_bs} N={sc.num_slots} start={list(sc.start_m)} end={list(sc.end_m)}")
+        print(
+            f"{name:10s} K={sc.num_uavs} M={sc.num_bs} N={sc.num_slots} start={list(sc.start_m)} end={list(sc.end_m)}"
+        )
     return 0
 
 

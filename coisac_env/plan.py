@@ -33,6 +33,7 @@ __all__ = [
     "read_plan",
     "write_plan",
     "write_json_atomic",
+    "write_text_atomic",
     "straight_line_trajectory",
     "straight_plan",
 ]
@@ -204,20 +205,18 @@ def read_plan(path: str | Path) -> Plan:
     return Plan.from_dict(data)
 
 
-def write_json_atomic(path: str | Path, data: Any, indent: int | None = 1) -> Path:
-    """Write JSON to ``path`` atomically: a temporary file in the same folder, then a rename.
+def write_text_atomic(path: str | Path, text: str) -> Path:
+    """Write text to ``path`` atomically: a temporary file in the same folder, then a rename.
 
-    A failure (bad value, full disk, interrupt) leaves any previous file untouched and no
-    half-written result.
+    A failure (full disk, interrupt) leaves any previous file untouched and no half-written
+    result.
     """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    text = json.dumps(data, indent=indent, allow_nan=False)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     try:
-        with os.fdopen(fd, "w") as fh:
+        with os.fdopen(fd, "w", newline="") as fh:
             fh.write(text)
-            fh.write("\n")
             fh.flush()
             os.fsync(fh.fileno())
         os.replace(tmp, path)
@@ -226,6 +225,15 @@ def write_json_atomic(path: str | Path, data: Any, indent: int | None = 1) -> Pa
             os.unlink(tmp)
         raise
     return path
+
+
+def write_json_atomic(path: str | Path, data: Any, indent: int | None = 1) -> Path:
+    """Write JSON to ``path`` atomically (:func:`write_text_atomic`).
+
+    The JSON text is made before anything is written, so a value JSON cannot hold (NaN, an
+    unknown type) fails with no file touched.
+    """
+    return write_text_atomic(path, json.dumps(data, indent=indent, allow_nan=False) + "\n")
 
 
 def write_plan(path: str | Path, plan: Plan, with_metrics: bool = True) -> Path:

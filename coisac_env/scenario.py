@@ -34,6 +34,7 @@ __all__ = [
     "get_scenario",
     "load_scenario",
     "parse_override",
+    "parse_pairs",
 ]
 
 
@@ -396,17 +397,22 @@ PRESETS: dict[str, Scenario] = {
 }
 
 
-def parse_override(text: str) -> tuple[str, Any]:
-    """Parse a CLI ``key=value`` override; the value is JSON when it parses, else a string."""
+def parse_override(text: str, flag: str = "--set") -> tuple[str, Any]:
+    """Parse a CLI ``key=value`` option; the value is JSON when it parses, else a string."""
     key, sep, raw = text.partition("=")
     key = key.strip()
     if not sep or not key:
-        raise InputError(f"--set: expected key=value, got {text!r}")
+        raise InputError(f"{flag}: expected key=value, got {text!r}")
     try:
         value = json.loads(raw)
     except json.JSONDecodeError:
         value = raw
     return key, value
+
+
+def parse_pairs(items: Sequence[str] | None, flag: str) -> dict[str, Any]:
+    """Parse repeated ``key=value`` CLI options (``--set``, ``--hp``, ``--env-opt``...) into a dict."""
+    return dict(parse_override(item, flag) for item in items or [])
 
 
 def load_scenario(name_or_path: str | Path) -> Scenario:

@@ -23,8 +23,6 @@ from __future__ import annotations
 import csv
 import io
 import math
-import os
-import tempfile
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -32,7 +30,7 @@ from typing import Any
 
 import numpy as np
 
-from coisac_env.plan import Plan, write_json_atomic, write_plan
+from coisac_env.plan import Plan, write_json_atomic, write_plan, write_text_atomic
 from coisac_env.scenario import Scenario
 
 __all__ = [
@@ -149,22 +147,6 @@ def format_table(summary: Sequence[Mapping[str, Any]], reference: str | None = "
     return "\n".join(lines)
 
 
-def _write_text_atomic(path: Path, text: str) -> Path:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w", newline="") as fh:
-            fh.write(text)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-    return path
-
-
 def _csv(rows: Sequence[Mapping[str, Any]], fields: Sequence[str]) -> str:
     buf = io.StringIO()
     writer = csv.DictWriter(buf, fieldnames=list(fields), extrasaction="ignore", lineterminator="\n")
@@ -195,8 +177,8 @@ def write_results(
     """``summary.csv``, ``episodes.csv`` and ``results.json`` (config, summary, episodes), atomically."""
     out = Path(out)
     paths = {
-        "summary_csv": _write_text_atomic(out / "summary.csv", _csv(summary, SUMMARY_FIELDS)),
-        "episodes_csv": _write_text_atomic(out / "episodes.csv", _csv(rows, EPISODE_FIELDS)),
+        "summary_csv": write_text_atomic(out / "summary.csv", _csv(summary, SUMMARY_FIELDS)),
+        "episodes_csv": write_text_atomic(out / "episodes.csv", _csv(rows, EPISODE_FIELDS)),
         "json": write_json_atomic(
             out / "results.json",
             _json_safe({"config": dict(config or {}), "summary": list(summary), "episodes": list(rows)}),

@@ -20,21 +20,9 @@ from pathlib import Path
 from typing import Any
 
 from coisac_env.errors import InputError
+from coisac_env.scenario import parse_pairs
 
 __all__ = ["add_compare_args", "add_demo_args", "compare_main", "demo_main"]
-
-
-def _pairs(items: Sequence[str], flag: str) -> dict[str, Any]:
-    out: dict[str, Any] = {}
-    for item in items or []:
-        key, sep, raw = item.partition("=")
-        if not sep or not key:
-            raise InputError(f"{flag}: expected key=value, got {item!r}")
-        try:
-            out[key.strip()] = json.loads(raw)
-        except json.JSONDecodeError:
-            out[key.strip()] = raw
-    return out
 
 
 def _add_common(p: argparse.ArgumentParser) -> None:
@@ -83,7 +71,7 @@ def compare_main(args: argparse.Namespace | Sequence[str]) -> tuple[list[dict], 
                      for s in seeds}  # fmt: skip
     else:
         scenarios = {Path(args.scenario).stem: base}
-    policies = parse_policies(args.policies, _pairs(args.aosca_opt, "--aosca-opt"), args.cache)
+    policies = parse_policies(args.policies, parse_pairs(args.aosca_opt, "--aosca-opt"), args.cache)
     reference = "aosca" if "aosca" in policies else None
     from agents.aosca import AOSCAPolicy, optimizer_fingerprint
 
@@ -92,7 +80,7 @@ def compare_main(args: argparse.Namespace | Sequence[str]) -> tuple[list[dict], 
         "optimizer_fingerprint": fingerprint,
         "scenario": args.scenario, "mi_min_bits": base.mi_min_bits, "policies": args.policies,
         "episodes": args.episodes, "randomize": bool(args.randomize),
-        "seeds": args.seeds if args.randomize else None, "aosca_options": _pairs(args.aosca_opt, "--aosca-opt"),
+        "seeds": args.seeds if args.randomize else None, "aosca_options": parse_pairs(args.aosca_opt, "--aosca-opt"),
         "base_scenario": base.to_dict(),
     }  # fmt: skip
     start = time.time()
@@ -140,7 +128,7 @@ def demo_main(args: argparse.Namespace | Sequence[str] | None = None) -> tuple[l
         add_demo_args(p)
         args = p.parse_args(args or [])
     sc = scenario_from_args(args)
-    options = {**DEMO_AOSCA_OPTIONS, **_pairs(args.aosca_opt, "--aosca-opt")}
+    options = {**DEMO_AOSCA_OPTIONS, **parse_pairs(args.aosca_opt, "--aosca-opt")}
     out = Path(args.out)
     print(f"[1/3] AO-SCA on {args.scenario} (R_min = {sc.mi_min_bits:g} bits, options {options}) ...", flush=True)
     oracle = AOSCAPolicy(options=options, cache_dir=DEFAULT_CACHE if args.cache is None else args.cache)

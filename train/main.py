@@ -35,7 +35,7 @@ import numpy as np
 
 from coisac_env.errors import InputError
 from coisac_env.plan import Plan, read_plan, write_json_atomic, write_plan
-from coisac_env.scenario import Scenario
+from coisac_env.scenario import Scenario, parse_pairs
 
 __all__ = ["TrainConfig", "main", "build_parser", "add_train_args", "train", "PROGRESS_FIELDS"]
 
@@ -342,23 +342,6 @@ def train(cfg: TrainConfig, resume: bool = False) -> dict[str, Any]:
 # --- command line --------------------------------------------------------------------------------
 
 
-def _parse_value(text: str) -> Any:
-    try:
-        return json.loads(text)
-    except json.JSONDecodeError:
-        return text
-
-
-def _pairs(items: Sequence[str], flag: str) -> dict[str, Any]:
-    out: dict[str, Any] = {}
-    for item in items or []:
-        key, sep, raw = item.partition("=")
-        if not sep or not key:
-            raise InputError(f"{flag}: expected key=value, got {item!r}")
-        out[key.strip()] = _parse_value(raw)
-    return out
-
-
 def add_train_args(p: argparse.ArgumentParser) -> None:
     from coisac_env.cli import add_scenario_args
 
@@ -392,7 +375,7 @@ def config_from_args(args: argparse.Namespace) -> TrainConfig:
     from coisac_env.cli import scenario_from_args
 
     try:
-        hp = hyperparameters(**_pairs(args.hp, "--hp"))
+        hp = hyperparameters(**parse_pairs(args.hp, "--hp"))
     except ValueError as exc:
         raise InputError(f"--hp: {exc}") from None
     sc = scenario_from_args(args)
@@ -400,7 +383,7 @@ def config_from_args(args: argparse.Namespace) -> TrainConfig:
         scenario=sc.to_dict(), scenario_name=args.scenario, algo=args.algo, timesteps=args.timesteps,
         seed=args.seed, out=args.out, n_envs=args.n_envs, eval_every=args.eval_every,
         eval_episodes=args.eval_episodes, checkpoint_every=args.checkpoint_every, hyperparameters=hp,
-        env_kwargs=_pairs(args.env_opt, "--env-opt"), reference_plan=args.reference,
+        env_kwargs=parse_pairs(args.env_opt, "--env-opt"), reference_plan=args.reference,
         max_minutes=args.max_minutes,
     )  # fmt: skip
 
