@@ -73,7 +73,7 @@ def check_constraints(
     # speed
     step = np.linalg.norm(np.diff(traj, axis=0), axis=-1)  # (N-1, K)
     cap = scenario.max_step_m
-    for n, k in zip(*np.nonzero(step > cap * (1 + REL_TOL) + POS_TOL_M)):
+    for n, k in zip(*np.nonzero(step > cap * (1 + REL_TOL) + POS_TOL_M), strict=True):
         out.append(Violation("speed", int(n), int(k), None, float(step[n, k] - cap)))
     # separation (3-D, altitudes included)
     k_count = scenario.num_uavs
@@ -81,19 +81,19 @@ def check_constraints(
         i, j = np.triu_indices(k_count, 1)
         alt = scenario.altitudes
         dist = np.sqrt(np.sum((traj[:, i] - traj[:, j]) ** 2, axis=-1) + (alt[i] - alt[j]) ** 2)  # (N, P)
-        for n, p in zip(*np.nonzero(dist < scenario.d_min_m * (1 - REL_TOL) - POS_TOL_M)):
+        for n, p in zip(*np.nonzero(dist < scenario.d_min_m * (1 - REL_TOL) - POS_TOL_M), strict=True):
             out.append(
                 Violation("separation", int(n), [int(i[p]), int(j[p])], None, float(scenario.d_min_m - dist[n, p]))
             )
     # communication power per BS and slot
     load = comm_power.sum(axis=-1)  # (N, M)
     cap = scenario.p_comm_max_w
-    for n, m in zip(*np.nonzero(load > cap * (1 + REL_TOL))):
+    for n, m in zip(*np.nonzero(load > cap * (1 + REL_TOL)), strict=True):
         out.append(Violation("comm_power", int(n), None, int(m), float(load[n, m] - cap)))
     # sensing energy: delta[n] * sum_b eta_mb <= Q L P^s_max (energies in units of tau / (Q L))
     energy = np.clip(delta, 0.0, None)[:, None] * sensing_power.sum(axis=-1)  # (N, M)
     cap = scenario.num_beams * scenario.p_sense_max_w
-    for n, m in zip(*np.nonzero(energy > cap * (1 + REL_TOL))):
+    for n, m in zip(*np.nonzero(energy > cap * (1 + REL_TOL)), strict=True):
         excess_w = (energy[n, m] - cap) / scenario.num_beams  # in W of average sensing power
         out.append(Violation("sensing_energy", int(n), None, int(m), float(excess_w)))
     # delta in [0, 1]

@@ -87,7 +87,9 @@ def steering_vector_jacobian(traj: np.ndarray, scenario: Scenario) -> tuple[np.n
     return a, da
 
 
-def directional_gain_gradient(traj: np.ndarray, ref_traj: np.ndarray, scenario: Scenario) -> tuple[np.ndarray, np.ndarray]:
+def directional_gain_gradient(
+    traj: np.ndarray, ref_traj: np.ndarray, scenario: Scenario
+) -> tuple[np.ndarray, np.ndarray]:
     """g_{m,k,i} and its gradient in q_k, literally as the paper writes them.
 
     The beamformers w^c_mi = a_mi(ref_traj) / sqrt(Np) are fixed at ``ref_traj``; g is
