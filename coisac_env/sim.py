@@ -40,7 +40,6 @@ from coisac_env.allocation import (
     POWER_MODES,
     optimize_comm_power,
     optimize_sensing_power,
-    support_patterns,
     uniform_comm_power,
     uniform_sensing_power,
 )
@@ -248,7 +247,6 @@ class Simulator:
             if not same:
                 raise ValueError("replay: the plan's scenario differs from the env's in N, K, M or Q*L")
             self._replay_sense = replay.sensing_power.reshape(scenario.num_slots, scenario.num_bs, -1)
-        self._patterns = support_patterns(scenario.num_bs, scenario.num_uavs, scenario.p_comm_max_w)
         self._codebook = codebook_directions(scenario)  # the same beams whatever the BS layout
         e, n, k, m, b = self.n_envs, scenario.num_slots, scenario.num_uavs, scenario.num_bs, scenario.num_beams
         self.pos = np.zeros((e, k, 2))
@@ -337,7 +335,6 @@ class Simulator:
                 sc.noise_uav_w,
                 iterations=self.comm_iterations,
                 num_starts=self.comm_starts,
-                patterns=self._patterns,
             )[0]
         return uniform_comm_power(gains, sc.p_comm_max_w)
 

@@ -26,6 +26,7 @@ from typing import NamedTuple
 
 import numpy as np
 
+from coisac_env.physics import _kernels
 from coisac_env.scenario import ArrayConfig, CodebookConfig, Scenario
 
 __all__ = [
@@ -44,6 +45,7 @@ __all__ = [
     "direction_phases",
     "fejer_from_phases",
     "array_gain_from_phases",
+    "sine_weights",
     "FEJER_TAYLOR_BELOW",
 ]
 
@@ -205,7 +207,7 @@ class Codebook(NamedTuple):
     weights: np.ndarray
 
 
-def _sine_weights(d2: np.ndarray) -> np.ndarray:
+def sine_weights(d2: np.ndarray) -> np.ndarray:
     """(4, 2, ...) [cos b, -sin b] for each of the four (sin, cos) pairs of phases d2 (8, ...)."""
     return np.stack([d2[1::2], -d2[0::2]], axis=1)
 
@@ -214,7 +216,7 @@ def codebook_directions(scenario: Scenario) -> Codebook:
     """The :class:`Codebook` of ``scenario`` (cosines and phases of every beam)."""
     phi, omega = codebook_cosines(scenario)
     phases = direction_phases(phi, omega, scenario.array)
-    return Codebook(phi, omega, phases, _sine_weights(phases))
+    return Codebook(phi, omega, phases, sine_weights(phases))
 
 
 class SlotGeometry(NamedTuple):
@@ -263,7 +265,7 @@ def fejer_from_phases(p1: np.ndarray, p2: np.ndarray, n: int) -> np.ndarray:
 
 
 def array_gain_from_phases(
-    d1: np.ndarray, d2: np.ndarray, array: ArrayConfig, weights: np.ndarray | None = None
+    d1: np.ndarray, d2: np.ndarray, array: ArrayConfig, weights: np.ndarray | None = None, scale: float = 1.0
 ) -> np.ndarray:
     """|a_1^H a_2|^2 = F_Nx F_Ny between every direction of d1 and every direction of d2.
 
@@ -272,26 +274,20 @@ def array_gain_from_phases(
         d2: (8, B) :func:`direction_phases` of the second ones (e.g. a codebook).
         array: the array.
         weights: optional precomputed contraction weights of d2 (:attr:`Codebook.weights`).
+        scale: a factor applied to every gain (e.g. 1 / Np for beam gains).
 
     Returns:
-        (..., B): the same numbers as :func:`array_gain` of every pair (to about 1e-11
-        relative), computed as (sin(Nx hx) sin(Ny hy) / (sin hx sin hy))^2, each sine by the
-        angle-difference formula (one small contraction per sine); the few entries with
-        |sin hx sin hy| < FEJER_TAYLOR_BELOW are recomputed per axis as in
-        :func:`fejer_from_phases`.
+        (..., B): scale times the same numbers as :func:`array_gain` of every pair (to about
+        1e-11 relative), computed as (sin(Nx hx) sin(Ny hy) / (sin hx sin hy))^2, each sine by
+        the angle-difference formula sin(a - b) = sin a cos b - cos a sin b; where
+        |sin hx sin hy| < FEJER_TAYLOR_BELOW each axis is computed as in
+        :func:`fejer_from_phases`. One compiled loop (:mod:`coisac_env.physics._kernels`):
+        as a numpy expression this is the costliest array of a slot.
     """
-    v = np.moveaxis(d1, 0, -1)  # (..., 8): pairs (sin, cos) of hx, Nx hx, hy, Ny hy
-    # sin(a - b) = sin a cos b - cos a sin b: contract (sin a, cos a) with (cos b, -sin b)
-    w = _sine_weights(d2) if weights is None else weights
-    sines = [np.einsum("...i,ib->...b", v[..., 2 * q : 2 * q + 2], w[q]) for q in range(4)]
-    shx, snx, shy, sny = sines
-    den = shx * shy
-    flag = np.abs(den) < FEJER_TAYLOR_BELOW
-    if not flag.any():
-        ratio = (snx * sny) / den
-        return ratio * ratio
-    ratio = (snx * sny) / np.where(flag, 1.0, den)
-    out = ratio * ratio
-    idx = np.nonzero(flag)
-    out[idx] = _fejer_sin(shx[idx], snx[idx], array.nx) * _fejer_sin(shy[idx], sny[idx], array.ny)
-    return out
+    w = sine_weights(d2) if weights is None else weights
+    lead = d1.shape[1:]
+    flat = np.ascontiguousarray(d1, dtype=float).reshape(8, -1)
+    out = _kernels.run_gain_table(
+        flat, np.ascontiguousarray(w, dtype=float), array.nx, array.ny, FEJER_TAYLOR_BELOW, scale
+    )
+    return out.reshape(*lead, w.shape[-1])

@@ -20,12 +20,15 @@ from typing import NamedTuple
 
 import numpy as np
 
+from coisac_env.physics import _kernels
 from coisac_env.physics.geometry import (
+    FEJER_TAYLOR_BELOW,
     Codebook,
     SlotGeometry,
     array_gain_from_phases,
     codebook_directions,
     direction_phases,
+    sine_weights,
     slot_geometry,
 )
 from coisac_env.scenario import Scenario
@@ -68,8 +71,8 @@ def beam_gains(
     elif not isinstance(codebook, Codebook):
         phi_b, omega_b = codebook
         beams = direction_phases(phi_b, omega_b, arr)
-        return array_gain_from_phases(d, beams, arr) / arr.num_elements
-    return array_gain_from_phases(d, codebook.phases, arr, codebook.weights) / arr.num_elements
+        return array_gain_from_phases(d, beams, arr, scale=1.0 / arr.num_elements)
+    return array_gain_from_phases(d, codebook.phases, arr, codebook.weights, 1.0 / arr.num_elements)
 
 
 def radar_gains(dist: np.ndarray, radar_ref_gain: float) -> np.ndarray:
@@ -115,16 +118,30 @@ def sensing_coefficients(
         geometry: optional :func:`~coisac_env.physics.geometry.slot_geometry` of ``traj``.
     """
     geo = slot_geometry(traj, scenario) if geometry is None else geometry
-    s = beam_gains(geo.phi, geo.omega, scenario, codebook, geo.phases)  # (..., N, M, K, B)
-    # cross[m, j, b] = sum_k beta^s_jmk S_mkb S_jkb = g sum_k t_mkb t_jkb, t_mkb = S_mkb / D_mk^2
-    t = s * (1.0 / geo.dist**2)[..., None]
-    cross = np.einsum("...mkb,...jkb->...mjb", t, t)
-    cross *= scenario.radar_ref_gain
-    m = scenario.num_bs
-    diag = np.arange(m)
-    signal = cross[..., diag, diag, :].copy()
-    cross[..., diag, diag, :] = 0.0
-    return SensingCoefficients(signal=signal, cross=cross, noise_w=scenario.noise_bs_w)
+    if codebook is None:
+        codebook = codebook_directions(scenario)
+    elif not isinstance(codebook, Codebook):
+        phases = direction_phases(codebook[0], codebook[1], scenario.array)
+        codebook = Codebook(codebook[0], codebook[1], phases, sine_weights(phases))
+    # cross[m, j, b] = sum_k beta^s_jmk S_mkb S_jkb = g sum_k t_mkb t_jkb, t_mkb = S_mkb / D_mk^2,
+    # in one compiled loop over slots with the gains of beam_gains (the same formula)
+    lead = geo.dist.shape[:-2]
+    m, k = geo.dist.shape[-2:]
+    arr = scenario.array
+    signal, cross = _kernels.run_coefficient_table(
+        np.ascontiguousarray(geo.phases, dtype=float).reshape(8, -1),
+        np.ascontiguousarray(1.0 / geo.dist**2).reshape(-1, m, k),
+        np.ascontiguousarray(codebook.weights, dtype=float),
+        arr.nx,
+        arr.ny,
+        FEJER_TAYLOR_BELOW,
+        1.0 / arr.num_elements,
+        scenario.radar_ref_gain,
+    )
+    b = codebook.weights.shape[-1]
+    return SensingCoefficients(
+        signal=signal.reshape(*lead, m, b), cross=cross.reshape(*lead, m, m, b), noise_w=scenario.noise_bs_w
+    )
 
 
 def sensing_sinr(coef: SensingCoefficients, sensing_power: np.ndarray) -> np.ndarray:

@@ -176,19 +176,48 @@ def test_vectorized_ascent_matches_the_plain_ascent():
         np.testing.assert_allclose(eta[s], ref_eta, rtol=1e-9, atol=1e-9 * sc.p_comm_max_w)
 
 
-def test_large_batch_pattern_ranking_matches_the_log_sum_ranking():
-    from coisac_env.allocation import _best_patterns, support_patterns
+def _kernel_ranking(gains, noise, patterns, count, use_log):
+    from coisac_env import _allocation_kernels as kernels
+    from coisac_env.allocation import _split_patterns
+
+    m, k = gains.shape[0], gains.shape[1]
+    parts, index = _split_patterns(patterns)
+    p = np.empty((m * k, 2 * k))
+    kernels._fill_terms(gains, p)
+    top = np.empty(count, dtype=np.int64)
+    ok = kernels._rank_patterns(p, noise, parts, index, count, k, use_log, top)
+    return ok, top
+
+
+def test_pattern_ranking_matches_the_log_sum_ranking():
+    """The compiled ranking (products of ratios, or logs) picks the patterns a stable argsort of
+    the exact objective over every pattern picks, in the same order."""
+    from coisac_env.allocation import comm_objective, support_patterns
 
     sc = get_scenario("paper-1")
     rng = np.random.default_rng(4)
     pos = rng.uniform([-50, -250], [550, 300], size=(64, sc.num_uavs, 2))
     gains = channel_gains(pos, sc)  # (64, M, K, K)
-    flat = support_patterns(sc.num_bs, sc.num_uavs, sc.p_comm_max_w).reshape(-1, sc.num_bs * sc.num_uavs)
-    g = np.swapaxes(gains, -2, -1).reshape(64, -1, sc.num_uavs)  # [(m, i), k]
-    total = flat @ g + sc.noise_uav_w
-    interference = flat @ (g * np.tile(1.0 - np.eye(sc.num_uavs), (sc.num_bs, 1))) + sc.noise_uav_w
-    ratio = total / interference  # (64, V, K)
-    assert ratio.size > 16384  # the product path
-    ref = np.argsort(-np.log2(ratio).sum(axis=-1), axis=-1)[:, :4]
-    np.testing.assert_array_equal(_best_patterns(ratio, 4), ref)
-    np.testing.assert_array_equal(_best_patterns(ratio[:2], 4), ref[:2])  # the small-batch path
+    patterns = support_patterns(sc.num_bs, sc.num_uavs, sc.p_comm_max_w)
+    for g in gains:
+        ref = np.argsort(-comm_objective(g, patterns, sc.noise_uav_w), kind="stable")[:4]
+        for use_log in (False, True):
+            ok, top = _kernel_ranking(g, sc.noise_uav_w, patterns, 4, use_log)
+            assert ok
+            np.testing.assert_array_equal(top, ref)
+
+
+def test_pattern_ranking_reports_overflowing_products():
+    """Ratios near 1e200 overflow the product: the kernel says so and the log ranking is used."""
+    from coisac_env.allocation import comm_objective, optimize_comm_power, support_patterns
+
+    k = 3
+    gains = np.full((1, k, k), 1e-3) + np.diag([1e200, 2e200, 3e200])[None]
+    patterns = support_patterns(1, k, 1.0)
+    ok, _ = _kernel_ranking(gains, 1.0, patterns, 2, False)
+    assert not ok
+    ok, top = _kernel_ranking(gains, 1.0, patterns, 2, True)
+    ref = np.argsort(-comm_objective(gains, patterns, 1.0), kind="stable")[:2]
+    assert ok and list(top) == list(ref)
+    eta, val = optimize_comm_power(gains, 1.0, 1.0, num_starts=2)
+    assert np.isfinite(val) and val >= comm_objective(gains, patterns[ref[0]], 1.0) - 1e-9

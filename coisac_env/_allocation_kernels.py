@@ -1,0 +1,342 @@
+"""Compiled loops of the inner allocator (:mod:`coisac_env.allocation`), one environment at a time.
+
+The allocator runs every env step, on arrays of a few dozen numbers per environment, where
+numpy's per-call overhead (about a microsecond) is most of the cost; these numba kernels run
+the same algorithms as plain loops. :mod:`coisac_env.allocation` documents the algorithms and
+is the only caller. The rates and the MI the environments report are always computed by
+:mod:`coisac_env.physics`: the objectives here only steer the search.
+
+Compiled on first use and cached on disk (``cache=True``), so only the first process on a
+machine pays the compile time (a few seconds).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+_INV_LN2 = 1.0 / math.log(2.0)
+
+
+# --- communication power ---------------------------------------------------------------------
+
+
+@njit(cache=True)
+def _fill_terms(gains, p):
+    """p[m K + i, k] = G_mki, p[m K + i, K + k] = G_mki [i != k] for gains (M, K, K)."""
+    m_, k_ = gains.shape[0], gains.shape[1]
+    for m in range(m_):
+        for k in range(k_):
+            for i in range(k_):
+                g = gains[m, k, i]
+                p[m * k_ + i, k] = g
+                p[m * k_ + i, k_ + k] = 0.0 if i == k else g
+
+
+@njit(cache=True)
+def _received(eta, p, noise, ti):
+    """ti = eta @ p + noise: total (ti[:K]) and interference (ti[K:]) power per UAV, W."""
+    for c in range(ti.shape[0]):
+        ti[c] = noise
+    for j in range(eta.shape[0]):
+        e = eta[j]
+        if e != 0.0:
+            for c in range(ti.shape[0]):
+                ti[c] += e * p[j, c]
+
+
+@njit(cache=True)
+def _log_ratio_sum(ti, k_):
+    """sum_k log2(T_k / I_k), bits/s/Hz."""
+    s = 0.0
+    for k in range(k_):
+        s += math.log(ti[k] / ti[k_ + k])
+    return s * _INV_LN2
+
+
+@njit(cache=True)
+def _project_rows(x, m_, k_, cap, out):
+    """Each BS's row x[m K : (m + 1) K] projected onto {y >= 0, sum y <= cap} (see
+    :func:`coisac_env.allocation.project_capped_simplex`), into ``out``."""
+    u = np.empty(k_)
+    for m in range(m_):
+        base = m * k_
+        for i in range(k_):  # insertion sort, decreasing (K is small)
+            v = x[base + i]
+            j = i
+            while j > 0 and u[j - 1] < v:
+                u[j] = u[j - 1]
+                j -= 1
+            u[j] = v
+        theta = 0.0
+        css = 0.0
+        for j in range(k_):
+            css += u[j]
+            t = (css - cap) / (j + 1.0)
+            if t > theta:
+                theta = t
+        for i in range(k_):
+            out[base + i] = max(x[base + i] - theta, 0.0)
+
+
+@njit(cache=True)
+def _ascend_one(p, p_max, noise, eta, iterations, m_, k_):
+    """The monotone ascent of :func:`coisac_env.allocation.ascend_comm_power` from ``eta``
+    (M K,), in place; returns its objective sum_k log2(T_k / I_k)."""
+    mk, k2 = eta.shape[0], 2 * k_
+    ti = np.empty(k2)
+    _received(eta, p, noise, ti)
+    val = _log_ratio_sum(ti, k_)
+    grad = np.empty(mk)
+    curv = np.empty(mk)
+    prop = np.empty(mk)
+    cand = np.empty((2, mk))
+    cti = np.empty((2, k2))
+    cval = np.empty(2)
+    step_newton, step_plain = 1.0, 0.0
+    for it in range(iterations):
+        gnorm = 0.0
+        for j in range(mk):
+            g = 0.0
+            h = 0.0
+            for k in range(k_):
+                a = p[j, k] / ti[k]
+                b = p[j, k_ + k] / ti[k_ + k]
+                g += a - b
+                h += a * a - b * b
+            grad[j] = g
+            curv[j] = max(h, abs(g) * (4.0 / p_max))
+            gnorm += g * g
+        if it == 0:
+            step_plain = 0.25 * p_max / max(math.sqrt(gnorm), 1e-300)
+        for c in range(2):
+            for j in range(mk):
+                if c == 0:
+                    d = grad[j] / curv[j] if curv[j] > 0.0 else 0.0
+                    prop[j] = eta[j] + step_newton * d
+                else:
+                    prop[j] = eta[j] + step_plain * grad[j]
+            _project_rows(prop, m_, k_, p_max, cand[c])
+            _received(cand[c], p, noise, cti[c])
+            cval[c] = _log_ratio_sum(cti[c], k_)
+        # keep the current point unless a proposal is strictly better; ties go to Newton
+        best = -1
+        best_val = val
+        for c in range(2):
+            if cval[c] > best_val:
+                best, best_val = c, cval[c]
+        ok_newton, ok_plain = cval[0] > val, cval[1] > val
+        if best >= 0:
+            eta[:] = cand[best]
+            ti[:] = cti[best]
+            val = best_val
+        step_newton = min(step_newton * (2.0 if ok_newton else 0.25), 1.0)
+        step_plain = step_plain * (2.0 if ok_plain else 0.25)
+    return val
+
+
+@njit(cache=True)
+def _rank_patterns(p, noise, parts, index, count, k_, use_log, best_idx):
+    """The ``count`` patterns with the largest sum_k log2(T_k / I_k), best first, into
+    best_idx; ties go to the lower index. Pattern v gives BS m the powers parts[m, index[v, m]].
+
+    Scores are products of the ratios T_k / I_k (the same order as the sum of logarithms)
+    unless ``use_log``. Returns False if a product overflowed (the caller retries with logs).
+    """
+    m_ = parts.shape[0]
+    v_ = index.shape[0]
+    k2 = 2 * k_
+    # contribution of BS m's part s to [T, I] - noise, then partial sums over BSs 0..m
+    contrib = np.zeros((m_, parts.shape[1], k2))
+    for m in range(m_):
+        for s in range(parts.shape[1]):
+            for i in range(k_):
+                e = parts[m, s, i]
+                if e != 0.0:
+                    for c in range(k2):
+                        contrib[m, s, c] += e * p[m * k_ + i, c]
+    partial = np.zeros((m_ + 1, k2))
+    for c in range(k2):
+        partial[0, c] = noise
+    best_score = np.full(count, -np.inf)
+    for i in range(count):
+        best_idx[i] = -1
+    for v in range(v_):
+        first = 0
+        if v > 0:  # patterns come in odometer order: redo only the BSs that changed
+            while first < m_ and index[v, first] == index[v - 1, first]:
+                first += 1
+        for m in range(first, m_):
+            s = index[v, m]
+            for c in range(k2):
+                partial[m + 1, c] = partial[m, c] + contrib[m, s, c]
+        if use_log:
+            score = 0.0
+            for k in range(k_):
+                score += math.log(partial[m_, k] / partial[m_, k_ + k])
+        else:
+            score = 1.0
+            for k in range(k_):
+                score *= partial[m_, k] / partial[m_, k_ + k]
+            if not score < np.inf:
+                return False
+        if score > best_score[count - 1]:
+            j = count - 1
+            while j > 0 and best_score[j - 1] < score:
+                best_score[j] = best_score[j - 1]
+                best_idx[j] = best_idx[j - 1]
+                j -= 1
+            best_score[j] = score
+            best_idx[j] = v
+    return True
+
+
+@njit(cache=True)
+def comm_allocate(gains, p_max, noise, parts, index, num_starts, iterations, eta_out, val_out):
+    """Optimized communication powers of every environment (see
+    :func:`coisac_env.allocation.optimize_comm_power`).
+
+    Args:
+        gains: (E, M, K, K) MRT gains.
+        parts, index: the support patterns as per-BS parts (M, S, K) W and (V, M) indices.
+        num_starts: pattern starts besides uniform (at most V).
+        eta_out: (E, M, K) W, written; val_out: (E,) objectives, written.
+    """
+    e_, m_, k_ = gains.shape[0], gains.shape[1], gains.shape[2]
+    mk = m_ * k_
+    p = np.empty((mk, 2 * k_))
+    top = np.empty(max(num_starts, 1), dtype=np.int64)
+    eta = np.empty(mk)
+    best_eta = np.empty(mk)
+    for e in range(e_):
+        _fill_terms(gains[e], p)
+        starts = 0
+        if num_starts > 0:
+            if not _rank_patterns(p, noise, parts, index, num_starts, k_, False, top):
+                _rank_patterns(p, noise, parts, index, num_starts, k_, True, top)
+            starts = num_starts
+        best_val = -np.inf
+        for s in range(starts + 1):
+            if s == 0:
+                eta[:] = p_max / k_
+            else:
+                v = top[s - 1]
+                for m in range(m_):
+                    for i in range(k_):
+                        eta[m * k_ + i] = parts[m, index[v, m], i]
+            val = _ascend_one(p, p_max, noise, eta, iterations, m_, k_)
+            if val > best_val:
+                best_val = val
+                best_eta[:] = eta
+        for m in range(m_):
+            for i in range(k_):
+                eta_out[e, m, i] = best_eta[m * k_ + i]
+        val_out[e] = best_val
+
+
+@njit(cache=True)
+def comm_ascend(gains, p_max, noise, init, iterations, eta_out, val_out):
+    """:func:`_ascend_one` from init (E, M, K) for every environment, into eta_out, val_out."""
+    e_, m_, k_ = gains.shape[0], gains.shape[1], gains.shape[2]
+    mk = m_ * k_
+    p = np.empty((mk, 2 * k_))
+    eta = np.empty(mk)
+    for e in range(e_):
+        _fill_terms(gains[e], p)
+        for m in range(m_):
+            for i in range(k_):
+                eta[m * k_ + i] = init[e, m, i]
+        val_out[e] = _ascend_one(p, p_max, noise, eta, iterations, m_, k_)
+        for m in range(m_):
+            for i in range(k_):
+                eta_out[e, m, i] = eta[m * k_ + i]
+
+
+# --- sensing power ---------------------------------------------------------------------------
+
+
+@njit(cache=True)
+def _interference(cross, eta, out):
+    """out[m, b] = sum_j cross[m, j, b] eta[j, b] for one environment."""
+    m_, b_ = eta.shape
+    for m in range(m_):
+        for b in range(b_):
+            s = 0.0
+            for j in range(m_):
+                s += cross[m, j, b] * eta[j, b]
+            out[m, b] = s
+
+
+@njit(cache=True)
+def _sensing_value(signal, eta, interf, noise):
+    """sum_m sum_b log2(1 + signal eta / (interference + noise))."""
+    s = 0.0
+    for m in range(eta.shape[0]):
+        for b in range(eta.shape[1]):
+            s += math.log1p(signal[m, b] * eta[m, b] / (interf[m, b] + noise))
+    return s * _INV_LN2
+
+
+@njit(cache=True)
+def _waterfill_row(levels, budget, out):
+    """out_b = (mu - levels_b)^+ with sum_b out_b = budget (levels > 0).
+
+    Sorted water-filling over the candidate levels only: the water level is at most
+    budget + min(levels) (one active beam), so no level at or above that can be active, and
+    far from the BSs most beams see no signal (huge levels).
+    """
+    b_ = levels.shape[0]
+    low = np.inf
+    for b in range(b_):
+        low = min(low, levels[b])
+    cut = budget + low
+    cand = np.empty(b_)
+    n = 0
+    for b in range(b_):
+        if levels[b] < cut:
+            cand[n] = levels[b]
+            n += 1
+    srt = np.sort(cand[:n])
+    css = 0.0
+    mu = cut
+    for j in range(n):  # the active levels are a prefix: stop at the first inactive one
+        css += srt[j]
+        level = (budget + css) / (j + 1.0)
+        if level <= srt[j]:
+            break
+        mu = level
+    for b in range(b_):
+        out[b] = max(mu - levels[b], 0.0)
+
+
+@njit(cache=True)
+def sensing_allocate(signal, cross, noise, budget, rounds, eta_out, val_out):
+    """Iterative water-filling of :func:`coisac_env.allocation.optimize_sensing_power`.
+
+    Args:
+        signal: (E, M, B); cross: (E, M, J, B) sensing coefficients.
+        budget: (E,) per-BS power budget sum_b eta_mb, W.
+        eta_out: (E, M, B) W, written; val_out: (E,) objectives, written.
+    """
+    e_, m_, b_ = signal.shape
+    eta = np.empty((m_, b_))
+    interf = np.empty((m_, b_))
+    levels = np.empty(b_)
+    for e in range(e_):
+        best = eta_out[e]
+        best[:, :] = budget[e] / b_  # uniform
+        _interference(cross[e], best, interf)
+        best_val = _sensing_value(signal[e], best, interf, noise)
+        for _ in range(rounds):
+            for m in range(m_):
+                for b in range(b_):
+                    levels[b] = (interf[m, b] + noise) / max(signal[e, m, b], 1e-300)
+                _waterfill_row(levels, budget[e], eta[m])
+            _interference(cross[e], eta, interf)
+            val = _sensing_value(signal[e], eta, interf, noise)
+            if val > best_val:
+                best_val = val
+                best[:, :] = eta
+        val_out[e] = best_val
