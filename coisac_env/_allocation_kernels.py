@@ -15,7 +15,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
+from numba import njit, prange
 
 _INV_LN2 = 1.0 / math.log(2.0)
 
@@ -194,6 +194,37 @@ def _rank_patterns(p, noise, parts, index, count, k_, use_log, best_idx):
 
 
 @njit(cache=True)
+def _comm_one(gains, p_max, noise, parts, index, num_starts, iterations, eta_out, val_out):
+    """:func:`comm_allocate` for one environment: gains (M, K, K), eta_out (M, K)."""
+    m_, k_ = gains.shape[0], gains.shape[1]
+    mk = m_ * k_
+    p = np.empty((mk, 2 * k_))
+    _fill_terms(gains, p)
+    top = np.empty(max(num_starts, 1), dtype=np.int64)
+    if num_starts > 0 and not _rank_patterns(p, noise, parts, index, num_starts, k_, False, top):
+        _rank_patterns(p, noise, parts, index, num_starts, k_, True, top)
+    eta = np.empty(mk)
+    best_eta = np.empty(mk)
+    best_val = -np.inf
+    for s in range(num_starts + 1):
+        if s == 0:
+            eta[:] = p_max / k_
+        else:
+            v = top[s - 1]
+            for m in range(m_):
+                for i in range(k_):
+                    eta[m * k_ + i] = parts[m, index[v, m], i]
+        val = _ascend_one(p, p_max, noise, eta, iterations, m_, k_)
+        if val > best_val:  # ties to the earlier start
+            best_val = val
+            best_eta[:] = eta
+    for m in range(m_):
+        for i in range(k_):
+            eta_out[m, i] = best_eta[m * k_ + i]
+    val_out[0] = best_val
+
+
+@njit(cache=True)
 def comm_allocate(gains, p_max, noise, parts, index, num_starts, iterations, eta_out, val_out):
     """Optimized communication powers of every environment (see
     :func:`coisac_env.allocation.optimize_comm_power`).
@@ -204,36 +235,15 @@ def comm_allocate(gains, p_max, noise, parts, index, num_starts, iterations, eta
         num_starts: pattern starts besides uniform (at most V).
         eta_out: (E, M, K) W, written; val_out: (E,) objectives, written.
     """
-    e_, m_, k_ = gains.shape[0], gains.shape[1], gains.shape[2]
-    mk = m_ * k_
-    p = np.empty((mk, 2 * k_))
-    top = np.empty(max(num_starts, 1), dtype=np.int64)
-    eta = np.empty(mk)
-    best_eta = np.empty(mk)
-    for e in range(e_):
-        _fill_terms(gains[e], p)
-        starts = 0
-        if num_starts > 0:
-            if not _rank_patterns(p, noise, parts, index, num_starts, k_, False, top):
-                _rank_patterns(p, noise, parts, index, num_starts, k_, True, top)
-            starts = num_starts
-        best_val = -np.inf
-        for s in range(starts + 1):
-            if s == 0:
-                eta[:] = p_max / k_
-            else:
-                v = top[s - 1]
-                for m in range(m_):
-                    for i in range(k_):
-                        eta[m * k_ + i] = parts[m, index[v, m], i]
-            val = _ascend_one(p, p_max, noise, eta, iterations, m_, k_)
-            if val > best_val:
-                best_val = val
-                best_eta[:] = eta
-        for m in range(m_):
-            for i in range(k_):
-                eta_out[e, m, i] = best_eta[m * k_ + i]
-        val_out[e] = best_val
+    for e in range(gains.shape[0]):
+        _comm_one(gains[e], p_max, noise, parts, index, num_starts, iterations, eta_out[e], val_out[e : e + 1])
+
+
+@njit(cache=True, parallel=True)
+def comm_allocate_parallel(gains, p_max, noise, parts, index, num_starts, iterations, eta_out, val_out):
+    """:func:`comm_allocate` with the environments split over threads."""
+    for e in prange(gains.shape[0]):
+        _comm_one(gains[e], p_max, noise, parts, index, num_starts, iterations, eta_out[e], val_out[e : e + 1])
 
 
 @njit(cache=True)
@@ -271,12 +281,31 @@ def _interference(cross, eta, out):
 
 @njit(cache=True)
 def _sensing_value(signal, eta, interf, noise):
-    """sum_m sum_b log2(1 + signal eta / (interference + noise))."""
+    """sum_m sum_b log2(1 + signal eta / (interference + noise)), exactly (log1p per beam)."""
     s = 0.0
     for m in range(eta.shape[0]):
         for b in range(eta.shape[1]):
             s += math.log1p(signal[m, b] * eta[m, b] / (interf[m, b] + noise))
     return s * _INV_LN2
+
+
+@njit(cache=True)
+def _sensing_score(signal, eta, interf, noise):
+    """:func:`_sensing_value` up to rounding (about 1e-13 relative), for ranking iterates:
+    the logarithm of running products of the 1 + gamma_b, one logarithm per 1e200."""
+    acc = 0.0
+    prod = 1.0
+    for m in range(eta.shape[0]):
+        for b in range(eta.shape[1]):
+            x = signal[m, b] * eta[m, b] / (interf[m, b] + noise)
+            if x > 1e100:
+                acc += math.log1p(x)
+                continue
+            prod *= 1.0 + x
+            if prod > 1e200:
+                acc += math.log(prod)
+                prod = 1.0
+    return (acc + math.log(prod)) * _INV_LN2
 
 
 @njit(cache=True)
@@ -312,6 +341,32 @@ def _waterfill_row(levels, budget, out):
 
 
 @njit(cache=True)
+def _sensing_one(signal, cross, noise, budget, rounds, best, val_out):
+    """:func:`sensing_allocate` for one environment: signal (M, B), cross (M, J, B), best (M, B)."""
+    m_, b_ = signal.shape
+    eta = np.empty((m_, b_))
+    interf = np.empty((m_, b_))
+    best_interf = np.empty((m_, b_))
+    levels = np.empty(b_)
+    best[:, :] = budget / b_  # uniform
+    _interference(cross, best, interf)
+    best_interf[:, :] = interf
+    best_score = _sensing_score(signal, best, interf, noise)
+    for _ in range(rounds):
+        for m in range(m_):
+            for b in range(b_):
+                levels[b] = (interf[m, b] + noise) / max(signal[m, b], 1e-300)
+            _waterfill_row(levels, budget, eta[m])
+        _interference(cross, eta, interf)  # also the next round's levels
+        score = _sensing_score(signal, eta, interf, noise)
+        if score > best_score:  # ties to the earlier iterate
+            best_score = score
+            best[:, :] = eta
+            best_interf[:, :] = interf
+    val_out[0] = _sensing_value(signal, best, best_interf, noise)
+
+
+@njit(cache=True)
 def sensing_allocate(signal, cross, noise, budget, rounds, eta_out, val_out):
     """Iterative water-filling of :func:`coisac_env.allocation.optimize_sensing_power`.
 
@@ -320,23 +375,16 @@ def sensing_allocate(signal, cross, noise, budget, rounds, eta_out, val_out):
         budget: (E,) per-BS power budget sum_b eta_mb, W.
         eta_out: (E, M, B) W, written; val_out: (E,) objectives, written.
     """
-    e_, m_, b_ = signal.shape
-    eta = np.empty((m_, b_))
-    interf = np.empty((m_, b_))
-    levels = np.empty(b_)
-    for e in range(e_):
-        best = eta_out[e]
-        best[:, :] = budget[e] / b_  # uniform
-        _interference(cross[e], best, interf)
-        best_val = _sensing_value(signal[e], best, interf, noise)
-        for _ in range(rounds):
-            for m in range(m_):
-                for b in range(b_):
-                    levels[b] = (interf[m, b] + noise) / max(signal[e, m, b], 1e-300)
-                _waterfill_row(levels, budget[e], eta[m])
-            _interference(cross[e], eta, interf)
-            val = _sensing_value(signal[e], eta, interf, noise)
-            if val > best_val:
-                best_val = val
-                best[:, :] = eta
-        val_out[e] = best_val
+    for e in range(signal.shape[0]):
+        _sensing_one(signal[e], cross[e], noise, budget[e], rounds, eta_out[e], val_out[e : e + 1])
+
+
+@njit(cache=True, parallel=True)
+def sensing_allocate_parallel(signal, cross, noise, budget, rounds, eta_out, val_out):
+    """:func:`sensing_allocate` with the environments split over threads."""
+    for e in prange(signal.shape[0]):
+        _sensing_one(signal[e], cross[e], noise, budget[e], rounds, eta_out[e], val_out[e : e + 1])
+
+
+#: Environments from which the threaded drivers pay for their start-up (a few microseconds).
+PARALLEL_FROM = 16

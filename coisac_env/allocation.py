@@ -219,7 +219,8 @@ def optimize_comm_power(
     flat, batch = _flat_gains(gains)
     eta, val = np.empty((len(flat), m, k)), np.empty(len(flat))
     starts = min(int(num_starts), len(index))
-    _kernels.comm_allocate(flat, float(p_max), float(noise_w), parts, index, starts, int(iterations), eta, val)
+    kernel = _kernels.comm_allocate_parallel if len(flat) >= _kernels.PARALLEL_FROM else _kernels.comm_allocate
+    kernel(flat, float(p_max), float(noise_w), parts, index, starts, int(iterations), eta, val)
     return eta.reshape(*batch, m, k), val.reshape(batch)
 
 
@@ -269,7 +270,8 @@ def optimize_sensing_power(
     signal = np.ascontiguousarray(coef.signal, dtype=float).reshape(-1, m, b)
     cross = np.ascontiguousarray(np.broadcast_to(coef.cross, (*shape[:-2], m, m, b)), dtype=float).reshape(-1, m, m, b)
     eta, val = np.empty(signal.shape), np.empty(len(signal))
-    _kernels.sensing_allocate(
+    kernel = _kernels.sensing_allocate_parallel if len(signal) >= _kernels.PARALLEL_FROM else _kernels.sensing_allocate
+    kernel(
         signal, cross, float(coef.noise_w), np.ascontiguousarray(budget, dtype=float).reshape(-1), int(rounds), eta, val
     )
     return eta.reshape(shape), val.reshape(shape[:-2])

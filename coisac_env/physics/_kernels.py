@@ -1,85 +1,154 @@
-"""The compiled loop behind :func:`coisac_env.physics.geometry.array_gain_from_phases`.
+"""Compiled loops behind the per-slot physics (numba, one formula per quantity).
 
-Codebook beam gains are the one large array of the per-slot physics: M K B = 1,008 Fejer-kernel
-products per slot in the paper's system, 258,048 per step of 256 batched environments. As a
-numpy expression each product is about twenty passes over memory; this numba loop computes
-each one in registers (the same formula, term by term). Compiled on first use and cached on
-disk (``cache=True``).
+Every environment step evaluates one slot per environment, on arrays of a few dozen to a
+thousand numbers each, where numpy's per-call overhead (about a microsecond) and its one
+pass over memory per arithmetic operation are most of the cost. The functions of
+:mod:`coisac_env.physics.geometry`, :mod:`~coisac_env.physics.comm` and
+:mod:`~coisac_env.physics.sensing` that document these quantities call the loops below;
+there is no second numpy version. Codebook beam gains are the largest array: M K B = 1,008
+Fejer-kernel products per slot in the paper's system, 258,048 per step of 256 batched
+environments.
+
+Compiled on first use and cached on disk (``cache=True``): only the first process on a machine
+pays the compile time. Loops over more than PARALLEL_FROM numbers use numba's threads.
 """
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
-from numba import njit, prange
+from numba import njit, prange, vectorize
+
+#: Below this |sin h| the phase-based Fejer kernel uses its Taylor form in s = sin h,
+#: n^2 (1 - (n^2 - 1) s^2 / 3 + 2 (n^2 - 1)(n^2 - 4) s^4 / 45) (error O(n^6 s^6)). Above it the
+#: angle-difference ratio has a relative error of about 1e-16 / |s|, so 1e-4 keeps both
+#: branches near 1e-12 (a threshold of 1e-6 with the s^2 form alone reaches 2e-9).
+FEJER_TAYLOR_BELOW = 1e-4
+
+#: Array sizes (numbers computed) from which the threaded loops pay for their start-up.
+PARALLEL_FROM = 65536
 
 
 @njit(cache=True, inline="always")
-def _fejer_taylor(sh, n):
-    """F_n from sin h by its Taylor form in sin h (for |sin h| below the threshold; scalar)."""
-    nn = float(n * n)
-    s2 = sh * sh
-    return nn * (1.0 - s2 * ((nn - 1.0) / 3.0 - s2 * (2.0 * (nn - 1.0) * (nn - 4.0) / 45.0)))
+def fejer_sin(sh, snh, n):
+    """F_n = (sin(n h) / sin h)^2 from sin h and sin(n h); the Taylor form where |sin h| is tiny."""
+    if abs(sh) < FEJER_TAYLOR_BELOW:
+        nn = float(n * n)
+        s2 = sh * sh
+        return nn * (1.0 - s2 * ((nn - 1.0) / 3.0 - s2 * (2.0 * (nn - 1.0) * (nn - 4.0) / 45.0)))
+    r = snh / sh
+    return r * r
+
+
+@vectorize(["float64(float64, float64, int64)"], cache=True)
+def fejer_sin_ufunc(sh, snh, n):
+    """:func:`fejer_sin` as a broadcasting ufunc."""
+    return fejer_sin(sh, snh, n)
 
 
 @njit(cache=True, inline="always")
-def _gain(d1, p, w, b, nx, ny, taylor_below, scale):
+def array_gain_from_sines(shx, snx, shy, sny, nx, ny):
+    """F_nx F_ny from the four sines: one ratio where |sin hx sin hy| is not tiny (both axes
+    then have |sin h| >= the threshold), else :func:`fejer_sin` per axis."""
+    den = shx * shy
+    if abs(den) >= FEJER_TAYLOR_BELOW:
+        r = (snx * sny) / den
+        return r * r
+    return fejer_sin(shx, snx, nx) * fejer_sin(shy, sny, ny)
+
+
+@njit(cache=True, inline="always")
+def _beam_gain(d1, p, w, b, nx, ny):
+    """F_nx F_ny between direction p of phases d1 (8, P) and beam b of weights w (4, 2, B):
+    sin(a - b) = sin a cos b - cos a sin b, with w = [cos b, -sin b] per phase pair."""
     shx = d1[0, p] * w[0, 0, b] + d1[1, p] * w[0, 1, b]
     snx = d1[2, p] * w[1, 0, b] + d1[3, p] * w[1, 1, b]
     shy = d1[4, p] * w[2, 0, b] + d1[5, p] * w[2, 1, b]
     sny = d1[6, p] * w[3, 0, b] + d1[7, p] * w[3, 1, b]
-    den = shx * shy
-    if abs(den) >= taylor_below:
-        r = (snx * sny) / den
-        return scale * (r * r)
-    if abs(shx) < taylor_below:
-        fx = _fejer_taylor(shx, nx)
-    else:
-        r = snx / shx
-        fx = r * r
-    if abs(shy) < taylor_below:
-        fy = _fejer_taylor(shy, ny)
-    else:
-        r = sny / shy
-        fy = r * r
-    return scale * (fx * fy)
+    return array_gain_from_sines(shx, snx, shy, sny, nx, ny)
+
+
+# --- geometry --------------------------------------------------------------------------------
 
 
 @njit(cache=True)
-def gain_table(d1, w, nx, ny, taylor_below, scale, out):
+def cosines_table(traj, bs, alt, phi, omega, dist):
+    """phi, omega, dist (P, M, K) of positions traj (P, K, 2), BSs bs (M, 2), altitudes alt (K,)."""
+    for p in range(traj.shape[0]):
+        for m in range(bs.shape[0]):
+            for k in range(traj.shape[1]):
+                dx = traj[p, k, 0] - bs[m, 0]
+                dy = traj[p, k, 1] - bs[m, 1]
+                d = math.sqrt(dx * dx + dy * dy + alt[k] * alt[k])
+                phi[p, m, k] = dx / d
+                omega[p, m, k] = dy / d
+                dist[p, m, k] = d
+
+
+@njit(cache=True)
+def phases_table(phi, omega, hx, hy, nx, ny, out):
+    """out (8, P): sin, cos of hx phi, nx hx phi, hy omega, ny hy omega for phi, omega (P,)."""
+    for p in range(phi.shape[0]):
+        ax = hx * phi[p]
+        ay = hy * omega[p]
+        out[0, p], out[1, p] = math.sin(ax), math.cos(ax)
+        out[2, p], out[3, p] = math.sin(nx * ax), math.cos(nx * ax)
+        out[4, p], out[5, p] = math.sin(ay), math.cos(ay)
+        out[6, p], out[7, p] = math.sin(ny * ay), math.cos(ny * ay)
+
+
+# --- communication ---------------------------------------------------------------------------
+
+
+@njit(cache=True)
+def pair_gain_table(d, beta, nx, ny, scale, out):
+    """out[p, m, k, i] = scale beta[p, m, k] F_nx F_ny between the directions of UAVs k and i
+    seen from BS m: d (8, P M K) phases, beta (P, M, K), out (P, M, K, K)."""
+    m_, k_ = beta.shape[1], beta.shape[2]
+    for p in range(beta.shape[0]):
+        for m in range(m_):
+            base = (p * m_ + m) * k_
+            for k in range(k_):
+                a = base + k
+                for i in range(k_):
+                    c = base + i
+                    shx = d[0, a] * d[1, c] - d[1, a] * d[0, c]
+                    snx = d[2, a] * d[3, c] - d[3, a] * d[2, c]
+                    shy = d[4, a] * d[5, c] - d[5, a] * d[4, c]
+                    sny = d[6, a] * d[7, c] - d[7, a] * d[6, c]
+                    g = array_gain_from_sines(shx, snx, shy, sny, nx, ny)
+                    out[p, m, k, i] = scale * beta[p, m, k] * g
+
+
+# --- sensing ---------------------------------------------------------------------------------
+
+
+@njit(cache=True)
+def gain_table(d1, w, nx, ny, scale, out):
     """out[p, b] = scale F_nx F_ny between direction p of d1 (8, P) and beam b of w (4, 2, B)."""
     for p in range(d1.shape[1]):
         for b in range(w.shape[2]):
-            out[p, b] = _gain(d1, p, w, b, nx, ny, taylor_below, scale)
+            out[p, b] = scale * _beam_gain(d1, p, w, b, nx, ny)
 
 
 @njit(cache=True, parallel=True)
-def gain_table_parallel(d1, w, nx, ny, taylor_below, scale, out):
-    """:func:`gain_table` with the directions split over threads (for large P)."""
+def gain_table_parallel(d1, w, nx, ny, scale, out):
+    """:func:`gain_table` with the directions split over threads."""
     for p in prange(d1.shape[1]):
         for b in range(w.shape[2]):
-            out[p, b] = _gain(d1, p, w, b, nx, ny, taylor_below, scale)
-
-
-PARALLEL_FROM = 65536  # gains from which the threaded loops pay for their start-up
-
-
-def run_gain_table(d1: np.ndarray, w: np.ndarray, nx: int, ny: int, taylor_below: float, scale: float) -> np.ndarray:
-    """(P, B) gains for contiguous float d1 (8, P) and w (4, 2, B)."""
-    out = np.empty((d1.shape[1], w.shape[2]))
-    kernel = gain_table_parallel if d1.shape[1] * w.shape[2] >= PARALLEL_FROM else gain_table
-    kernel(d1, w, int(nx), int(ny), float(taylor_below), float(scale), out)
-    return out
+            out[p, b] = scale * _beam_gain(d1, p, w, b, nx, ny)
 
 
 @njit(cache=True, inline="always")
-def _coefficients_one(d1, inv_d2, w, nx, ny, taylor_below, scale, radar_gain, p, t, signal, cross):
+def _coefficients_one(d1, inv_d2, w, nx, ny, scale, radar_gain, p, t, signal, cross):
     """Sensing coefficients of slot p: t_mkb = S_mkb / D_mk^2, then the sums over k."""
     m_, k_, b_ = inv_d2.shape[1], inv_d2.shape[2], w.shape[2]
     for m in range(m_):
         for k in range(k_):
             q = (p * m_ + m) * k_ + k
             for b in range(b_):
-                t[m, k, b] = _gain(d1, q, w, b, nx, ny, taylor_below, scale) * inv_d2[p, m, k]
+                t[m, k, b] = scale * _beam_gain(d1, q, w, b, nx, ny) * inv_d2[p, m, k]
     for m in range(m_):
         for j in range(m_):
             for b in range(b_):
@@ -94,7 +163,7 @@ def _coefficients_one(d1, inv_d2, w, nx, ny, taylor_below, scale, radar_gain, p,
 
 
 @njit(cache=True)
-def coefficient_table(d1, inv_d2, w, nx, ny, taylor_below, scale, radar_gain, signal, cross):
+def coefficient_table(d1, inv_d2, w, nx, ny, scale, radar_gain, signal, cross):
     """Sensing coefficients of every slot p (see :func:`coisac_env.physics.sensing.sensing_coefficients`).
 
     Args:
@@ -103,31 +172,12 @@ def coefficient_table(d1, inv_d2, w, nx, ny, taylor_below, scale, radar_gain, si
     """
     t = np.empty((inv_d2.shape[1], inv_d2.shape[2], w.shape[2]))
     for p in range(inv_d2.shape[0]):
-        _coefficients_one(d1, inv_d2, w, nx, ny, taylor_below, scale, radar_gain, p, t, signal, cross)
+        _coefficients_one(d1, inv_d2, w, nx, ny, scale, radar_gain, p, t, signal, cross)
 
 
 @njit(cache=True, parallel=True)
-def coefficient_table_parallel(d1, inv_d2, w, nx, ny, taylor_below, scale, radar_gain, signal, cross):
+def coefficient_table_parallel(d1, inv_d2, w, nx, ny, scale, radar_gain, signal, cross):
     """:func:`coefficient_table` with the slots split over threads."""
     for p in prange(inv_d2.shape[0]):
         t = np.empty((inv_d2.shape[1], inv_d2.shape[2], w.shape[2]))
-        _coefficients_one(d1, inv_d2, w, nx, ny, taylor_below, scale, radar_gain, p, t, signal, cross)
-
-
-def run_coefficient_table(
-    d1: np.ndarray,
-    inv_d2: np.ndarray,
-    w: np.ndarray,
-    nx: int,
-    ny: int,
-    taylor_below: float,
-    scale: float,
-    radar_gain: float,
-) -> tuple[np.ndarray, np.ndarray]:
-    """(signal (P, M, B), cross (P, M, M, B)) for contiguous d1 (8, P M K), inv_d2 (P, M, K), w (4, 2, B)."""
-    p, m, _ = inv_d2.shape
-    signal = np.empty((p, m, w.shape[2]))
-    cross = np.empty((p, m, m, w.shape[2]))
-    kernel = coefficient_table_parallel if inv_d2.size * w.shape[2] >= PARALLEL_FROM else coefficient_table
-    kernel(d1, inv_d2, w, int(nx), int(ny), float(taylor_below), float(scale), float(radar_gain), signal, cross)
-    return signal, cross
+        _coefficients_one(d1, inv_d2, w, nx, ny, scale, radar_gain, p, t, signal, cross)

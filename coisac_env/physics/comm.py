@@ -13,7 +13,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from coisac_env.physics.geometry import SlotGeometry, fejer_from_phases, slot_geometry
+from coisac_env.physics import _kernels
+from coisac_env.physics.geometry import SlotGeometry, slot_geometry
 from coisac_env.scenario import Scenario
 
 __all__ = [
@@ -49,10 +50,18 @@ def channel_gains(traj: np.ndarray, scenario: Scenario, geometry: SlotGeometry |
     geo = slot_geometry(traj, scenario) if geometry is None else geometry
     beta = path_gain(geo.dist, scenario.beta0)  # (..., N, M, K)
     arr = scenario.array
-    d = geo.phases  # (8, ..., N, M, K)
-    fx = fejer_from_phases(d[:4, ..., :, None], d[:4, ..., None, :], arr.nx)
-    fy = fejer_from_phases(d[4:, ..., :, None], d[4:, ..., None, :], arr.ny)
-    return beta[..., None] * (fx * fy) / arr.num_elements
+    m, k = beta.shape[-2:]
+    out = np.empty((*beta.shape, k))
+    # |a_mk^H a_mi|^2 = F_Nx F_Ny of every UAV pair, from the phases (compiled loop)
+    _kernels.pair_gain_table(
+        np.ascontiguousarray(geo.phases, dtype=float).reshape(8, -1),
+        np.ascontiguousarray(beta).reshape(-1, m, k),
+        arr.nx,
+        arr.ny,
+        1.0 / arr.num_elements,
+        out.reshape(-1, m, k, k),
+    )
+    return out
 
 
 def signal_interference(gains: np.ndarray, comm_power: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -50,10 +50,8 @@ __all__ = [
 ]
 
 #: Below this |sin h| the phase-based Fejer kernel (:func:`fejer_from_phases`) uses its Taylor
-#: form in s = sin h, n^2 (1 - (n^2 - 1) s^2 / 3 + 2 (n^2 - 1)(n^2 - 4) s^4 / 45) (error O(n^6 s^6)).
-#: Above it the angle-difference ratio has a relative error of about 1e-16 / |s|, so 1e-4 keeps
-#: both branches near 1e-12 (a threshold of 1e-6 with the s^2 form alone reaches 2e-9).
-FEJER_TAYLOR_BELOW = 1e-4
+#: form in sin h (see :data:`coisac_env.physics._kernels.FEJER_TAYLOR_BELOW`).
+FEJER_TAYLOR_BELOW = _kernels.FEJER_TAYLOR_BELOW
 
 
 def slant_distance(traj: np.ndarray, bs_xy: np.ndarray, altitude: np.ndarray) -> np.ndarray:
@@ -84,9 +82,22 @@ def direction_cosines(
     Returns:
         phi, omega, dist: each (..., N, M, K); phi and omega are dimensionless, dist in metres.
     """
-    diff = traj[..., None, :, :] - bs_xy[:, None, :]  # (..., N, M, K, 2)
-    dist = np.sqrt(np.einsum("...d,...d->...", diff, diff) + np.asarray(altitude) ** 2)
-    return diff[..., 0] / dist, diff[..., 1] / dist, dist
+    traj = np.asarray(traj, dtype=float)
+    bs = np.ascontiguousarray(bs_xy, dtype=float)
+    lead, k = traj.shape[:-2], traj.shape[-2]
+    alt = np.ascontiguousarray(np.broadcast_to(np.asarray(altitude, dtype=float), (k,)))
+    shape = (*lead, bs.shape[0], k)
+    phi, omega, dist = np.empty(shape), np.empty(shape), np.empty(shape)
+    flat = (-1, bs.shape[0], k)
+    _kernels.cosines_table(
+        np.ascontiguousarray(traj).reshape(-1, k, 2),
+        bs,
+        alt,
+        phi.reshape(flat),
+        omega.reshape(flat),
+        dist.reshape(flat),
+    )
+    return phi, omega, dist
 
 
 def steering_vector(phi: np.ndarray, omega: np.ndarray, array: ArrayConfig) -> np.ndarray:
@@ -185,11 +196,19 @@ def axis_phases(x: np.ndarray, n: int, u: float) -> np.ndarray:
 
 def direction_phases(phi: np.ndarray, omega: np.ndarray, array: ArrayConfig) -> np.ndarray:
     """(8, ...) :func:`axis_phases` of the x axis (Phi, Nx), then of the y axis (Omega, Ny)."""
-    u = 2.0 * np.pi * array.spacing_wavelengths
-    hx = (0.5 * u) * np.asarray(phi, dtype=float)
-    hy = (0.5 * u) * np.asarray(omega, dtype=float)
-    ang = np.stack([hx, array.nx * hx, hy, array.ny * hy])
-    return np.stack([np.sin(ang), np.cos(ang)], axis=1).reshape(8, *ang.shape[1:])
+    phi, omega = np.broadcast_arrays(np.asarray(phi, dtype=float), np.asarray(omega, dtype=float))
+    out = np.empty((8, *phi.shape))
+    half = np.pi * array.spacing_wavelengths  # u / 2
+    _kernels.phases_table(
+        np.ascontiguousarray(phi).reshape(-1),
+        np.ascontiguousarray(omega).reshape(-1),
+        half,
+        half,
+        float(array.nx),
+        float(array.ny),
+        out.reshape(8, -1),
+    )
+    return out
 
 
 class Codebook(NamedTuple):
@@ -239,19 +258,6 @@ def slot_geometry(traj: np.ndarray, scenario: Scenario) -> SlotGeometry:
     return SlotGeometry(phi, omega, dist, direction_phases(phi, omega, scenario.array))
 
 
-def _fejer_sin(sh: np.ndarray, snh: np.ndarray, n: int) -> np.ndarray:
-    """F_n from sin h and sin(n h): the ratio squared, the Taylor form where |sin h| is tiny."""
-    small = np.abs(sh) < FEJER_TAYLOR_BELOW
-    if small.any():
-        nn = float(n * n)
-        s2 = sh * sh
-        taylor = nn * (1.0 - s2 * ((nn - 1.0) / 3.0 - s2 * (2.0 * (nn - 1.0) * (nn - 4.0) / 45.0)))
-        ratio = snh / np.where(small, 1.0, sh)
-        return np.where(small, taylor, ratio * ratio)
-    ratio = snh / sh
-    return ratio * ratio
-
-
 def fejer_from_phases(p1: np.ndarray, p2: np.ndarray, n: int) -> np.ndarray:
     """F_n(x1 - x2) from :func:`axis_phases` p1 = phases(x1), p2 = phases(x2) (broadcastable).
 
@@ -261,7 +267,7 @@ def fejer_from_phases(p1: np.ndarray, p2: np.ndarray, n: int) -> np.ndarray:
     :func:`fejer` to about 1e-11 relative, 1e-11 n^2 absolute near nulls
     (tests/unit/test_fast_paths.py).
     """
-    return _fejer_sin(p1[0] * p2[1] - p1[1] * p2[0], p1[2] * p2[3] - p1[3] * p2[2], n)
+    return _kernels.fejer_sin_ufunc(p1[0] * p2[1] - p1[1] * p2[0], p1[2] * p2[3] - p1[3] * p2[2], n)
 
 
 def array_gain_from_phases(
@@ -284,10 +290,11 @@ def array_gain_from_phases(
         :func:`fejer_from_phases`. One compiled loop (:mod:`coisac_env.physics._kernels`):
         as a numpy expression this is the costliest array of a slot.
     """
-    w = sine_weights(d2) if weights is None else weights
+    w = np.ascontiguousarray(sine_weights(d2) if weights is None else weights, dtype=float)
     lead = d1.shape[1:]
     flat = np.ascontiguousarray(d1, dtype=float).reshape(8, -1)
-    out = _kernels.run_gain_table(
-        flat, np.ascontiguousarray(w, dtype=float), array.nx, array.ny, FEJER_TAYLOR_BELOW, scale
-    )
-    return out.reshape(*lead, w.shape[-1])
+    out = np.empty((flat.shape[1], w.shape[2]))
+    threaded = out.size >= _kernels.PARALLEL_FROM
+    kernel = _kernels.gain_table_parallel if threaded else _kernels.gain_table
+    kernel(flat, w, array.nx, array.ny, float(scale), out)
+    return out.reshape(*lead, w.shape[2])

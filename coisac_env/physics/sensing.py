@@ -22,7 +22,6 @@ import numpy as np
 
 from coisac_env.physics import _kernels
 from coisac_env.physics.geometry import (
-    FEJER_TAYLOR_BELOW,
     Codebook,
     SlotGeometry,
     array_gain_from_phases,
@@ -128,17 +127,22 @@ def sensing_coefficients(
     lead = geo.dist.shape[:-2]
     m, k = geo.dist.shape[-2:]
     arr = scenario.array
-    signal, cross = _kernels.run_coefficient_table(
+    inv_d2 = np.ascontiguousarray(1.0 / geo.dist**2).reshape(-1, m, k)
+    b = codebook.weights.shape[-1]
+    signal, cross = np.empty((len(inv_d2), m, b)), np.empty((len(inv_d2), m, m, b))
+    threaded = inv_d2.size * b >= _kernels.PARALLEL_FROM
+    kernel = _kernels.coefficient_table_parallel if threaded else _kernels.coefficient_table
+    kernel(
         np.ascontiguousarray(geo.phases, dtype=float).reshape(8, -1),
-        np.ascontiguousarray(1.0 / geo.dist**2).reshape(-1, m, k),
+        inv_d2,
         np.ascontiguousarray(codebook.weights, dtype=float),
         arr.nx,
         arr.ny,
-        FEJER_TAYLOR_BELOW,
         1.0 / arr.num_elements,
         scenario.radar_ref_gain,
+        signal,
+        cross,
     )
-    b = codebook.weights.shape[-1]
     return SensingCoefficients(
         signal=signal.reshape(*lead, m, b), cross=cross.reshape(*lead, m, m, b), noise_w=scenario.noise_bs_w
     )
