@@ -266,12 +266,15 @@ def optimize_sensing_power(
     """
     shape = coef.signal.shape
     m, b = shape[-2:]
-    budget = np.broadcast_to(sensing_budget(delta, scenario), shape[:-2])
+    budget = sensing_budget(delta, scenario)
+    if budget.shape != shape[:-2]:
+        budget = np.broadcast_to(budget, shape[:-2])
+    cross = coef.cross
+    if cross.shape[:-3] != shape[:-2]:
+        cross = np.broadcast_to(cross, (*shape[:-2], m, m, b))
     signal = np.ascontiguousarray(coef.signal, dtype=float).reshape(-1, m, b)
-    cross = np.ascontiguousarray(np.broadcast_to(coef.cross, (*shape[:-2], m, m, b)), dtype=float).reshape(-1, m, m, b)
+    cross = np.ascontiguousarray(cross, dtype=float).reshape(-1, m, m, b)
     eta, val = np.empty(signal.shape), np.empty(len(signal))
     kernel = _kernels.sensing_allocate_parallel if len(signal) >= _kernels.PARALLEL_FROM else _kernels.sensing_allocate
-    kernel(
-        signal, cross, float(coef.noise_w), np.ascontiguousarray(budget, dtype=float).reshape(-1), int(rounds), eta, val
-    )
+    kernel(signal, cross, float(coef.noise_w), np.ascontiguousarray(budget, dtype=float).reshape(-1), int(rounds), eta, val)
     return eta.reshape(shape), val.reshape(shape[:-2])

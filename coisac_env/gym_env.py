@@ -67,10 +67,10 @@ def action_to_controls(action: np.ndarray, scenario: Scenario) -> tuple[np.ndarr
     the unit disc, so the speed is at most V_max); delta = (a[2K] + 1) / 2. Out-of-range
     entries are clipped to [-1, 1] first.
     """
-    a = np.clip(np.asarray(action, dtype=float), -1.0, 1.0)
+    a = np.minimum(np.maximum(np.asarray(action, dtype=float), -1.0), 1.0)
     k = scenario.num_uavs
     vel = a[..., : 2 * k].reshape(*a.shape[:-1], k, 2)
-    norm = np.sqrt(np.einsum("...d,...d->...", vel, vel))
+    norm = np.sqrt((vel * vel).sum(axis=-1))
     vel = vel / np.maximum(norm, 1.0)[..., None] * scenario.v_max_mps
     return vel, 0.5 * (a[..., 2 * k] + 1.0)
 
@@ -115,20 +115,22 @@ class ObservationLayout:
     def build(self, sim: Simulator) -> np.ndarray:
         """(E, D) observations of every environment of ``sim``."""
         e, k, m = sim.n_envs, self.k, self.m
+        sc = sim.scenario
         obs = np.empty((e, self.size))
-        obs[:, : 2 * k] = ((sim.pos - self.centre) / self.scale).reshape(e, -1)
-        obs[:, 2 * k : 4 * k] = ((sim.end - self.centre) / self.scale).reshape(e, -1)
-        obs[:, 4 * k : 4 * k + 2 * m] = ((sim.scenario.bs_xy - self.centre) / self.scale).reshape(-1)
+        points = np.concatenate((sim.pos, sim.end), axis=1)  # (E, 2K, 2)
+        obs[:, : 4 * k] = ((points - self.centre) / self.scale).reshape(e, -1)
+        obs[:, 4 * k : 4 * k + 2 * m] = ((sc.bs_xy - self.centre) / self.scale).reshape(-1)
         to_end = sim.end - sim.pos
         dist_end = np.sqrt((to_end * to_end).sum(axis=-1))  # (E, K)
-        reach = sim.moves_left()[:, None] * sim.scenario.max_step_m
+        reach = (sim.moves_left() * sc.max_step_m)[:, None]
         c = 4 * k + 2 * m
         obs[:, c : c + k] = np.where(reach > 0, dist_end / np.maximum(reach, 1e-300), 0.0)
         obs[:, c + k] = sim.slot / (sim.num_slots - 1)
         obs[:, c + k + 1] = sim.mi_remaining() / sim.mi_min_bits if sim.mi_min_bits > 0 else 0.0
         obs[:, c + k + 2 : c + 2 * k + 2] = sim.last_rate / RATE_NORM
         obs[:, c + 2 * k + 2] = sim.last_delta
-        return np.clip(obs, self.low, self.high, out=obs).astype(np.float32)
+        np.maximum(obs, self.low, out=obs)
+        return np.minimum(obs, self.high, out=obs).astype(np.float32)
 
 
 def step_rewards(

@@ -36,6 +36,7 @@ from typing import NamedTuple
 
 import numpy as np
 
+from coisac_env import _shield_kernels as _shield
 from coisac_env.allocation import (
     POWER_MODES,
     optimize_comm_power,
@@ -73,39 +74,17 @@ def project_two_discs(p: np.ndarray, ca: np.ndarray, ra: np.ndarray, cb: np.ndar
         replaced by the point on the segment ca -> cb at distance min(ra, ||cb - ca||), which
         lies in both discs.
     """
-    ra = np.asarray(ra, dtype=float)
-    rb = np.asarray(rb, dtype=float)
-    eps = 1e-9
+    p = np.asarray(p, dtype=float)
+    ca, cb = np.broadcast_to(ca, p.shape), np.broadcast_to(cb, p.shape)
+    ra, rb = np.broadcast_to(ra, p.shape[:-1]), np.broadcast_to(rb, p.shape[:-1])
+    out = np.empty(p.shape)
 
-    def norm(v):
-        return np.sqrt(np.einsum("...d,...d->...", v, v))
+    def flat(x, *shape):
+        return np.ascontiguousarray(x, dtype=float).reshape(*shape)
 
-    va, vb = p - ca, p - cb
-    da, db = norm(va), norm(vb)
-    in_a, in_b = da <= ra + eps, db <= rb + eps
-    if np.all(in_a & in_b):  # nothing to project (and every point passes the check below)
-        return np.array(p, dtype=float)
-    pa = ca + va * np.minimum(1.0, ra / np.maximum(da, 1e-300))[..., None]
-    pb = cb + vb * np.minimum(1.0, rb / np.maximum(db, 1e-300))[..., None]
-    ok_pa = norm(pa - cb) <= rb + eps
-    ok_pb = norm(pb - ca) <= ra + eps
-    axis = cb - ca
-    d = np.maximum(norm(axis), 1e-12)
-    unit = axis / d[..., None]
-    if np.all(in_a & in_b | ok_pa | ok_pb):
-        corner = pb  # never selected below
-    else:
-        a = (ra**2 - rb**2 + d**2) / (2.0 * d)
-        h = np.sqrt(np.maximum(ra**2 - a**2, 0.0))
-        perp = np.stack([-unit[..., 1], unit[..., 0]], axis=-1)
-        base = ca + a[..., None] * unit
-        c1, c2 = base + h[..., None] * perp, base - h[..., None] * perp
-        corner = np.where((norm(c1 - p) <= norm(c2 - p))[..., None], c1, c2)
-    out = np.where((in_a & in_b)[..., None], p, np.where(ok_pa[..., None], pa, np.where(ok_pb[..., None], pb, corner)))
-    bad = (norm(out - ca) > ra * (1 + 1e-12) + 1e-9) | (norm(out - cb) > rb * (1 + 1e-12) + 1e-9)
-    if np.any(bad):
-        safe = ca + unit * np.minimum(ra, norm(axis))[..., None]
-        out = np.where(bad[..., None], safe, out)
+    _shield.project_points(
+        flat(p, -1, 2), flat(ca, -1, 2), flat(ra, -1), flat(cb, -1, 2), flat(rb, -1), out.reshape(-1, 2)
+    )
     return out
 
 
@@ -264,9 +243,7 @@ class Simulator:
         self.history_rate = np.zeros((e, n, k))
         self.history_mi = np.zeros((e, n))
         self._rows = np.arange(e)
-        self._pairs = np.triu_indices(k, 1)
-        alt = scenario.altitudes
-        self._dh2 = (alt[self._pairs[0]] - alt[self._pairs[1]]) ** 2
+        self._altitudes = np.ascontiguousarray(scenario.altitudes, dtype=float)
         self.reset()
 
     # --- state ---------------------------------------------------------------------------
@@ -365,17 +342,16 @@ class Simulator:
         """
         sc = self.scenario
         n = self.slot
-        if np.any(n >= self.num_slots):
+        if (n >= self.num_slots).any():
             raise RuntimeError("step: episode is over; call reset() first")
         rows = self._rows
         if self.replay is not None:
             delta = self.replay.delta[n]
-        delta = np.clip(np.asarray(delta, dtype=float).reshape(self.n_envs), 0.0, 1.0)
-        traj = self.pos[:, None]  # (E, 1, K, 2): one slot per environment
-        geo = slot_geometry(traj, sc)  # shared by the comm and the sensing gains
-        gains = channel_gains(traj, sc, geo)[:, 0]  # (E, M, K, K)
-        coef = sensing_coefficients(traj, sc, self._codebook, geo)
-        coef = coef._replace(signal=coef.signal[:, 0], cross=coef.cross[:, 0])  # (E, M, B), (E, M, J, B)
+        delta = np.minimum(np.maximum(np.asarray(delta, dtype=float).reshape(self.n_envs), 0.0), 1.0)
+        # the environments' current positions (E, K, 2) take the place of the slot axis
+        geo = slot_geometry(self.pos, sc)  # shared by the comm and the sensing gains
+        gains = channel_gains(self.pos, sc, geo)  # (E, M, K, K)
+        coef = sensing_coefficients(self.pos, sc, self._codebook, geo)  # (E, M, B), (E, M, J, B)
         raised = np.zeros(self.n_envs)
         if self.replay is not None:
             comm = self.replay.comm_power[n]
@@ -416,39 +392,20 @@ class Simulator:
         self.last_rate = np.log2(1.0 + sinr)
         self.last_delta = delta
         # separation at slot n
-        i, j = self._pairs
-        if len(i):
-            dist = np.sqrt(np.sum((self.pos[:, i] - self.pos[:, j]) ** 2, axis=-1) + self._dh2)
-            separation = np.maximum(sc.d_min_m - dist, 0.0).sum(axis=-1)
+        separation = np.empty(self.n_envs)
+        _shield.separation_shortfall(self.pos, self._altitudes, sc.d_min_m, separation)
+        # motion to slot n + 1 (environments on their last slot stay put)
+        if self.replay is not None and self.replay_mode == "full":
+            moving = (n < self.num_slots - 1)[:, None, None]
+            nxt = np.where(moving, self.replay.trajectory[np.minimum(n + 1, self.num_slots - 1)], self.pos)
+            shield_m = np.zeros(self.n_envs)
         else:
-            separation = np.zeros(self.n_envs)
-        # motion to slot n + 1
-        shield_m = np.zeros(self.n_envs)
-        moving = n < self.num_slots - 1
-        if np.any(moving):
-            if self.replay is not None and self.replay_mode == "full":
-                nxt = self.replay.trajectory[np.minimum(n + 1, self.num_slots - 1)]
-            else:
-                vel = np.asarray(velocity, dtype=float).reshape(self.n_envs, sc.num_uavs, 2)
-                vel = np.where(np.isfinite(vel), vel, 0.0)  # NaN and +-inf -> 0
-                speed = np.sqrt(np.einsum("...d,...d->...", vel, vel))
-                vel = vel * np.minimum(1.0, sc.v_max_mps / np.maximum(speed, 1e-300))[..., None]
-                proposal = self.pos + vel * sc.slot_s
-                left = np.maximum(self.num_slots - 2 - n, 0)  # moves left after this one
-                step_max = sc.max_step_m
-                nxt = project_two_discs(
-                    proposal,
-                    self.pos,
-                    np.full(proposal.shape[:-1], step_max),
-                    self.end,
-                    (left * step_max)[:, None] * np.ones(sc.num_uavs),
-                )
-                last = n + 1 == self.num_slots - 1
-                nxt = np.where(last[:, None, None], self.end, nxt)
-                moved = nxt - proposal
-                shield_m = np.sqrt((moved * moved).sum(axis=-1)).sum(axis=-1)
-            self.pos = np.where(moving[:, None, None], nxt, self.pos)
-            shield_m = np.where(moving, shield_m, 0.0)
+            vel = np.ascontiguousarray(velocity, dtype=float).reshape(self.n_envs, sc.num_uavs, 2)
+            nxt, shield_m = np.empty_like(self.pos), np.empty(self.n_envs)
+            _shield.shielded_move(
+                self.pos, vel, self.end, n, self.num_slots, sc.v_max_mps, sc.slot_s, sc.max_step_m, nxt, shield_m
+            )
+        self.pos = nxt
         self.slot = n + 1
         done = self.slot >= self.num_slots
         shortfall = np.where(done, self.mi_remaining(), 0.0)

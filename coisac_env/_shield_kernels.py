@@ -1,0 +1,118 @@
+"""Compiled loops of the simulator's motion: speed clipping and the reachability shield.
+
+:func:`coisac_env.sim.project_two_discs` and :meth:`coisac_env.sim.Simulator.step` document
+the rules; these numba loops apply them point by point (a few UAVs per environment, where
+numpy's per-call overhead would be most of the cost). Compiled on first use and cached on disk.
+"""
+
+from __future__ import annotations
+
+import math
+
+from numba import njit
+
+_EPS = 1e-9
+
+
+@njit(cache=True)
+def project_point(px, py, ax, ay, ra, bx, by, rb):
+    """Euclidean projection of (px, py) onto disc A (centre (ax, ay), radius ra) intersected
+    with disc B; see :func:`coisac_env.sim.project_two_discs`. Returns (x, y)."""
+    vax, vay, vbx, vby = px - ax, py - ay, px - bx, py - by
+    da = math.sqrt(vax * vax + vay * vay)
+    db = math.sqrt(vbx * vbx + vby * vby)
+    if da <= ra + _EPS and db <= rb + _EPS:
+        return px, py
+    # the nearest point of each disc; either may lie in the other disc
+    fa = min(1.0, ra / max(da, 1e-300))
+    fb = min(1.0, rb / max(db, 1e-300))
+    pax, pay = ax + vax * fa, ay + vay * fa
+    pbx, pby = bx + vbx * fb, by + vby * fb
+    axis_x, axis_y = bx - ax, by - ay
+    axis_len = math.sqrt(axis_x * axis_x + axis_y * axis_y)
+    d = max(axis_len, 1e-12)
+    ux, uy = axis_x / d, axis_y / d
+    if math.sqrt((pax - bx) ** 2 + (pay - by) ** 2) <= rb + _EPS:
+        ox, oy = pax, pay
+    elif math.sqrt((pbx - ax) ** 2 + (pby - ay) ** 2) <= ra + _EPS:
+        ox, oy = pbx, pby
+    else:  # the nearer of the two corners where the circles cross
+        a = (ra * ra - rb * rb + d * d) / (2.0 * d)
+        h = math.sqrt(max(ra * ra - a * a, 0.0))
+        cx, cy = ax + a * ux, ay + a * uy
+        c1x, c1y = cx - h * uy, cy + h * ux
+        c2x, c2y = cx + h * uy, cy - h * ux
+        if math.sqrt((c1x - px) ** 2 + (c1y - py) ** 2) <= math.sqrt((c2x - px) ** 2 + (c2y - py) ** 2):
+            ox, oy = c1x, c1y
+        else:
+            ox, oy = c2x, c2y
+    # rounding: fall back to the point of segment A -> B at distance min(ra, |AB|) (in both discs)
+    out_a = math.sqrt((ox - ax) ** 2 + (oy - ay) ** 2) > ra * (1 + 1e-12) + _EPS
+    out_b = math.sqrt((ox - bx) ** 2 + (oy - by) ** 2) > rb * (1 + 1e-12) + _EPS
+    if out_a or out_b:
+        r = min(ra, axis_len)
+        ox, oy = ax + ux * r, ay + uy * r
+    return ox, oy
+
+
+@njit(cache=True)
+def project_points(p, ca, ra, cb, rb, out):
+    """:func:`project_point` of every row: p, ca, cb, out (P, 2); ra, rb (P,)."""
+    for i in range(p.shape[0]):
+        out[i, 0], out[i, 1] = project_point(p[i, 0], p[i, 1], ca[i, 0], ca[i, 1], ra[i], cb[i, 0], cb[i, 1], rb[i])
+
+
+@njit(cache=True)
+def shielded_move(pos, vel, end, slot, num_slots, v_max, slot_s, step_max, nxt, shield):
+    """Positions of the next slot for every environment (:meth:`coisac_env.sim.Simulator.step`).
+
+    Each UAV's velocity (non-finite entries read as 0) is clipped to speed v_max; the proposal
+    pos + vel slot_s is projected onto the disc of radius step_max around pos intersected with
+    the disc of radius (N - 2 - n) step_max around the end point; the move into the last slot
+    lands on the end point. Environments on their last slot stay put.
+
+    Args:
+        pos, vel, end: (E, K, 2) m, m/s, m; slot: (E,) n.
+        nxt: (E, K, 2) written; shield: (E,) written, the total distance between the
+            proposals and the shielded positions, m (0 for environments that do not move).
+    """
+    for e in range(pos.shape[0]):
+        n = slot[e]
+        total = 0.0
+        for k in range(pos.shape[1]):
+            if n >= num_slots - 1:
+                nxt[e, k, 0], nxt[e, k, 1] = pos[e, k, 0], pos[e, k, 1]
+                continue
+            vx, vy = vel[e, k, 0], vel[e, k, 1]
+            if not (math.isfinite(vx) and math.isfinite(vy)):
+                vx = vx if math.isfinite(vx) else 0.0
+                vy = vy if math.isfinite(vy) else 0.0
+            speed = math.sqrt(vx * vx + vy * vy)
+            f = min(1.0, v_max / max(speed, 1e-300))
+            px = pos[e, k, 0] + vx * f * slot_s
+            py = pos[e, k, 1] + vy * f * slot_s
+            if n + 1 == num_slots - 1:
+                qx, qy = end[e, k, 0], end[e, k, 1]
+            else:
+                left = max(num_slots - 2 - n, 0)
+                qx, qy = project_point(
+                    px, py, pos[e, k, 0], pos[e, k, 1], step_max, end[e, k, 0], end[e, k, 1], left * step_max
+                )
+            nxt[e, k, 0], nxt[e, k, 1] = qx, qy
+            total += math.sqrt((qx - px) ** 2 + (qy - py) ** 2)
+        shield[e] = total
+
+
+@njit(cache=True)
+def separation_shortfall(pos, alt, d_min, out):
+    """out[e] = sum over UAV pairs i < j of max(0, D_min - d_ij), with d_ij the 3-D distance of
+    UAVs i and j (positions pos (E, K, 2) m, altitudes alt (K,) m)."""
+    for e in range(pos.shape[0]):
+        total = 0.0
+        for i in range(pos.shape[1]):
+            for j in range(i + 1, pos.shape[1]):
+                dx = pos[e, i, 0] - pos[e, j, 0]
+                dy = pos[e, i, 1] - pos[e, j, 1]
+                dh = alt[i] - alt[j]
+                total += max(d_min - math.sqrt(dx * dx + dy * dy + dh * dh), 0.0)
+        out[e] = total
