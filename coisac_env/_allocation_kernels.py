@@ -49,7 +49,12 @@ def _received(eta, p, noise, ti):
 
 @njit(cache=True)
 def _log_ratio_sum(ti, k_):
-    """sum_k log2(T_k / I_k), bits/s/Hz."""
+    """sum_k log2(T_k / I_k), bits/s/Hz: one logarithm of the product unless it would overflow."""
+    r = 1.0
+    for k in range(k_):
+        r *= ti[k] / ti[k_ + k]
+    if 1e-300 < r < 1e300:
+        return math.log(r) * _INV_LN2
     s = 0.0
     for k in range(k_):
         s += math.log(ti[k] / ti[k_ + k])
@@ -96,14 +101,17 @@ def _ascend_one(p, p_max, noise, eta, iterations, m_, k_):
     cti = np.empty((2, k2))
     cval = np.empty(2)
     step_newton, step_plain = 1.0, 0.0
+    inv = np.empty(k2)
     for it in range(iterations):
+        for c in range(k2):
+            inv[c] = 1.0 / ti[c]
         gnorm = 0.0
         for j in range(mk):
             g = 0.0
             h = 0.0
             for k in range(k_):
-                a = p[j, k] / ti[k]
-                b = p[j, k_ + k] / ti[k_ + k]
+                a = p[j, k] * inv[k]
+                b = p[j, k_ + k] * inv[k_ + k]
                 g += a - b
                 h += a * a - b * b
             grad[j] = g
@@ -138,82 +146,111 @@ def _ascend_one(p, p_max, noise, eta, iterations, m_, k_):
 
 
 @njit(cache=True)
-def _rank_patterns(p, noise, parts, index, count, k_, use_log, best_idx):
-    """The ``count`` patterns with the largest sum_k log2(T_k / I_k), best first, into
-    best_idx; ties go to the lower index. Pattern v gives BS m the powers parts[m, index[v, m]].
+def _rank_patterns(p, noise, subsets, m_, count, use_log, best_idx):
+    """The ``count`` support patterns with the largest sum_k log2(T_k / I_k), best first, into
+    best_idx; ties go to the lower index.
 
-    Scores are products of the ratios T_k / I_k (the same order as the sum of logarithms)
-    unless ``use_log``. Returns False if a product overflowed (the caller retries with logs).
+    Pattern v = sum_m s_m S^(M-1-m) (itertools.product order, as
+    :func:`coisac_env.allocation.support_patterns`) gives BS m the powers subsets[s_m]. The
+    patterns are enumerated with running sums over the BSs, the last BS innermost. Scores are
+    products of the ratios T_k / I_k (the same order as the sum of logarithms, without a
+    division per pattern) unless ``use_log``. Returns False if a product overflowed or
+    underflowed (the caller then retries with logs).
     """
-    m_ = parts.shape[0]
-    v_ = index.shape[0]
+    s_, k_ = subsets.shape
     k2 = 2 * k_
-    # contribution of BS m's part s to [T, I] - noise, then partial sums over BSs 0..m
-    contrib = np.zeros((m_, parts.shape[1], k2))
+    # contribution of BS m's subset s to [T, I] - noise
+    contrib = np.zeros((m_, k2, s_))  # [m, c, s]: the S splits contiguous
     for m in range(m_):
-        for s in range(parts.shape[1]):
+        for s in range(s_):
             for i in range(k_):
-                e = parts[m, s, i]
+                e = subsets[s, i]
                 if e != 0.0:
                     for c in range(k2):
-                        contrib[m, s, c] += e * p[m * k_ + i, c]
-    partial = np.zeros((m_ + 1, k2))
-    for c in range(k2):
-        partial[0, c] = noise
+                        contrib[m, c, s] += e * p[m * k_ + i, c]
     best_score = np.full(count, -np.inf)
     for i in range(count):
         best_idx[i] = -1
-    for v in range(v_):
-        first = 0
-        if v > 0:  # patterns come in odometer order: redo only the BSs that changed
-            while first < m_ and index[v, first] == index[v - 1, first]:
-                first += 1
-        for m in range(first, m_):
-            s = index[v, m]
-            for c in range(k2):
-                partial[m + 1, c] = partial[m, c] + contrib[m, s, c]
-        if use_log:
-            score = 0.0
-            for k in range(k_):
-                score += math.log(partial[m_, k] / partial[m_, k_ + k])
-        else:
-            score = 1.0
-            for k in range(k_):
-                score *= partial[m_, k] / partial[m_, k_ + k]
-            if not score < np.inf:
-                return False
-        if score > best_score[count - 1]:
-            j = count - 1
-            while j > 0 and best_score[j - 1] < score:
-                best_score[j] = best_score[j - 1]
-                best_idx[j] = best_idx[j - 1]
-                j -= 1
-            best_score[j] = score
-            best_idx[j] = v
+    # stack[m] = noise + the contributions of BSs 0..m-1 at their current digits
+    stack = np.empty((m_, k2))
+    digits = np.zeros(m_, dtype=np.int64)
+    for c in range(k2):
+        stack[0, c] = noise
+    for m in range(1, m_):
+        for c in range(k2):
+            stack[m, c] = stack[m - 1, c] + contrib[m - 1, c, 0]
+    last = m_ - 1
+    num_prefix = s_**last
+    nums = np.empty(s_)
+    dens = np.empty(s_)
+    for pre in range(num_prefix):
+        if pre > 0:  # odometer over the first M - 1 digits
+            m = last - 1
+            while digits[m] == s_ - 1:
+                digits[m] = 0
+                m -= 1
+            digits[m] += 1
+            for j in range(m, last):
+                for c in range(k2):
+                    stack[j + 1, c] = stack[j, c] + contrib[j, c, digits[j]]
+        # the S patterns that differ in the last BS only: numerators and denominators first
+        for s in range(s_):
+            nums[s] = 1.0
+            dens[s] = 1.0
+        for k in range(k_):
+            t0, i0 = stack[last, k], stack[last, k_ + k]
+            for s in range(s_):
+                nums[s] *= t0 + contrib[last, k, s]
+                dens[s] *= i0 + contrib[last, k_ + k, s]
+        for s in range(s_):
+            if use_log:
+                score = 0.0
+                for k in range(k_):
+                    score += math.log(
+                        (stack[last, k] + contrib[last, k, s]) / (stack[last, k_ + k] + contrib[last, k_ + k, s])
+                    )
+            else:  # prod T / prod I against the threshold, without a division per pattern
+                num, den = nums[s], dens[s]
+                if not (num < np.inf and den > 0.0):
+                    return False
+                if not num > best_score[count - 1] * den:
+                    continue
+                score = num / den
+            if score > best_score[count - 1]:
+                v = pre * s_ + s
+                j = count - 1
+                while j > 0 and best_score[j - 1] < score:
+                    best_score[j] = best_score[j - 1]
+                    best_idx[j] = best_idx[j - 1]
+                    j -= 1
+                best_score[j] = score
+                best_idx[j] = v
     return True
 
 
 @njit(cache=True)
-def _comm_one(gains, p_max, noise, parts, index, num_starts, iterations, eta_out, val_out):
+def _comm_one(gains, p_max, noise, subsets, num_starts, iterations, eta_out, val_out):
     """:func:`comm_allocate` for one environment: gains (M, K, K), eta_out (M, K)."""
     m_, k_ = gains.shape[0], gains.shape[1]
     mk = m_ * k_
     p = np.empty((mk, 2 * k_))
     _fill_terms(gains, p)
     top = np.empty(max(num_starts, 1), dtype=np.int64)
-    if num_starts > 0 and not _rank_patterns(p, noise, parts, index, num_starts, k_, False, top):
-        _rank_patterns(p, noise, parts, index, num_starts, k_, True, top)
+    if num_starts > 0 and not _rank_patterns(p, noise, subsets, m_, num_starts, False, top):
+        _rank_patterns(p, noise, subsets, m_, num_starts, True, top)
     eta = np.empty(mk)
     best_eta = np.empty(mk)
     best_val = -np.inf
+    s_ = subsets.shape[0]
     for s in range(num_starts + 1):
         if s == 0:
             eta[:] = p_max / k_
         else:
             v = top[s - 1]
-            for m in range(m_):
+            for m in range(m_ - 1, -1, -1):  # the digits of v, last BS first
                 for i in range(k_):
-                    eta[m * k_ + i] = parts[m, index[v, m], i]
+                    eta[m * k_ + i] = subsets[v % s_, i]
+                v //= s_
         val = _ascend_one(p, p_max, noise, eta, iterations, m_, k_)
         if val > best_val:  # ties to the earlier start
             best_val = val
@@ -225,25 +262,25 @@ def _comm_one(gains, p_max, noise, parts, index, num_starts, iterations, eta_out
 
 
 @njit(cache=True)
-def comm_allocate(gains, p_max, noise, parts, index, num_starts, iterations, eta_out, val_out):
+def comm_allocate(gains, p_max, noise, subsets, num_starts, iterations, eta_out, val_out):
     """Optimized communication powers of every environment (see
     :func:`coisac_env.allocation.optimize_comm_power`).
 
     Args:
         gains: (E, M, K, K) MRT gains.
-        parts, index: the support patterns as per-BS parts (M, S, K) W and (V, M) indices.
-        num_starts: pattern starts besides uniform (at most V).
+        subsets: (S, K) W, the per-BS splits of the support patterns (S^M patterns).
+        num_starts: pattern starts besides uniform (at most S^M).
         eta_out: (E, M, K) W, written; val_out: (E,) objectives, written.
     """
     for e in range(gains.shape[0]):
-        _comm_one(gains[e], p_max, noise, parts, index, num_starts, iterations, eta_out[e], val_out[e : e + 1])
+        _comm_one(gains[e], p_max, noise, subsets, num_starts, iterations, eta_out[e], val_out[e : e + 1])
 
 
 @njit(cache=True, parallel=True)
-def comm_allocate_parallel(gains, p_max, noise, parts, index, num_starts, iterations, eta_out, val_out):
+def comm_allocate_parallel(gains, p_max, noise, subsets, num_starts, iterations, eta_out, val_out):
     """:func:`comm_allocate` with the environments split over threads."""
     for e in prange(gains.shape[0]):
-        _comm_one(gains[e], p_max, noise, parts, index, num_starts, iterations, eta_out[e], val_out[e : e + 1])
+        _comm_one(gains[e], p_max, noise, subsets, num_starts, iterations, eta_out[e], val_out[e : e + 1])
 
 
 @njit(cache=True)
@@ -312,36 +349,35 @@ def _sensing_score(signal, eta, interf, noise):
 def _waterfill_row(levels, budget, out):
     """out_b = (mu - levels_b)^+ with sum_b out_b = budget (levels > 0).
 
-    Sorted water-filling over the candidate levels only: the water level is at most
-    budget + min(levels) (one active beam), so no level at or above that can be active, and
-    far from the BSs most beams see no signal (huge levels).
+    Newton's method on the piecewise-linear f(mu) = sum_b (mu - levels_b)^+ from
+    mu = budget + min(levels) (one active beam, at or above the root): each step solves for mu
+    with the levels below the current mu active, mu falls monotonically and stops once the
+    active set no longer changes (a few passes; no sort).
     """
     b_ = levels.shape[0]
     low = np.inf
     for b in range(b_):
         low = min(low, levels[b])
-    cut = budget + low
-    cand = np.empty(b_)
-    n = 0
-    for b in range(b_):
-        if levels[b] < cut:
-            cand[n] = levels[b]
-            n += 1
-    srt = np.sort(cand[:n])
-    css = 0.0
-    mu = cut
-    for j in range(n):  # the active levels are a prefix: stop at the first inactive one
-        css += srt[j]
-        level = (budget + css) / (j + 1.0)
-        if level <= srt[j]:
+    mu = budget + low
+    for _ in range(b_ + 1):
+        total = 0.0
+        count = 0
+        for b in range(b_):
+            if levels[b] < mu:
+                total += levels[b]
+                count += 1
+        if count == 0:  # no budget: nothing to fill
             break
-        mu = level
+        new = (budget + total) / count
+        if not new < mu:
+            break
+        mu = new
     for b in range(b_):
         out[b] = max(mu - levels[b], 0.0)
 
 
 @njit(cache=True)
-def _sensing_one(signal, cross, noise, budget, rounds, best, val_out):
+def _sensing_one(signal, cross, noise, budget, rounds, exact, best, val_out):
     """:func:`sensing_allocate` for one environment: signal (M, B), cross (M, J, B), best (M, B)."""
     m_, b_ = signal.shape
     eta = np.empty((m_, b_))
@@ -363,27 +399,28 @@ def _sensing_one(signal, cross, noise, budget, rounds, best, val_out):
             best_score = score
             best[:, :] = eta
             best_interf[:, :] = interf
-    val_out[0] = _sensing_value(signal, best, best_interf, noise)
+    val_out[0] = _sensing_value(signal, best, best_interf, noise) if exact else best_score
 
 
 @njit(cache=True)
-def sensing_allocate(signal, cross, noise, budget, rounds, eta_out, val_out):
+def sensing_allocate(signal, cross, noise, budget, rounds, exact, eta_out, val_out):
     """Iterative water-filling of :func:`coisac_env.allocation.optimize_sensing_power`.
 
     Args:
         signal: (E, M, B); cross: (E, M, J, B) sensing coefficients.
         budget: (E,) per-BS power budget sum_b eta_mb, W.
+        exact: the objective by log1p per beam, else the ranking score (:func:`_sensing_score`).
         eta_out: (E, M, B) W, written; val_out: (E,) objectives, written.
     """
     for e in range(signal.shape[0]):
-        _sensing_one(signal[e], cross[e], noise, budget[e], rounds, eta_out[e], val_out[e : e + 1])
+        _sensing_one(signal[e], cross[e], noise, budget[e], rounds, exact, eta_out[e], val_out[e : e + 1])
 
 
 @njit(cache=True, parallel=True)
-def sensing_allocate_parallel(signal, cross, noise, budget, rounds, eta_out, val_out):
+def sensing_allocate_parallel(signal, cross, noise, budget, rounds, exact, eta_out, val_out):
     """:func:`sensing_allocate` with the environments split over threads."""
     for e in prange(signal.shape[0]):
-        _sensing_one(signal[e], cross[e], noise, budget[e], rounds, eta_out[e], val_out[e : e + 1])
+        _sensing_one(signal[e], cross[e], noise, budget[e], rounds, exact, eta_out[e], val_out[e : e + 1])
 
 
 #: Environments from which the threaded drivers pay for their start-up (a few microseconds).

@@ -47,6 +47,7 @@ __all__ = [
     "optimize_comm_power",
     "ascend_comm_power",
     "support_patterns",
+    "support_subsets",
     "sensing_budget",
     "uniform_sensing_power",
     "optimize_sensing_power",
@@ -106,45 +107,38 @@ def project_capped_simplex(x: np.ndarray, cap: float) -> np.ndarray:
     return np.maximum(x - theta, 0.0)
 
 
-def support_patterns(num_bs: int, num_uavs: int, p_max: float, limit: int = 4096) -> np.ndarray:
-    """Candidate starting points: every BS splits P^c_max evenly over a subset of the UAVs.
+def support_subsets(num_bs: int, num_uavs: int, p_max: float, limit: int = 4096) -> np.ndarray:
+    """The per-BS splits of :func:`support_patterns`: (S, K) W, S^M <= limit (S = 0: none).
 
-    All (2^K)^M combinations (the empty subset means the BS is silent) when there are at
-    most ``limit`` of them; otherwise only the (K + 1)^M single-UAV-or-silent vertices, and
-    when even those exceed ``limit``, none.
-
-    Returns:
-        (V, M, K) W.
+    All 2^K subsets of the UAVs, each receiving P^c_max split evenly (the empty subset: the
+    BS is silent), when (2^K)^M <= limit; otherwise the K + 1 single-UAV-or-silent vertices,
+    and when even (K + 1)^M exceeds ``limit``, none.
     """
     subsets = np.array(list(itertools.product((0.0, 1.0), repeat=num_uavs)))  # (2^K, K)
     if len(subsets) ** num_bs > limit:
         subsets = np.vstack([np.zeros(num_uavs), np.eye(num_uavs)])
         if len(subsets) ** num_bs > limit:
-            return np.zeros((0, num_bs, num_uavs))
-    subsets = p_max * subsets / np.maximum(subsets.sum(axis=1, keepdims=True), 1.0)
-    idx = np.array(list(itertools.product(range(len(subsets)), repeat=num_bs)))
-    return subsets[idx]
+            return np.zeros((0, num_uavs))
+    return p_max * subsets / np.maximum(subsets.sum(axis=1, keepdims=True), 1.0)
+
+
+def support_patterns(num_bs: int, num_uavs: int, p_max: float, limit: int = 4096) -> np.ndarray:
+    """Candidate starting points: every BS splits P^c_max evenly over a subset of the UAVs.
+
+    Every combination of :func:`support_subsets` over the BSs, in itertools.product order
+    (pattern v gives BS m the subset of digit m of v in base S, the last BS fastest).
+
+    Returns:
+        (V, M, K) W, V = S^M.
+    """
+    subsets = support_subsets(num_bs, num_uavs, p_max, limit)
+    idx = np.array(list(itertools.product(range(len(subsets)), repeat=num_bs)), dtype=np.intp)
+    return subsets[idx.reshape(-1, num_bs)]
 
 
 @functools.lru_cache(maxsize=16)
-def _pattern_parts(num_bs: int, num_uavs: int, p_max: float, limit: int = 4096) -> tuple[np.ndarray, np.ndarray]:
-    """:func:`support_patterns` as per-BS parts (M, S, K) W and indices (V, M), odometer order."""
-    return _split_patterns(support_patterns(num_bs, num_uavs, p_max, limit))
-
-
-def _split_patterns(patterns: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Patterns (V, M, K) as parts (M, S, K) and indices (V, M) with patterns[v, m] = parts[m, index[v, m]]."""
-    v, m, k = patterns.shape
-    if v == 0:
-        return np.zeros((m, 1, k)), np.zeros((0, m), dtype=np.int64)
-    uniq = [np.unique(patterns[:, j], axis=0, return_inverse=True) for j in range(m)]
-    width = max(len(u) for u, _ in uniq)
-    parts = np.zeros((m, width, k))
-    index = np.empty((v, m), dtype=np.int64)
-    for j, (u, inv) in enumerate(uniq):
-        parts[j, : len(u)] = u
-        index[:, j] = inv.reshape(-1)
-    return parts, index
+def _cached_subsets(num_bs: int, num_uavs: int, p_max: float) -> np.ndarray:
+    return support_subsets(num_bs, num_uavs, p_max)
 
 
 def _flat_gains(gains: np.ndarray) -> tuple[np.ndarray, tuple[int, ...]]:
@@ -186,7 +180,6 @@ def optimize_comm_power(
     noise_w: float,
     iterations: int = 12,
     num_starts: int = 4,
-    patterns: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Communication powers maximizing one slot's sum of log2(1 + gamma_k).
 
@@ -206,21 +199,17 @@ def optimize_comm_power(
         noise_w: sigma_k^2, W.
         iterations: ascent iterations per start.
         num_starts: how many of the best patterns to start from (besides uniform).
-        patterns: optional (V, M, K) patterns (default :func:`support_patterns`).
 
     Returns:
         eta: (..., M, K) W, and its objective (...,) in bits/s/Hz (before the (1 - delta) factor).
     """
     m, k = gains.shape[-3], gains.shape[-1]
-    if patterns is None:
-        parts, index = _pattern_parts(m, k, float(p_max))
-    else:
-        parts, index = _split_patterns(np.asarray(patterns, dtype=float).reshape(-1, m, k))
+    subsets = _cached_subsets(m, k, float(p_max))
     flat, batch = _flat_gains(gains)
     eta, val = np.empty((len(flat), m, k)), np.empty(len(flat))
-    starts = min(int(num_starts), len(index))
+    starts = min(int(num_starts), len(subsets) ** m if len(subsets) else 0)
     kernel = _kernels.comm_allocate_parallel if len(flat) >= _kernels.PARALLEL_FROM else _kernels.comm_allocate
-    kernel(flat, float(p_max), float(noise_w), parts, index, starts, int(iterations), eta, val)
+    kernel(flat, float(p_max), float(noise_w), subsets, starts, int(iterations), eta, val)
     return eta.reshape(*batch, m, k), val.reshape(batch)
 
 
@@ -245,7 +234,7 @@ def sensing_objective(coef: SensingCoefficients, sensing_power: np.ndarray) -> n
 
 
 def optimize_sensing_power(
-    coef: SensingCoefficients, delta: np.ndarray, scenario: Scenario, rounds: int = 2
+    coef: SensingCoefficients, delta: np.ndarray, scenario: Scenario, rounds: int = 2, exact_value: bool = True
 ) -> tuple[np.ndarray, np.ndarray]:
     """Sensing powers maximizing one slot's MI under the energy budget.
 
@@ -260,6 +249,10 @@ def optimize_sensing_power(
         delta: (...,) sensing fractions.
         scenario: the system.
         rounds: water-filling rounds.
+        exact_value: compute the returned objective exactly (a logarithm per beam); False
+            returns the score the iterates were ranked by (the same to about 1e-13 relative
+            for SINRs that are not tiny; the environments, which recompute the MI with
+            :mod:`coisac_env.physics`, skip the exact pass).
 
     Returns:
         eta^s: (..., M, B) W, and its objective (...,) sum_m sum_b log2(1 + gamma^s_mb).
@@ -276,5 +269,6 @@ def optimize_sensing_power(
     cross = np.ascontiguousarray(cross, dtype=float).reshape(-1, m, m, b)
     eta, val = np.empty(signal.shape), np.empty(len(signal))
     kernel = _kernels.sensing_allocate_parallel if len(signal) >= _kernels.PARALLEL_FROM else _kernels.sensing_allocate
-    kernel(signal, cross, float(coef.noise_w), np.ascontiguousarray(budget, dtype=float).reshape(-1), int(rounds), eta, val)
+    budget = np.ascontiguousarray(budget, dtype=float).reshape(-1)
+    kernel(signal, cross, float(coef.noise_w), budget, int(rounds), bool(exact_value), eta, val)
     return eta.reshape(shape), val.reshape(shape[:-2])

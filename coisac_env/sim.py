@@ -300,7 +300,7 @@ class Simulator:
     # --- powers --------------------------------------------------------------------------
     def _sensing(self, coef, delta):
         if self.power == "optimized":
-            return optimize_sensing_power(coef, delta, self.scenario)[0]
+            return optimize_sensing_power(coef, delta, self.scenario, exact_value=False)[0]
         return uniform_sensing_power(delta, self.scenario)
 
     def _comm(self, gains):

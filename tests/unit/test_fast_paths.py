@@ -176,16 +176,15 @@ def test_vectorized_ascent_matches_the_plain_ascent():
         np.testing.assert_allclose(eta[s], ref_eta, rtol=1e-9, atol=1e-9 * sc.p_comm_max_w)
 
 
-def _kernel_ranking(gains, noise, patterns, count, use_log):
+def _kernel_ranking(gains, noise, p_max, count, use_log):
     from coisac_env import _allocation_kernels as kernels
-    from coisac_env.allocation import _split_patterns
+    from coisac_env.allocation import support_subsets
 
     m, k = gains.shape[0], gains.shape[1]
-    parts, index = _split_patterns(patterns)
     p = np.empty((m * k, 2 * k))
     kernels._fill_terms(gains, p)
     top = np.empty(count, dtype=np.int64)
-    ok = kernels._rank_patterns(p, noise, parts, index, count, k, use_log, top)
+    ok = kernels._rank_patterns(p, noise, support_subsets(m, k, p_max), m, count, use_log, top)
     return ok, top
 
 
@@ -202,7 +201,7 @@ def test_pattern_ranking_matches_the_log_sum_ranking():
     for g in gains:
         ref = np.argsort(-comm_objective(g, patterns, sc.noise_uav_w), kind="stable")[:4]
         for use_log in (False, True):
-            ok, top = _kernel_ranking(g, sc.noise_uav_w, patterns, 4, use_log)
+            ok, top = _kernel_ranking(g, sc.noise_uav_w, sc.p_comm_max_w, 4, use_log)
             assert ok
             np.testing.assert_array_equal(top, ref)
 
@@ -214,10 +213,27 @@ def test_pattern_ranking_reports_overflowing_products():
     k = 3
     gains = np.full((1, k, k), 1e-3) + np.diag([1e200, 2e200, 3e200])[None]
     patterns = support_patterns(1, k, 1.0)
-    ok, _ = _kernel_ranking(gains, 1.0, patterns, 2, False)
+    ok, _ = _kernel_ranking(gains, 1.0, 1.0, 2, False)
     assert not ok
-    ok, top = _kernel_ranking(gains, 1.0, patterns, 2, True)
+    ok, top = _kernel_ranking(gains, 1.0, 1.0, 2, True)
     ref = np.argsort(-comm_objective(gains, patterns, 1.0), kind="stable")[:2]
     assert ok and list(top) == list(ref)
     eta, val = optimize_comm_power(gains, 1.0, 1.0, num_starts=2)
     assert np.isfinite(val) and val >= comm_objective(gains, patterns[ref[0]], 1.0) - 1e-9
+
+
+@pytest.mark.parametrize(("m", "k"), [(1, 1), (1, 3), (2, 2), (3, 1), (2, 4), (3, 5)])
+def test_pattern_ranking_enumerates_every_support_pattern(m, k):
+    """Every (M, K), the vertex-only regime (3, 5) included: the odometer visits the patterns of
+    support_patterns in order, and picks the best by the exact objective."""
+    from coisac_env.allocation import comm_objective, support_patterns
+
+    rng = np.random.default_rng(10 * m + k)
+    patterns = support_patterns(m, k, 2.0)
+    for _ in range(5):
+        gains = rng.lognormal(0, 2, size=(m, k, k))
+        count = min(3, len(patterns))
+        ref = np.argsort(-comm_objective(gains, patterns, 0.1), kind="stable")[:count]
+        ok, top = _kernel_ranking(gains, 0.1, 2.0, count, False)
+        assert ok
+        np.testing.assert_array_equal(top, ref)
