@@ -136,21 +136,20 @@ class CoISACVecEnv(_BatchedBase):
         res, reward = self._advance(vel, delta)
         obs = self.layout.build(self.sim)
         done = res.done.copy()
-        total = self.sim.total_rate.copy()
-        mi_total = self.sim.mi_bits.copy()
-        infos = [
-            {
-                "sum_rate": float(res.sum_rate[i]),
-                "rate_per_uav": res.rate_per_uav[i],
-                "mi_slot_bits": float(res.mi_bits[i]),
-                "mi_bits": float(mi_total[i]),
-                "delta": float(res.delta[i]),
-                "separation_m": float(res.separation_m[i]),
-                "mi_shortfall_bits": float(res.mi_shortfall_bits[i]),
-                "episode_sum_rate": float(total[i]),
-            }
-            for i in range(self.num_envs)
-        ]
+        # Python floats once per column (tolist), not once per entry
+        columns = {
+            "sum_rate": res.sum_rate.tolist(),
+            "mi_slot_bits": res.mi_bits.tolist(),
+            "mi_bits": self.sim.mi_bits.tolist(),
+            "delta": res.delta.tolist(),
+            "separation_m": res.separation_m.tolist(),
+            "mi_shortfall_bits": res.mi_shortfall_bits.tolist(),
+            "episode_sum_rate": self.sim.total_rate.tolist(),
+        }
+        rates = list(res.rate_per_uav)
+        infos = [{name: col[i] for name, col in columns.items()} for i in range(self.num_envs)]
+        for info, rate in zip(infos, rates, strict=True):
+            info["rate_per_uav"] = rate
         if done.any():
             for i in np.flatnonzero(done):
                 infos[i]["terminal_observation"] = obs[i].copy()

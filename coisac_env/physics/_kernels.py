@@ -30,6 +30,18 @@ FEJER_TAYLOR_BELOW = 1e-4
 PARALLEL_FROM = 65536
 
 
+def as_rows(x: np.ndarray, shape: tuple[int, ...], rows: tuple[int, ...]) -> np.ndarray:
+    """x as a C-contiguous float64 array of ``shape`` (broadcast, copied only when needed),
+    viewed as ``rows``: the loops below take flat batches, and their callers' arrays usually
+    already are (a numpy call costs about a microsecond on the per-step path)."""
+    x = np.asarray(x)
+    if x.shape != shape:
+        x = np.broadcast_to(x, shape)
+    if x.dtype != np.float64 or not x.flags.c_contiguous:
+        x = np.ascontiguousarray(x, dtype=np.float64)
+    return x.reshape(rows)
+
+
 @njit(cache=True, inline="always")
 def fejer_sin(sh, snh, n):
     """F_n = (sin(n h) / sin h)^2 from sin h and sin(n h); the Taylor form where |sin h| is tiny."""
@@ -181,3 +193,29 @@ def coefficient_table_parallel(d1, inv_d2, w, nx, ny, scale, radar_gain, signal,
     for p in prange(inv_d2.shape[0]):
         t = np.empty((inv_d2.shape[1], inv_d2.shape[2], w.shape[2]))
         _coefficients_one(d1, inv_d2, w, nx, ny, scale, radar_gain, p, t, signal, cross)
+
+
+@njit(cache=True, inline="always")
+def _sensing_sinr_one(signal, cross, power, noise, e, out):
+    m_, b_ = signal.shape[1], signal.shape[2]
+    for m in range(m_):
+        for b in range(b_):
+            interference = 0.0
+            for j in range(m_):
+                interference += cross[e, m, j, b] * power[e, j, b]
+            out[e, m, b] = signal[e, m, b] * power[e, m, b] / (interference + noise)
+
+
+@njit(cache=True)
+def sensing_sinr_table(signal, cross, power, noise, out):
+    """out (E, M, B) = signal eta / (sum_j cross_mjb eta_jb + noise) for signal, power (E, M, B),
+    cross (E, M, J, B)."""
+    for e in range(signal.shape[0]):
+        _sensing_sinr_one(signal, cross, power, noise, e, out)
+
+
+@njit(cache=True, parallel=True)
+def sensing_sinr_table_parallel(signal, cross, power, noise, out):
+    """:func:`sensing_sinr_table` with the rows split over threads."""
+    for e in prange(signal.shape[0]):
+        _sensing_sinr_one(signal, cross, power, noise, e, out)

@@ -54,8 +54,8 @@ def channel_gains(traj: np.ndarray, scenario: Scenario, geometry: SlotGeometry |
     out = np.empty((*beta.shape, k))
     # |a_mk^H a_mi|^2 = F_Nx F_Ny of every UAV pair, from the phases (compiled loop)
     _kernels.pair_gain_table(
-        np.ascontiguousarray(geo.phases, dtype=float).reshape(8, -1),
-        np.ascontiguousarray(beta).reshape(-1, m, k),
+        _kernels.as_rows(geo.phases, geo.phases.shape, (8, -1)),
+        _kernels.as_rows(beta, beta.shape, (-1, m, k)),
         arr.nx,
         arr.ny,
         1.0 / arr.num_elements,

@@ -82,17 +82,16 @@ def direction_cosines(
     Returns:
         phi, omega, dist: each (..., N, M, K); phi and omega are dimensionless, dist in metres.
     """
-    traj = np.asarray(traj, dtype=float)
-    bs = np.ascontiguousarray(bs_xy, dtype=float)
+    traj = np.asarray(traj)
     lead, k = traj.shape[:-2], traj.shape[-2]
-    alt = np.ascontiguousarray(np.broadcast_to(np.asarray(altitude, dtype=float), (k,)))
-    shape = (*lead, bs.shape[0], k)
+    m = len(bs_xy)
+    shape = (*lead, m, k)
     phi, omega, dist = np.empty(shape), np.empty(shape), np.empty(shape)
-    flat = (-1, bs.shape[0], k)
+    flat = (-1, m, k)
     _kernels.cosines_table(
-        np.ascontiguousarray(traj).reshape(-1, k, 2),
-        bs,
-        alt,
+        _kernels.as_rows(traj, traj.shape, (-1, k, 2)),
+        _kernels.as_rows(bs_xy, (m, 2), (m, 2)),
+        _kernels.as_rows(altitude, (k,), (k,)),
         phi.reshape(flat),
         omega.reshape(flat),
         dist.reshape(flat),
@@ -196,12 +195,13 @@ def axis_phases(x: np.ndarray, n: int, u: float) -> np.ndarray:
 
 def direction_phases(phi: np.ndarray, omega: np.ndarray, array: ArrayConfig) -> np.ndarray:
     """(8, ...) :func:`axis_phases` of the x axis (Phi, Nx), then of the y axis (Omega, Ny)."""
-    phi, omega = np.broadcast_arrays(np.asarray(phi, dtype=float), np.asarray(omega, dtype=float))
-    out = np.empty((8, *phi.shape))
+    phi, omega = np.asarray(phi), np.asarray(omega)
+    shape = phi.shape if phi.shape == omega.shape else np.broadcast_shapes(phi.shape, omega.shape)
+    out = np.empty((8, *shape))
     half = np.pi * array.spacing_wavelengths  # u / 2
     _kernels.phases_table(
-        np.ascontiguousarray(phi).reshape(-1),
-        np.ascontiguousarray(omega).reshape(-1),
+        _kernels.as_rows(phi, shape, (-1,)),
+        _kernels.as_rows(omega, shape, (-1,)),
         half,
         half,
         float(array.nx),
@@ -290,9 +290,10 @@ def array_gain_from_phases(
         :func:`fejer_from_phases`. One compiled loop (:mod:`coisac_env.physics._kernels`):
         as a numpy expression this is the costliest array of a slot.
     """
-    w = np.ascontiguousarray(sine_weights(d2) if weights is None else weights, dtype=float)
+    w = sine_weights(d2) if weights is None else weights
+    w = _kernels.as_rows(w, w.shape, w.shape)
     lead = d1.shape[1:]
-    flat = np.ascontiguousarray(d1, dtype=float).reshape(8, -1)
+    flat = _kernels.as_rows(d1, d1.shape, (8, -1))
     out = np.empty((flat.shape[1], w.shape[2]))
     threaded = out.size >= _kernels.PARALLEL_FROM
     kernel = _kernels.gain_table_parallel if threaded else _kernels.gain_table

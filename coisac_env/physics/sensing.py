@@ -127,15 +127,15 @@ def sensing_coefficients(
     lead = geo.dist.shape[:-2]
     m, k = geo.dist.shape[-2:]
     arr = scenario.array
-    inv_d2 = np.ascontiguousarray(1.0 / geo.dist**2).reshape(-1, m, k)
+    inv_d2 = (1.0 / (geo.dist * geo.dist)).reshape(-1, m, k)
     b = codebook.weights.shape[-1]
     signal, cross = np.empty((len(inv_d2), m, b)), np.empty((len(inv_d2), m, m, b))
     threaded = inv_d2.size * b >= _kernels.PARALLEL_FROM
     kernel = _kernels.coefficient_table_parallel if threaded else _kernels.coefficient_table
     kernel(
-        np.ascontiguousarray(geo.phases, dtype=float).reshape(8, -1),
+        _kernels.as_rows(geo.phases, geo.phases.shape, (8, -1)),
         inv_d2,
-        np.ascontiguousarray(codebook.weights, dtype=float),
+        _kernels.as_rows(codebook.weights, codebook.weights.shape, codebook.weights.shape),
         arr.nx,
         arr.ny,
         1.0 / arr.num_elements,
@@ -149,9 +149,28 @@ def sensing_coefficients(
 
 
 def sensing_sinr(coef: SensingCoefficients, sensing_power: np.ndarray) -> np.ndarray:
-    """Sensing SINR gamma^s (..., N, M, B) for sensing powers eta^s (..., N, M, B), W."""
-    interference = np.einsum("...mjb,...jb->...mb", coef.cross, sensing_power)
-    return coef.signal * sensing_power / (interference + coef.noise_w)
+    """Sensing SINR gamma^s (..., N, M, B) for sensing powers eta^s (..., N, M, B), W.
+
+    gamma^s_mb = signal_mb eta_mb / (sum_j cross_mjb eta_jb + sigma_m^2); the leading axes of
+    the coefficients and the powers broadcast. One compiled loop (:mod:`coisac_env.physics._kernels`).
+    """
+    power = np.asarray(sensing_power)
+    signal, cross = coef.signal, coef.cross
+    m, b = signal.shape[-2:]
+    lead = signal.shape[:-2]
+    if power.shape[:-2] != lead or cross.shape[:-3] != lead:
+        lead = np.broadcast_shapes(lead, cross.shape[:-3], power.shape[:-2])
+    out = np.empty((*lead, m, b))
+    threaded = out.size * m >= _kernels.PARALLEL_FROM
+    kernel = _kernels.sensing_sinr_table_parallel if threaded else _kernels.sensing_sinr_table
+    kernel(
+        _kernels.as_rows(signal, (*lead, m, b), (-1, m, b)),
+        _kernels.as_rows(cross, (*lead, m, m, b), (-1, m, m, b)),
+        _kernels.as_rows(power, (*lead, m, b), (-1, m, b)),
+        float(coef.noise_w),
+        out.reshape(-1, m, b),
+    )
+    return out
 
 
 def slot_mi(sinr: np.ndarray, delta: np.ndarray) -> np.ndarray:
