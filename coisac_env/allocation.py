@@ -234,7 +234,12 @@ def sensing_objective(coef: SensingCoefficients, sensing_power: np.ndarray) -> n
 
 
 def optimize_sensing_power(
-    coef: SensingCoefficients, delta: np.ndarray, scenario: Scenario, rounds: int = 2, exact_value: bool = True
+    coef: SensingCoefficients,
+    delta: np.ndarray,
+    scenario: Scenario,
+    rounds: int = 2,
+    exact_value: bool = True,
+    out: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Sensing powers maximizing one slot's MI under the energy budget.
 
@@ -253,6 +258,7 @@ def optimize_sensing_power(
             returns the score the iterates were ranked by (the same to about 1e-13 relative
             for SINRs that are not tiny; the environments, which recompute the MI with
             :mod:`coisac_env.physics`, skip the exact pass).
+        out: an optional C-contiguous float64 array (..., M, B) for eta^s, written and returned.
 
     Returns:
         eta^s: (..., M, B) W, and its objective (...,) sum_m sum_b log2(1 + gamma^s_mb).
@@ -267,7 +273,8 @@ def optimize_sensing_power(
         cross = np.broadcast_to(cross, (*shape[:-2], m, m, b))
     signal = np.ascontiguousarray(coef.signal, dtype=float).reshape(-1, m, b)
     cross = np.ascontiguousarray(cross, dtype=float).reshape(-1, m, m, b)
-    eta, val = np.empty(signal.shape), np.empty(len(signal))
+    eta = np.empty(signal.shape) if out is None else out.reshape(signal.shape)
+    val = np.empty(len(signal))
     kernel = _kernels.sensing_allocate_parallel if len(signal) >= _kernels.PARALLEL_FROM else _kernels.sensing_allocate
     budget = np.ascontiguousarray(budget, dtype=float).reshape(-1)
     kernel(signal, cross, float(coef.noise_w), budget, int(rounds), bool(exact_value), eta, val)

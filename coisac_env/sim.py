@@ -46,7 +46,7 @@ from coisac_env.allocation import (
 )
 from coisac_env.physics.comm import channel_gains, comm_sinr, uav_rates
 from coisac_env.physics.geometry import codebook_directions, slot_geometry
-from coisac_env.physics.sensing import sensing_coefficients, sensing_sinr, slot_mi
+from coisac_env.physics.sensing import SensingCoefficients, sensing_coefficients, sensing_sinr, slot_mi
 from coisac_env.plan import Plan
 from coisac_env.scenario import Scenario
 
@@ -227,6 +227,10 @@ class Simulator:
                 raise ValueError("replay: the plan's scenario differs from the env's in N, K, M or Q*L")
             self._replay_sense = replay.sensing_power.reshape(scenario.num_slots, scenario.num_bs, -1)
         self._codebook = codebook_directions(scenario)  # the same beams whatever the BS layout
+        # per-step buffers of the largest arrays (E M M B floats): reused, not reallocated
+        e, m, b = self.n_envs, scenario.num_bs, scenario.num_beams
+        self._coef_buf = SensingCoefficients(np.empty((e, m, b)), np.empty((e, m, m, b)), scenario.noise_bs_w)
+        self._sense_buf, self._sinr_buf = np.empty((e, m, b)), np.empty((e, m, b))
         e, n, k, m, b = self.n_envs, scenario.num_slots, scenario.num_uavs, scenario.num_bs, scenario.num_beams
         self.pos = np.zeros((e, k, 2))
         self.start = np.broadcast_to(scenario.start_xy, (e, k, 2)).copy()
@@ -298,9 +302,9 @@ class Simulator:
         return self.num_slots - 1 - self.slot
 
     # --- powers --------------------------------------------------------------------------
-    def _sensing(self, coef, delta):
+    def _sensing(self, coef, delta, out=None):
         if self.power == "optimized":
-            return optimize_sensing_power(coef, delta, self.scenario, exact_value=False)[0]
+            return optimize_sensing_power(coef, delta, self.scenario, exact_value=False, out=out)[0]
         return uniform_sensing_power(delta, self.scenario)
 
     def _comm(self, gains):
@@ -351,7 +355,7 @@ class Simulator:
         # the environments' current positions (E, K, 2) take the place of the slot axis
         geo = slot_geometry(self.pos, sc)  # shared by the comm and the sensing gains
         gains = channel_gains(self.pos, sc, geo)  # (E, M, K, K)
-        coef = sensing_coefficients(self.pos, sc, self._codebook, geo)  # (E, M, B), (E, M, J, B)
+        coef = sensing_coefficients(self.pos, sc, self._codebook, geo, self._coef_buf)  # (E, M, B), (E, M, J, B)
         raised = np.zeros(self.n_envs)
         if self.replay is not None:
             comm = self.replay.comm_power[n]
@@ -375,10 +379,10 @@ class Simulator:
                 mi_b = slot_mi(sensing_sinr(coef, scaled), delta)
                 sense = np.where((mi_b > mi_a)[:, None, None], scaled, sense)
             else:
-                sense = self._sensing(coef, delta)
+                sense = self._sensing(coef, delta, self._sense_buf)
         sinr = comm_sinr(gains, comm, sc.noise_uav_w)  # (E, K)
         rate = uav_rates(sinr, delta)  # (E, K)
-        mi = slot_mi(sensing_sinr(coef, sense), delta)  # (E,)
+        mi = slot_mi(sensing_sinr(coef, sense, self._sinr_buf), delta)  # (E,)
         slot_rate = rate.sum(axis=-1)
         # bookkeeping
         self.history_traj[rows, n] = self.pos

@@ -146,10 +146,8 @@ class CoISACVecEnv(_BatchedBase):
             "mi_shortfall_bits": res.mi_shortfall_bits.tolist(),
             "episode_sum_rate": self.sim.total_rate.tolist(),
         }
-        rates = list(res.rate_per_uav)
-        infos = [{name: col[i] for name, col in columns.items()} for i in range(self.num_envs)]
-        for info, rate in zip(infos, rates, strict=True):
-            info["rate_per_uav"] = rate
+        names = (*columns, "rate_per_uav")
+        infos = [dict(zip(names, row, strict=True)) for row in zip(*columns.values(), res.rate_per_uav, strict=True)]
         if done.any():
             for i in np.flatnonzero(done):
                 infos[i]["terminal_observation"] = obs[i].copy()

@@ -107,6 +107,7 @@ def sensing_coefficients(
     scenario: Scenario,
     codebook: tuple[np.ndarray, np.ndarray] | Codebook | None = None,
     geometry: SlotGeometry | None = None,
+    out: SensingCoefficients | None = None,
 ) -> SensingCoefficients:
     """The coefficients of every sensing SINR for a trajectory (..., N, K, 2).
 
@@ -115,6 +116,9 @@ def sensing_coefficients(
         scenario: the system.
         codebook: optional precomputed codebook (as :func:`beam_gains` takes it).
         geometry: optional :func:`~coisac_env.physics.geometry.slot_geometry` of ``traj``.
+        out: optional coefficients of the result's shapes (C-contiguous float64), written in
+            place and returned: the environments reuse one per batch, since fresh arrays of a
+            few MB cost page faults on every step.
     """
     geo = slot_geometry(traj, scenario) if geometry is None else geometry
     if codebook is None:
@@ -129,7 +133,10 @@ def sensing_coefficients(
     arr = scenario.array
     inv_d2 = (1.0 / (geo.dist * geo.dist)).reshape(-1, m, k)
     b = codebook.weights.shape[-1]
-    signal, cross = np.empty((len(inv_d2), m, b)), np.empty((len(inv_d2), m, m, b))
+    if out is None:
+        signal, cross = np.empty((len(inv_d2), m, b)), np.empty((len(inv_d2), m, m, b))
+    else:
+        signal, cross = out.signal.reshape(-1, m, b), out.cross.reshape(-1, m, m, b)
     threaded = inv_d2.size * b >= _kernels.PARALLEL_FROM
     kernel = _kernels.coefficient_table_parallel if threaded else _kernels.coefficient_table
     kernel(
@@ -148,11 +155,12 @@ def sensing_coefficients(
     )
 
 
-def sensing_sinr(coef: SensingCoefficients, sensing_power: np.ndarray) -> np.ndarray:
+def sensing_sinr(coef: SensingCoefficients, sensing_power: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
     """Sensing SINR gamma^s (..., N, M, B) for sensing powers eta^s (..., N, M, B), W.
 
     gamma^s_mb = signal_mb eta_mb / (sum_j cross_mjb eta_jb + sigma_m^2); the leading axes of
     the coefficients and the powers broadcast. One compiled loop (:mod:`coisac_env.physics._kernels`).
+    ``out``: an optional C-contiguous float64 array of the result's shape, written and returned.
     """
     power = np.asarray(sensing_power)
     signal, cross = coef.signal, coef.cross
@@ -160,7 +168,8 @@ def sensing_sinr(coef: SensingCoefficients, sensing_power: np.ndarray) -> np.nda
     lead = signal.shape[:-2]
     if power.shape[:-2] != lead or cross.shape[:-3] != lead:
         lead = np.broadcast_shapes(lead, cross.shape[:-3], power.shape[:-2])
-    out = np.empty((*lead, m, b))
+    if out is None:
+        out = np.empty((*lead, m, b))
     threaded = out.size * m >= _kernels.PARALLEL_FROM
     kernel = _kernels.sensing_sinr_table_parallel if threaded else _kernels.sensing_sinr_table
     kernel(
@@ -184,7 +193,9 @@ def slot_mi(sinr: np.ndarray, delta: np.ndarray) -> np.ndarray:
         (..., N) bits.
     """
     num_beams = sinr.shape[-1]
-    return np.asarray(delta) / num_beams * np.log2(1.0 + sinr).sum(axis=(-2, -1))
+    bits = 1.0 + sinr
+    np.log2(bits, out=bits)
+    return np.asarray(delta) / num_beams * bits.sum(axis=(-2, -1))
 
 
 def radar_mi(sinr: np.ndarray, delta: np.ndarray) -> np.ndarray:
