@@ -62,10 +62,9 @@ def _log_ratio_sum(ti, k_):
 
 
 @njit(cache=True)
-def _project_rows(x, m_, k_, cap, out):
+def _project_rows(x, m_, k_, cap, out, u):
     """Each BS's row x[m K : (m + 1) K] projected onto {y >= 0, sum y <= cap} (see
-    :func:`coisac_env.allocation.project_capped_simplex`), into ``out``."""
-    u = np.empty(k_)
+    :func:`coisac_env.allocation.project_capped_simplex`), into ``out``; u: (K,) scratch."""
     for m in range(m_):
         base = m * k_
         for i in range(k_):  # insertion sort, decreasing (K is small)
@@ -87,21 +86,27 @@ def _project_rows(x, m_, k_, cap, out):
 
 
 @njit(cache=True)
-def _ascend_one(p, p_max, noise, eta, iterations, m_, k_):
+def ascent_scratch(m_, k_):
+    """Scratch floats :func:`_ascend_one` needs for M BSs and K UAVs."""
+    return 5 * m_ * k_ + 8 * k_ + k_ + 2
+
+
+@njit(cache=True)
+def _ascend_one(p, p_max, noise, eta, iterations, m_, k_, work):
     """The monotone ascent of :func:`coisac_env.allocation.ascend_comm_power` from ``eta``
-    (M K,), in place; returns its objective sum_k log2(T_k / I_k)."""
+    (M K,), in place; returns its objective sum_k log2(T_k / I_k). ``work``: scratch of at
+    least :func:`ascent_scratch` floats (allocated once per environment, not per start)."""
     mk, k2 = eta.shape[0], 2 * k_
-    ti = np.empty(k2)
+    ti, grad, curv, prop = work[:k2], work[k2 : k2 + mk], work[k2 + mk : k2 + 2 * mk], work[k2 + 2 * mk : k2 + 3 * mk]
+    at = k2 + 3 * mk
+    cand = work[at : at + 2 * mk].reshape((2, mk))
+    at += 2 * mk
+    cti = work[at : at + 2 * k2].reshape((2, k2))
+    at += 2 * k2
+    inv, u, cval = work[at : at + k2], work[at + k2 : at + k2 + k_], work[at + k2 + k_ : at + k2 + k_ + 2]
     _received(eta, p, noise, ti)
     val = _log_ratio_sum(ti, k_)
-    grad = np.empty(mk)
-    curv = np.empty(mk)
-    prop = np.empty(mk)
-    cand = np.empty((2, mk))
-    cti = np.empty((2, k2))
-    cval = np.empty(2)
     step_newton, step_plain = 1.0, 0.0
-    inv = np.empty(k2)
     for it in range(iterations):
         for c in range(k2):
             inv[c] = 1.0 / ti[c]
@@ -126,7 +131,7 @@ def _ascend_one(p, p_max, noise, eta, iterations, m_, k_):
                     prop[j] = eta[j] + step_newton * d
                 else:
                     prop[j] = eta[j] + step_plain * grad[j]
-            _project_rows(prop, m_, k_, p_max, cand[c])
+            _project_rows(prop, m_, k_, p_max, cand[c], u)
             _received(cand[c], p, noise, cti[c])
             cval[c] = _log_ratio_sum(cti[c], k_)
         # keep the current point unless a proposal is strictly better; ties go to Newton
@@ -240,6 +245,7 @@ def _comm_one(gains, p_max, noise, subsets, num_starts, iterations, eta_out, val
         _rank_patterns(p, noise, subsets, m_, num_starts, True, top)
     eta = np.empty(mk)
     best_eta = np.empty(mk)
+    work = np.empty(ascent_scratch(m_, k_))
     best_val = -np.inf
     s_ = subsets.shape[0]
     for s in range(num_starts + 1):
@@ -251,7 +257,7 @@ def _comm_one(gains, p_max, noise, subsets, num_starts, iterations, eta_out, val
                 for i in range(k_):
                     eta[m * k_ + i] = subsets[v % s_, i]
                 v //= s_
-        val = _ascend_one(p, p_max, noise, eta, iterations, m_, k_)
+        val = _ascend_one(p, p_max, noise, eta, iterations, m_, k_, work)
         if val > best_val:  # ties to the earlier start
             best_val = val
             best_eta[:] = eta
@@ -290,12 +296,13 @@ def comm_ascend(gains, p_max, noise, init, iterations, eta_out, val_out):
     mk = m_ * k_
     p = np.empty((mk, 2 * k_))
     eta = np.empty(mk)
+    work = np.empty(ascent_scratch(m_, k_))
     for e in range(e_):
         _fill_terms(gains[e], p)
         for m in range(m_):
             for i in range(k_):
                 eta[m * k_ + i] = init[e, m, i]
-        val_out[e] = _ascend_one(p, p_max, noise, eta, iterations, m_, k_)
+        val_out[e] = _ascend_one(p, p_max, noise, eta, iterations, m_, k_, work)
         for m in range(m_):
             for i in range(k_):
                 eta_out[e, m, i] = eta[m * k_ + i]

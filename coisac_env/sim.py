@@ -176,7 +176,9 @@ class Simulator:
     State (all with the environment axis first): ``pos`` (E, K, 2) m, ``slot`` (E,),
     ``mi_bits`` (E,), ``total_rate`` (E,), ``start``/``end`` (E, K, 2) m, ``last_rate`` (E, K)
     (log2(1 + gamma_k) of the previous slot, without the (1 - delta) factor) and
-    ``last_delta`` (E,); the episode so far in ``history_*`` arrays.
+    ``last_delta`` (E,); the episode so far in ``history_*`` arrays (E, N, ...), valid for the
+    slots played, ``[:slot]`` (later slots hold an earlier episode's values: resets do not
+    clear them; :meth:`episode_plan` zeroes them).
     """
 
     MI_SHIELD_PACE = 0.5
@@ -286,12 +288,7 @@ class Simulator:
         self.total_rate[idx] = 0.0
         self.last_rate[idx] = 0.0
         self.last_delta[idx] = 0.0
-        self.history_traj[idx] = 0.0
-        self.history_delta[idx] = 0.0
-        self.history_comm[idx] = 0.0
-        self.history_sense[idx] = 0.0
-        self.history_rate[idx] = 0.0
-        self.history_mi[idx] = 0.0
+        # history_* rows are not cleared: slots >= slot hold an earlier episode's values
 
     def mi_remaining(self) -> np.ndarray:
         """(E,) max(0, R^MI_min - MI so far), bits."""
@@ -446,12 +443,15 @@ class Simulator:
         played = int(self.slot[env])
         traj = self.history_traj[env].copy()
         traj[played:] = self.pos[env]
+        delta, comm, sense = (h[env].copy() for h in (self.history_delta, self.history_comm, self.history_sense))
+        for h in (delta, comm, sense):
+            h[played:] = 0.0  # slots not played (the history holds an earlier episode there)
         return Plan(
             scenario=sc,
             trajectory=traj,
-            delta=self.history_delta[env].copy(),
-            comm_power=self.history_comm[env].copy(),
-            sensing_power=self.history_sense[env].reshape(sc.num_slots, sc.num_bs, sc.codebook.q, sc.codebook.l),
+            delta=delta,
+            comm_power=comm,
+            sensing_power=sense.reshape(sc.num_slots, sc.num_bs, sc.codebook.q, sc.codebook.l),
             scheme=scheme,
             extra={
                 "episode": {

@@ -80,6 +80,24 @@ def test_episode_plan_reproduces_totals(power):
         np.testing.assert_allclose(ev.rate_per_uav, sim.history_rate[e], rtol=1e-12, atol=1e-12)
 
 
+def test_unfinished_episode_plan_after_a_reset_ignores_the_earlier_episode():
+    """Resets leave the history arrays as they are; the plan of a partly played episode still
+    evaluates to that episode's totals so far (its unplayed slots hold zero powers and delta)."""
+    rng = np.random.default_rng(5)
+    sim = Simulator(SC, n_envs=1)
+    for _ in range(SC.num_slots):  # a full earlier episode fills the whole history
+        sim.step(rng.uniform(-30, 30, size=(1, 3, 2)), rng.uniform(0.2, 0.6, size=1))
+    sim.reset()
+    for _ in range(5):
+        sim.step(rng.uniform(-30, 30, size=(1, 3, 2)), rng.uniform(0.2, 0.6, size=1))
+    plan = sim.episode_plan(0)
+    ev = plan.evaluate()
+    assert plan.extra["episode"]["slots_played"] == 5
+    assert np.all(plan.delta[5:] == 0) and np.all(plan.comm_power[5:] == 0) and np.all(plan.sensing_power[5:] == 0)
+    assert abs(ev.sum_rate - sim.total_rate[0]) <= 1e-9 * max(1.0, abs(ev.sum_rate))
+    assert abs(ev.radar_mi - sim.mi_bits[0]) <= 1e-9 * max(1.0, ev.radar_mi)
+
+
 @pytest.mark.parametrize("power", ["optimized", "uniform"])
 def test_mi_shield_meets_budget_with_zero_delta(power):
     sim = Simulator(SC, power=power, mi_shield=True)
