@@ -35,7 +35,7 @@ def _fill_terms(gains, p):
                 p[m * k_ + i, k_ + k] = 0.0 if i == k else g
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _received(eta, p, noise, ti):
     """ti = eta @ p + noise: total (ti[:K]) and interference (ti[K:]) power per UAV, W."""
     for c in range(ti.shape[0]):
@@ -47,7 +47,7 @@ def _received(eta, p, noise, ti):
                 ti[c] += e * p[j, c]
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _log_ratio_sum(ti, k_):
     """sum_k log2(T_k / I_k), bits/s/Hz: one logarithm of the product unless it would overflow."""
     r = 1.0
@@ -61,7 +61,7 @@ def _log_ratio_sum(ti, k_):
     return s * _INV_LN2
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _project_rows(x, m_, k_, cap, out, u):
     """Each BS's row x[m K : (m + 1) K] projected onto {y >= 0, sum y <= cap} (see
     :func:`coisac_env.allocation.project_capped_simplex`), into ``out``; u: (K,) scratch."""
@@ -311,16 +311,16 @@ def comm_ascend(gains, p_max, noise, init, iterations, eta_out, val_out):
 # --- sensing power ---------------------------------------------------------------------------
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _interference(cross, eta, out):
     """out[m, b] = sum_j cross[m, j, b] eta[j, b] for one environment."""
     m_, b_ = eta.shape
-    for m in range(m_):
+    for m in range(m_):  # the beam axis innermost: contiguous, vectorized
         for b in range(b_):
-            s = 0.0
-            for j in range(m_):
-                s += cross[m, j, b] * eta[j, b]
-            out[m, b] = s
+            out[m, b] = 0.0
+        for j in range(m_):
+            for b in range(b_):
+                out[m, b] += cross[m, j, b] * eta[j, b]
 
 
 @njit(cache=True)
@@ -333,26 +333,32 @@ def _sensing_value(signal, eta, interf, noise):
     return s * _INV_LN2
 
 
-@njit(cache=True)
-def _sensing_score(signal, eta, interf, noise):
-    """:func:`_sensing_value` up to rounding (about 1e-13 relative), for ranking iterates:
-    the logarithm of running products of the 1 + gamma_b, one logarithm per 1e200."""
+@njit(cache=True, inline="always")
+def _sensing_score(signal, inv_signal, eta, interf, noise, levels):
+    """:func:`_sensing_value` up to rounding (about 1e-13 relative), for ranking iterates, and
+    the water-filling levels (interference + noise) / signal of the next round, into levels.
+
+    The logarithm of running products of the 1 + gamma_b, one logarithm per 1e200 (and one
+    per factor above 1e100), instead of one per beam.
+    """
     acc = 0.0
     prod = 1.0
     for m in range(eta.shape[0]):
         for b in range(eta.shape[1]):
-            x = signal[m, b] * eta[m, b] / (interf[m, b] + noise)
-            if x > 1e100:
-                acc += math.log1p(x)
+            d = interf[m, b] + noise
+            levels[m, b] = d * inv_signal[m, b]
+            f = 1.0 + signal[m, b] * eta[m, b] / d
+            if f > 1e100:  # would overflow the running product
+                acc += math.log(f)
                 continue
-            prod *= 1.0 + x
+            prod *= f
             if prod > 1e200:
                 acc += math.log(prod)
                 prod = 1.0
     return (acc + math.log(prod)) * _INV_LN2
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _waterfill_row(levels, budget, out):
     """out_b = (mu - levels_b)^+ with sum_b out_b = budget (levels > 0).
 
@@ -368,12 +374,12 @@ def _waterfill_row(levels, budget, out):
     mu = budget + low
     for _ in range(b_ + 1):
         total = 0.0
-        count = 0
-        for b in range(b_):
-            if levels[b] < mu:
-                total += levels[b]
-                count += 1
-        if count == 0:  # no budget: nothing to fill
+        count = 0.0
+        for b in range(b_):  # branch-free, so that the loop vectorizes
+            active = levels[b] < mu
+            total += levels[b] if active else 0.0
+            count += 1.0 if active else 0.0
+        if count == 0.0:  # no budget: nothing to fill
             break
         new = (budget + total) / count
         if not new < mu:
@@ -390,18 +396,20 @@ def _sensing_one(signal, cross, noise, budget, rounds, exact, best, val_out):
     eta = np.empty((m_, b_))
     interf = np.empty((m_, b_))
     best_interf = np.empty((m_, b_))
-    levels = np.empty(b_)
+    levels = np.empty((m_, b_))
+    inv_signal = np.empty((m_, b_))
+    for m in range(m_):
+        for b in range(b_):
+            inv_signal[m, b] = 1.0 / max(signal[m, b], 1e-300)
     best[:, :] = budget / b_  # uniform
     _interference(cross, best, interf)
     best_interf[:, :] = interf
-    best_score = _sensing_score(signal, best, interf, noise)
+    best_score = _sensing_score(signal, inv_signal, best, interf, noise, levels)
     for _ in range(rounds):
         for m in range(m_):
-            for b in range(b_):
-                levels[b] = (interf[m, b] + noise) / max(signal[m, b], 1e-300)
-            _waterfill_row(levels, budget, eta[m])
-        _interference(cross, eta, interf)  # also the next round's levels
-        score = _sensing_score(signal, eta, interf, noise)
+            _waterfill_row(levels[m], budget, eta[m])
+        _interference(cross, eta, interf)
+        score = _sensing_score(signal, inv_signal, eta, interf, noise, levels)  # and the next levels
         if score > best_score:  # ties to the earlier iterate
             best_score = score
             best[:, :] = eta

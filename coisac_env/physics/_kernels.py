@@ -161,17 +161,18 @@ def _coefficients_one(d1, inv_d2, w, nx, ny, scale, radar_gain, p, t, signal, cr
             q = (p * m_ + m) * k_ + k
             for b in range(b_):
                 t[m, k, b] = scale * _beam_gain(d1, q, w, b, nx, ny) * inv_d2[p, m, k]
-    for m in range(m_):
+    for m in range(m_):  # the beam axis innermost: contiguous, vectorized
         for j in range(m_):
+            row = signal[p, m] if j == m else cross[p, m, j]
             for b in range(b_):
-                s = 0.0
-                for k in range(k_):
-                    s += t[m, k, b] * t[j, k, b]
-                if j == m:
-                    signal[p, m, b] = radar_gain * s
-                    cross[p, m, j, b] = 0.0
-                else:
-                    cross[p, m, j, b] = radar_gain * s
+                row[b] = 0.0
+            for k in range(k_):
+                for b in range(b_):
+                    row[b] += t[m, k, b] * t[j, k, b]
+            for b in range(b_):
+                row[b] *= radar_gain
+        for b in range(b_):
+            cross[p, m, m, b] = 0.0
 
 
 @njit(cache=True)
@@ -198,12 +199,15 @@ def coefficient_table_parallel(d1, inv_d2, w, nx, ny, scale, radar_gain, signal,
 @njit(cache=True, inline="always")
 def _sensing_sinr_one(signal, cross, power, noise, e, out):
     m_, b_ = signal.shape[1], signal.shape[2]
-    for m in range(m_):
+    for m in range(m_):  # out holds the interference first; the beam axis innermost
+        row = out[e, m]
         for b in range(b_):
-            interference = 0.0
-            for j in range(m_):
-                interference += cross[e, m, j, b] * power[e, j, b]
-            out[e, m, b] = signal[e, m, b] * power[e, m, b] / (interference + noise)
+            row[b] = noise
+        for j in range(m_):
+            for b in range(b_):
+                row[b] += cross[e, m, j, b] * power[e, j, b]
+        for b in range(b_):
+            row[b] = signal[e, m, b] * power[e, m, b] / row[b]
 
 
 @njit(cache=True)
