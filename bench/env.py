@@ -1,11 +1,13 @@
 """Steps per second of the CoISAC environments (prints figures; not a test).
 
-    python bench/env.py [--steps 2000] [--n-envs 256] [--vec-steps 40] [--repeat 1]
+    python bench/env.py [--steps 2000] [--n-envs 256] [--vec-steps 40] [--repeat 1] [--breakdown]
 
 One CoISAC-v0 env (env.step directly, optimized and uniform power) and the batched VecEnv
 (env-steps/s = n_envs * vec steps/s), random actions, auto-reset included. Each figure is
 the best of ``--repeat`` runs, in wall-clock time and in this process's CPU time (on a shared
-machine the CPU-time figure is the steadier one; it counts BLAS threads too).
+machine the CPU-time figure is the steadier one for one env; it counts every thread, and the
+batched figures use numba's threads, so there wall clock is the figure to read).
+``--breakdown`` also times the parts of one step (the compiled kernels are warmed up first).
 """
 
 from __future__ import annotations
@@ -58,14 +60,54 @@ def bench_vec(n_envs: int, power: str, steps: int, repeat: int = 1) -> tuple[flo
     return steps * n_envs / min(t[0] for t in times), steps * n_envs / min(t[1] for t in times)
 
 
+def breakdown(n_envs: int, repeat: int = 3) -> dict[str, float]:
+    """Microseconds per call of each part of a step for ``n_envs`` environments mid-episode."""
+    from coisac_env.physics.comm import channel_gains, comm_sinr, uav_rates
+    from coisac_env.physics.geometry import slot_geometry
+    from coisac_env.physics.sensing import sensing_coefficients, sensing_sinr, slot_mi
+
+    vec = coisac_env.make_vec(n_envs)
+    vec.reset()
+    rng = np.random.default_rng(0)
+    for _ in range(10):
+        vec.step(rng.uniform(-1, 1, size=(n_envs, vec.action_space.shape[0])).astype(np.float32))
+    sim, sc = vec.sim, vec.sim.scenario
+    delta = np.full(n_envs, 0.3)
+    geo = slot_geometry(sim.pos, sc)
+    gains = channel_gains(sim.pos, sc, geo)
+    coef = sensing_coefficients(sim.pos, sc, sim._codebook, geo)
+    comm, sense = sim._comm(gains), sim._sensing(coef, delta)
+    parts = {
+        "geometry (slot_geometry)": lambda: slot_geometry(sim.pos, sc),
+        "channel_gains": lambda: channel_gains(sim.pos, sc, geo),
+        "sensing_coefficients": lambda: sensing_coefficients(sim.pos, sc, sim._codebook, geo),
+        "comm allocator": lambda: sim._comm(gains),
+        "sensing allocator": lambda: sim._sensing(coef, delta),
+        "rates and MI": lambda: (
+            uav_rates(comm_sinr(gains, comm, sc.noise_uav_w), delta),
+            slot_mi(sensing_sinr(coef, sense), delta),
+        ),
+    }
+    number = max(1, 2000 // n_envs)
+    out = {}
+    for name, run in parts.items():
+        run()
+        best = min(_timed(lambda run=run: [run() for _ in range(number)])[0] for _ in range(repeat))
+        out[name] = best / number * 1e6
+    return out
+
+
 def main(argv: list[str] | None = None) -> dict[str, float]:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--steps", type=int, default=2000, help="single-env steps")
     parser.add_argument("--n-envs", type=int, default=256)
     parser.add_argument("--vec-steps", type=int, default=40)
     parser.add_argument("--repeat", type=int, default=1, help="report the best of this many runs")
+    parser.add_argument("--breakdown", action="store_true", help="also time the parts of a step")
     args = parser.parse_args(argv)
     out = {}
+    coisac_env.make_vec(2).reset()  # compile (or load) the kernels outside the timings
+    CoISACEnv().reset(seed=0)
     for power in ("optimized", "uniform"):
         wall, cpu = bench_single(power, args.steps, args.repeat)
         out[f"single_{power}"], out[f"single_{power}_cpu"] = wall, cpu
@@ -74,6 +116,13 @@ def main(argv: list[str] | None = None) -> dict[str, float]:
         wall, cpu = bench_vec(args.n_envs, power, args.vec_steps, args.repeat)
         out[f"vec_{power}"], out[f"vec_{power}_cpu"] = wall, cpu
         print(f"batched VecEnv, {args.n_envs} envs, power={power:9s}: {wall:9.0f} env-steps/s  (CPU time: {cpu:9.0f})")
+    if args.breakdown:
+        one, many = breakdown(1), breakdown(args.n_envs)
+        print(f"\nparts of a step, wall-clock us per call: {'1 env':>10s} {f'{args.n_envs} envs':>12s}")
+        for name in one:
+            print(f"  {name:38s} {one[name]:10.1f} {many[name]:12.1f}")
+        out.update({f"part_1_{k}": v for k, v in one.items()})
+        out.update({f"part_{args.n_envs}_{k}": v for k, v in many.items()})
     return out
 
 
