@@ -8,6 +8,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
+from coisac_env import _step_kernels as _kernels
 from coisac_env.plan import Plan
 from coisac_env.scenario import Scenario, get_scenario
 from coisac_env.sim import Randomizer, Simulator, SlotResult
@@ -67,12 +68,15 @@ def action_to_controls(action: np.ndarray, scenario: Scenario) -> tuple[np.ndarr
     the unit disc, so the speed is at most V_max); delta = (a[2K] + 1) / 2. Out-of-range
     entries are clipped to [-1, 1] first.
     """
-    a = np.minimum(np.maximum(np.asarray(action, dtype=float), -1.0), 1.0)
+    a = np.asarray(action, dtype=float)
     k = scenario.num_uavs
-    vel = a[..., : 2 * k].reshape(*a.shape[:-1], k, 2)
-    norm = np.sqrt((vel * vel).sum(axis=-1))
-    vel = vel / np.maximum(norm, 1.0)[..., None] * scenario.v_max_mps
-    return vel, 0.5 * (a[..., 2 * k] + 1.0)
+    lead = a.shape[:-1]
+    if a.shape[-1] != 2 * k + 1:
+        raise ValueError(f"action: expected {2 * k + 1} entries per environment, got shape {a.shape}")
+    vel, delta = np.empty((*lead, k, 2)), np.empty(lead)
+    rows = np.ascontiguousarray(a).reshape(-1, 2 * k + 1)
+    _kernels.action_controls(rows, k, float(scenario.v_max_mps), vel.reshape(-1, k, 2), delta.reshape(-1))
+    return vel, delta
 
 
 def controls_to_action(pos: np.ndarray, next_pos: np.ndarray, delta: np.ndarray, scenario: Scenario) -> np.ndarray:
@@ -113,24 +117,26 @@ class ObservationLayout:
         return (p - self.centre) / self.scale
 
     def build(self, sim: Simulator) -> np.ndarray:
-        """(E, D) observations of every environment of ``sim``."""
-        e, k, m = sim.n_envs, self.k, self.m
+        """(E, D) observations of every environment of ``sim`` (one compiled loop)."""
         sc = sim.scenario
-        obs = np.empty((e, self.size))
-        points = np.concatenate((sim.pos, sim.end), axis=1)  # (E, 2K, 2)
-        obs[:, : 4 * k] = ((points - self.centre) / self.scale).reshape(e, -1)
-        obs[:, 4 * k : 4 * k + 2 * m] = ((sc.bs_xy - self.centre) / self.scale).reshape(-1)
-        to_end = sim.end - sim.pos
-        dist_end = np.sqrt((to_end * to_end).sum(axis=-1))  # (E, K)
-        reach = (sim.moves_left() * sc.max_step_m)[:, None]
-        c = 4 * k + 2 * m
-        obs[:, c : c + k] = np.where(reach > 0, dist_end / np.maximum(reach, 1e-300), 0.0)
-        obs[:, c + k] = sim.slot / (sim.num_slots - 1)
-        obs[:, c + k + 1] = sim.mi_remaining() / sim.mi_min_bits if sim.mi_min_bits > 0 else 0.0
-        obs[:, c + k + 2 : c + 2 * k + 2] = sim.last_rate / RATE_NORM
-        obs[:, c + 2 * k + 2] = sim.last_delta
-        np.maximum(obs, self.low, out=obs)
-        return np.minimum(obs, self.high, out=obs).astype(np.float32)
+        consts = np.array(
+            [*self.centre, self.scale, sc.max_step_m, sim.num_slots, sim.mi_min_bits, RATE_NORM], dtype=np.float64
+        )
+        out = np.empty((sim.n_envs, self.size), dtype=np.float32)
+        _kernels.observation(
+            sim.pos,
+            sim.end,
+            sc.bs_xy,
+            sim.slot,
+            sim.mi_bits,
+            sim.last_rate,
+            sim.last_delta,
+            consts,
+            self.low,
+            self.high,
+            out,
+        )
+        return out
 
 
 def step_rewards(

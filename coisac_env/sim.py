@@ -36,7 +36,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from coisac_env import _shield_kernels as _shield
+from coisac_env import _step_kernels as _kernels
 from coisac_env.allocation import (
     POWER_MODES,
     optimize_comm_power,
@@ -82,7 +82,7 @@ def project_two_discs(p: np.ndarray, ca: np.ndarray, ra: np.ndarray, cb: np.ndar
     def flat(x, *shape):
         return np.ascontiguousarray(x, dtype=float).reshape(*shape)
 
-    _shield.project_points(
+    _kernels.project_points(
         flat(p, -1, 2), flat(ca, -1, 2), flat(ra, -1), flat(cb, -1, 2), flat(rb, -1), out.reshape(-1, 2)
     )
     return out
@@ -394,7 +394,7 @@ class Simulator:
         self.last_delta = delta
         # separation at slot n
         separation = np.empty(self.n_envs)
-        _shield.separation_shortfall(self.pos, self._altitudes, sc.d_min_m, separation)
+        _kernels.separation_shortfall(self.pos, self._altitudes, sc.d_min_m, separation)
         # motion to slot n + 1 (environments on their last slot stay put)
         if self.replay is not None and self.replay_mode == "full":
             moving = (n < self.num_slots - 1)[:, None, None]
@@ -403,7 +403,7 @@ class Simulator:
         else:
             vel = np.ascontiguousarray(velocity, dtype=float).reshape(self.n_envs, sc.num_uavs, 2)
             nxt, shield_m = np.empty_like(self.pos), np.empty(self.n_envs)
-            _shield.shielded_move(
+            _kernels.shielded_move(
                 self.pos, vel, self.end, n, self.num_slots, sc.v_max_mps, sc.slot_s, sc.max_step_m, nxt, shield_m
             )
         self.pos = nxt

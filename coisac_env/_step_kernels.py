@@ -1,14 +1,18 @@
-"""Compiled loops of the simulator's motion: speed clipping and the reachability shield.
+"""Compiled loops of an environment step outside the physics and the allocator.
 
-:func:`coisac_env.sim.project_two_discs` and :meth:`coisac_env.sim.Simulator.step` document
-the rules; these numba loops apply them point by point (a few UAVs per environment, where
-numpy's per-call overhead would be most of the cost). Compiled on first use and cached on disk.
+The action mapping (:func:`coisac_env.gym_env.action_to_controls`), the motion with speed
+clipping and the reachability shield (:func:`coisac_env.sim.project_two_discs`,
+:meth:`coisac_env.sim.Simulator.step`), the separation measure and the observation
+(:class:`coisac_env.gym_env.ObservationLayout`), which document the rules; these numba loops
+apply them entry by entry (a few UAVs per environment, where numpy's per-call overhead would
+be most of the cost). Compiled on first use and cached on disk.
 """
 
 from __future__ import annotations
 
 import math
 
+import numpy as np
 from numba import njit
 
 _EPS = 1e-9
@@ -116,3 +120,58 @@ def separation_shortfall(pos, alt, d_min, out):
                 dh = alt[i] - alt[j]
                 total += max(d_min - math.sqrt(dx * dx + dy * dy + dh * dh), 0.0)
         out[e] = total
+
+
+@njit(cache=True)
+def action_controls(action, k_, v_max, vel, delta):
+    """vel (E, K, 2) m/s and delta (E,) from actions (E, 2K + 1): entries clipped to [-1, 1]
+    (NaN stays NaN), each UAV's pair scaled back to the unit disc, times v_max; delta = (a + 1) / 2."""
+    for e in range(action.shape[0]):
+        for k in range(k_):
+            ax = min(max(action[e, 2 * k], -1.0), 1.0)
+            ay = min(max(action[e, 2 * k + 1], -1.0), 1.0)
+            norm = max(math.sqrt(ax * ax + ay * ay), 1.0)
+            vel[e, k, 0] = ax / norm * v_max
+            vel[e, k, 1] = ay / norm * v_max
+        delta[e] = 0.5 * (min(max(action[e, 2 * k_], -1.0), 1.0) + 1.0)
+
+
+@njit(cache=True)
+def observation(pos, end, bs, slot, mi_bits, last_rate, last_delta, consts, low, high, out):
+    """The flat observations (E, D) of :class:`coisac_env.gym_env.ObservationLayout`, float32.
+
+    consts: centre x, centre y, scale, max step (m), number of slots N, R^MI_min (bits),
+    rate normalization.
+    """
+    cx, cy, scale, step, n_slots, mi_min, rate_norm = (
+        consts[0],
+        consts[1],
+        consts[2],
+        consts[3],
+        consts[4],
+        consts[5],
+        consts[6],
+    )
+    e_, k_, m_ = pos.shape[0], pos.shape[1], bs.shape[0]
+    row = np.empty(out.shape[1])
+    for e in range(e_):
+        for k in range(k_):
+            row[2 * k] = (pos[e, k, 0] - cx) / scale
+            row[2 * k + 1] = (pos[e, k, 1] - cy) / scale
+            row[2 * k_ + 2 * k] = (end[e, k, 0] - cx) / scale
+            row[2 * k_ + 2 * k + 1] = (end[e, k, 1] - cy) / scale
+        for m in range(m_):
+            row[4 * k_ + 2 * m] = (bs[m, 0] - cx) / scale
+            row[4 * k_ + 2 * m + 1] = (bs[m, 1] - cy) / scale
+        c = 4 * k_ + 2 * m_
+        reach = (n_slots - 1 - slot[e]) * step
+        for k in range(k_):
+            dx, dy = end[e, k, 0] - pos[e, k, 0], end[e, k, 1] - pos[e, k, 1]
+            row[c + k] = math.sqrt(dx * dx + dy * dy) / reach if reach > 0 else 0.0
+        row[c + k_] = slot[e] / (n_slots - 1)
+        row[c + k_ + 1] = max(mi_min - mi_bits[e], 0.0) / mi_min if mi_min > 0 else 0.0
+        for k in range(k_):
+            row[c + k_ + 2 + k] = last_rate[e, k] / rate_norm
+        row[c + 2 * k_ + 2] = last_delta[e]
+        for i in range(out.shape[1]):
+            out[e, i] = min(max(row[i], low[i]), high[i])
