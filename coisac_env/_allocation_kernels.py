@@ -61,34 +61,10 @@ def _log_ratio_sum(ti, k_):
     return s * _INV_LN2
 
 
-@njit(cache=True, inline="always")
-def _project_rows(x, m_, k_, cap, out, u):
-    """Each BS's row x[m K : (m + 1) K] projected onto {y >= 0, sum y <= cap} (see
-    :func:`coisac_env.allocation.project_capped_simplex`), into ``out``; u: (K,) scratch."""
-    for m in range(m_):
-        base = m * k_
-        for i in range(k_):  # insertion sort, decreasing (K is small)
-            v = x[base + i]
-            j = i
-            while j > 0 and u[j - 1] < v:
-                u[j] = u[j - 1]
-                j -= 1
-            u[j] = v
-        theta = 0.0
-        css = 0.0
-        for j in range(k_):
-            css += u[j]
-            t = (css - cap) / (j + 1.0)
-            if t > theta:
-                theta = t
-        for i in range(k_):
-            out[base + i] = max(x[base + i] - theta, 0.0)
-
-
 @njit(cache=True)
 def ascent_scratch(m_, k_):
     """Scratch floats :func:`_ascend_one` needs for M BSs and K UAVs."""
-    return 5 * m_ * k_ + 8 * k_ + k_ + 2
+    return 4 * m_ * k_ + 9 * k_ + 2
 
 
 @njit(cache=True)
@@ -97,8 +73,8 @@ def _ascend_one(p, p_max, noise, eta, iterations, m_, k_, work):
     (M K,), in place; returns its objective sum_k log2(T_k / I_k). ``work``: scratch of at
     least :func:`ascent_scratch` floats (allocated once per environment, not per start)."""
     mk, k2 = eta.shape[0], 2 * k_
-    ti, grad, curv, prop = work[:k2], work[k2 : k2 + mk], work[k2 + mk : k2 + 2 * mk], work[k2 + 2 * mk : k2 + 3 * mk]
-    at = k2 + 3 * mk
+    ti, grad, curv = work[:k2], work[k2 : k2 + mk], work[k2 + mk : k2 + 2 * mk]
+    at = k2 + 2 * mk
     cand = work[at : at + 2 * mk].reshape((2, mk))
     at += 2 * mk
     cti = work[at : at + 2 * k2].reshape((2, k2))
@@ -124,16 +100,44 @@ def _ascend_one(p, p_max, noise, eta, iterations, m_, k_, work):
             gnorm += g * g
         if it == 0:
             step_plain = 0.25 * p_max / max(math.sqrt(gnorm), 1e-300)
+        for j in range(mk):
+            d = grad[j] / curv[j] if curv[j] > 0.0 else 0.0
+            cand[0, j] = eta[j] + step_newton * d
+            cand[1, j] = eta[j] + step_plain * grad[j]
         for c in range(2):
+            # project each BS's row of the proposal onto {y >= 0, sum y <= P^c_max}, in place
+            # (as coisac_env.allocation.project_capped_simplex)
+            for m in range(m_):
+                base = m * k_
+                for i in range(k_):  # insertion sort, decreasing (K is small)
+                    v = cand[c, base + i]
+                    j = i
+                    while j > 0 and u[j - 1] < v:
+                        u[j] = u[j - 1]
+                        j -= 1
+                    u[j] = v
+                theta = 0.0
+                css = 0.0
+                for j in range(k_):
+                    css += u[j]
+                    t = (css - p_max) / (j + 1.0)
+                    if t > theta:
+                        theta = t
+                for i in range(k_):
+                    cand[c, base + i] = max(cand[c, base + i] - theta, 0.0)
+            for q in range(k2):
+                cti[c, q] = noise
             for j in range(mk):
-                if c == 0:
-                    d = grad[j] / curv[j] if curv[j] > 0.0 else 0.0
-                    prop[j] = eta[j] + step_newton * d
-                else:
-                    prop[j] = eta[j] + step_plain * grad[j]
-            _project_rows(prop, m_, k_, p_max, cand[c], u)
-            _received(cand[c], p, noise, cti[c])
-            cval[c] = _log_ratio_sum(cti[c], k_)
+                e = cand[c, j]
+                for q in range(k2):
+                    cti[c, q] += e * p[j, q]
+            r = 1.0
+            for k in range(k_):
+                r *= cti[c, k] / cti[c, k_ + k]
+            if 1e-300 < r < 1e300:
+                cval[c] = math.log(r) * _INV_LN2
+            else:
+                cval[c] = _log_ratio_sum(cti[c], k_)
         # keep the current point unless a proposal is strictly better; ties go to Newton
         best = -1
         best_val = val
