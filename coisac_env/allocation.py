@@ -36,6 +36,7 @@ import itertools
 import numpy as np
 
 from coisac_env import _allocation_kernels as _kernels
+from coisac_env._threads import use_threads
 from coisac_env.physics.sensing import SensingCoefficients, sensing_sinr
 from coisac_env.scenario import Scenario
 
@@ -208,7 +209,8 @@ def optimize_comm_power(
     flat, batch = _flat_gains(gains)
     eta, val = np.empty((len(flat), m, k)), np.empty(len(flat))
     starts = min(int(num_starts), len(subsets) ** m if len(subsets) else 0)
-    kernel = _kernels.comm_allocate_parallel if len(flat) >= _kernels.PARALLEL_FROM else _kernels.comm_allocate
+    threaded = use_threads(len(flat), _kernels.PARALLEL_FROM)
+    kernel = _kernels.comm_allocate_parallel if threaded else _kernels.comm_allocate
     kernel(flat, float(p_max), float(noise_w), subsets, starts, int(iterations), eta, val)
     return eta.reshape(*batch, m, k), val.reshape(batch)
 
@@ -275,7 +277,8 @@ def optimize_sensing_power(
     cross = np.ascontiguousarray(cross, dtype=float).reshape(-1, m, m, b)
     eta = np.empty(signal.shape) if out is None else out.reshape(signal.shape)
     val = np.empty(len(signal))
-    kernel = _kernels.sensing_allocate_parallel if len(signal) >= _kernels.PARALLEL_FROM else _kernels.sensing_allocate
+    threaded = use_threads(len(signal), _kernels.PARALLEL_FROM)
+    kernel = _kernels.sensing_allocate_parallel if threaded else _kernels.sensing_allocate
     budget = np.ascontiguousarray(budget, dtype=float).reshape(-1)
     kernel(signal, cross, float(coef.noise_w), budget, int(rounds), bool(exact_value), eta, val)
     return eta.reshape(shape), val.reshape(shape[:-2])

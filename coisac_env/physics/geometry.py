@@ -26,6 +26,7 @@ from typing import NamedTuple
 
 import numpy as np
 
+from coisac_env._threads import use_threads
 from coisac_env.physics import _kernels
 from coisac_env.scenario import ArrayConfig, CodebookConfig, Scenario
 
@@ -295,7 +296,7 @@ def array_gain_from_phases(
     lead = d1.shape[1:]
     flat = _kernels.as_rows(d1, d1.shape, (8, -1))
     out = np.empty((flat.shape[1], w.shape[2]))
-    threaded = out.size >= _kernels.PARALLEL_FROM
+    threaded = use_threads(out.size, _kernels.PARALLEL_FROM)
     kernel = _kernels.gain_table_parallel if threaded else _kernels.gain_table
     kernel(flat, w, array.nx, array.ny, float(scale), out)
     return out.reshape(*lead, w.shape[2])

@@ -20,6 +20,7 @@ from typing import NamedTuple
 
 import numpy as np
 
+from coisac_env._threads import use_threads
 from coisac_env.physics import _kernels
 from coisac_env.physics.geometry import (
     Codebook,
@@ -137,7 +138,7 @@ def sensing_coefficients(
         signal, cross = np.empty((len(inv_d2), m, b)), np.empty((len(inv_d2), m, m, b))
     else:
         signal, cross = out.signal.reshape(-1, m, b), out.cross.reshape(-1, m, m, b)
-    threaded = inv_d2.size * b >= _kernels.PARALLEL_FROM
+    threaded = use_threads(inv_d2.size * b, _kernels.PARALLEL_FROM)
     kernel = _kernels.coefficient_table_parallel if threaded else _kernels.coefficient_table
     kernel(
         _kernels.as_rows(geo.phases, geo.phases.shape, (8, -1)),
@@ -170,7 +171,7 @@ def sensing_sinr(coef: SensingCoefficients, sensing_power: np.ndarray, out: np.n
         lead = np.broadcast_shapes(lead, cross.shape[:-3], power.shape[:-2])
     if out is None:
         out = np.empty((*lead, m, b))
-    threaded = out.size * m >= _kernels.PARALLEL_FROM
+    threaded = use_threads(out.size * m, _kernels.PARALLEL_FROM)
     kernel = _kernels.sensing_sinr_table_parallel if threaded else _kernels.sensing_sinr_table
     kernel(
         _kernels.as_rows(signal, (*lead, m, b), (-1, m, b)),

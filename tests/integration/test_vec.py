@@ -67,3 +67,47 @@ def test_ppo_learns_a_few_steps_on_both_adapters():
 
     for env in (coisac_env.make_vec(2, power="uniform"), SharedUAVVecEnv(n_games=1, power="uniform")):
         PPO("MlpPolicy", env, n_steps=40, batch_size=40, n_epochs=1, seed=0, device="cpu").learn(total_timesteps=80)
+
+
+def test_threaded_batch_matches_single_envs():
+    """20 environments take the threaded kernels (allocators from 16 envs, sensing arrays from
+    65,536 numbers); their transitions are the single envs' (which run the serial ones)."""
+    from coisac_env import _allocation_kernels
+
+    n = 20
+    assert n >= _allocation_kernels.PARALLEL_FROM
+    vec = coisac_env.make_vec(n, mi_shield=True)
+    ref = [CoISACEnv(mi_shield=True) for _ in range(n)]
+    obs = vec.reset()
+    np.testing.assert_array_equal(obs, np.stack([e.reset()[0] for e in ref]))
+    rng = np.random.default_rng(1)
+    for _ in range(6):
+        a = rng.uniform(-1, 1, size=(n, vec.action_space.shape[0])).astype(np.float32)
+        o1, r1, _, i1 = vec.step(a)
+        steps = [e.step(a[i]) for i, e in enumerate(ref)]
+        np.testing.assert_array_equal(o1, np.stack([s[0] for s in steps]))
+        np.testing.assert_array_equal(r1, np.array([s[1] for s in steps], dtype=np.float32))
+        np.testing.assert_array_equal([i["sum_rate"] for i in i1], [s[4]["sum_rate"] for s in steps])
+
+
+def _step_in_child(queue):
+    vec = coisac_env.make_vec(32)
+    vec.reset()
+    queue.put(vec.step(np.zeros((32, vec.action_space.shape[0]), np.float32))[1])
+
+
+def test_a_process_forked_after_threaded_steps_still_steps():
+    """GNU OpenMP is not fork-safe: a child forked after threaded kernels ran takes the serial
+    ones (coisac_env._threads) instead of being terminated, with the same numbers."""
+    import multiprocessing
+
+    vec = coisac_env.make_vec(32)
+    vec.reset()
+    parent = vec.step(np.zeros((32, vec.action_space.shape[0]), np.float32))[1]
+    ctx = multiprocessing.get_context("fork")
+    queue = ctx.Queue()
+    child = ctx.Process(target=_step_in_child, args=(queue,))
+    child.start()
+    child.join(120)
+    assert child.exitcode == 0
+    np.testing.assert_array_equal(queue.get(timeout=5), parent)
