@@ -30,10 +30,13 @@ def make_vec(n_envs: int, **kwargs):
 
 def _register() -> None:
     import gymnasium
+    import pettingzoo
 
     if "CoISAC-v0" not in gymnasium.registry:
         # The horizon is the env's own termination after N steps: no TimeLimit.
         gymnasium.register(id="CoISAC-v0", entry_point="coisac_env.gym_env:CoISACEnv")
+    if "CoISAC-v0" not in pettingzoo.parallel_registry:  # pettingzoo.make("parallel", "CoISAC-v0")
+        pettingzoo.register("parallel", "CoISAC-v0", entry_point="coisac_env.parallel_env:CoISACParallelEnv")
 
 
 _register()

@@ -5,8 +5,9 @@ picks each slot's delta from the global observation (the same vector as CoISAC-v
 team reward, the slot mapping, the shields and the inner allocator are those of
 :class:`coisac_env.gym_env.CoISACEnv` (same :class:`~coisac_env.sim.Simulator`).
 
-PettingZoo has no environment registry; create it with ``coisac_env.parallel_env(...)`` or
-:class:`CoISACParallelEnv` (the same keyword arguments as CoISAC-v0).
+``import coisac_env`` registers it in PettingZoo's registry (PettingZoo >= 1.27):
+``pettingzoo.make("parallel", "CoISAC-v0", **kwargs)``; ``coisac_env.parallel_env(**kwargs)``
+and :class:`CoISACParallelEnv` give the same env (the same keyword arguments as CoISAC-v0).
 
 UAV agent spaces
 ----------------

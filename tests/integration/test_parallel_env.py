@@ -13,6 +13,15 @@ def test_parallel_api():
     parallel_api_test(coisac_env.parallel_env(power="uniform"), num_cycles=50)
 
 
+def test_registered_with_pettingzoo():
+    import pettingzoo
+
+    env = pettingzoo.make("parallel", "CoISAC-v0", power="uniform", mi_min_bits=40.0)
+    assert isinstance(env, coisac_env.CoISACParallelEnv)
+    assert env.sim.power == "uniform" and env.sim.mi_min_bits == 40.0
+    parallel_api_test(env, num_cycles=10)
+
+
 def test_agents_spaces_and_episode():
     env = coisac_env.parallel_env(power="uniform", mi_shield=True)
     obs, infos = env.reset(seed=1)
