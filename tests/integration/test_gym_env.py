@@ -106,3 +106,27 @@ def test_render_rgb_array():
         env.step(env.action_space.sample())
     img = env.render()
     assert img.dtype == np.uint8 and img.ndim == 3 and img.shape[2] == 3
+
+
+def _pixels_near(img: np.ndarray, rgb: tuple[int, int, int], tol: int = 40) -> int:
+    return int((np.abs(img.astype(int) - np.array(rgb)).max(axis=-1) <= tol).sum())
+
+
+def test_render_draws_the_trajectory_and_the_mi_bar():
+    """UAV 0's path (tab:blue) lengthens as it flies and the MI bar (tab:orange until the budget
+    is met) fills as MI is collected; a frame is a picture of the state, not a constant."""
+    env = gym.make("CoISAC-v0", power="uniform", render_mode="rgb_array")
+    env.reset(seed=0)
+    blue, orange = (31, 119, 180), (255, 127, 14)
+    first = env.render()
+    action = np.zeros(env.action_space.shape, np.float32)
+    action[0] = 1.0  # UAV 0 flies +x at V_max
+    action[-1] = 0.0  # delta = 0.5: MI accumulates
+    frames = [first]
+    for _ in range(8):
+        env.step(action)
+        frames.append(env.render())
+    assert not np.array_equal(frames[0], frames[-1])
+    assert _pixels_near(frames[-1], blue) > _pixels_near(frames[0], blue) + 50
+    assert 0 < env.unwrapped.sim.mi_bits[0] < env.unwrapped.sim.mi_min_bits
+    assert _pixels_near(frames[-1], orange) > _pixels_near(frames[1], orange) > _pixels_near(frames[0], orange)
