@@ -133,3 +133,27 @@ def test_sensing_waterfilling_is_optimal_without_interference():
     prob = cp.Problem(cp.Maximize(cp.sum(cp.log(1 + cp.multiply(a, x))) / np.log(2)), [cp.sum(x) <= 112 * 10 / 0.3])
     prob.solve(solver=cp.CLARABEL)
     assert val >= prob.value * (1 - 1e-4)
+
+
+def _sorted_waterfill(levels: np.ndarray, budget: float) -> np.ndarray:
+    """Textbook water-filling: sort, the largest prefix whose level stays below the water."""
+    srt = np.sort(levels)
+    mu = (budget + np.cumsum(srt)) / np.arange(1, len(srt) + 1)
+    count = int(np.sum(mu > srt))
+    return np.maximum(mu[count - 1] - levels, 0.0)
+
+
+@pytest.mark.parametrize("seed", range(8))
+def test_newton_waterfilling_matches_the_sorted_one(seed):
+    """The kernel's sort-free water-filling against the textbook one, levels spread over 40
+    decades (beams without signal have huge levels) and budgets from tiny to huge."""
+    from coisac_env._allocation_kernels import _waterfill_row
+
+    rng = np.random.default_rng(seed)
+    levels = 10.0 ** rng.uniform(-8, 32, size=rng.integers(1, 200))
+    for budget in (1e-9, 1e-3, 1.0, 1e3, 1e9):
+        out = np.empty_like(levels)
+        _waterfill_row(levels, budget, out)
+        ref = _sorted_waterfill(levels, budget)
+        np.testing.assert_allclose(out, ref, rtol=1e-9, atol=1e-12 * budget)
+        assert out.sum() == pytest.approx(budget, rel=1e-9)
