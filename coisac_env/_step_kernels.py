@@ -138,7 +138,8 @@ def action_controls(action, k_, v_max, vel, delta):
 
 @njit(cache=True)
 def observation(pos, end, bs, slot, mi_bits, last_rate, last_delta, consts, low, high, out):
-    """The flat observations (E, D) of :class:`coisac_env.gym_env.ObservationLayout`, float32.
+    """The flat observations (E, D) of :class:`coisac_env.gym_env.ObservationLayout`, float32;
+    pos, end (E, K, 2) and bs (E, M, 2) in metres.
 
     consts: centre x, centre y, scale, max step (m), number of slots N, R^MI_min (bits),
     rate normalization.
@@ -152,7 +153,7 @@ def observation(pos, end, bs, slot, mi_bits, last_rate, last_delta, consts, low,
         consts[5],
         consts[6],
     )
-    e_, k_, m_ = pos.shape[0], pos.shape[1], bs.shape[0]
+    e_, k_, m_ = pos.shape[0], pos.shape[1], bs.shape[1]
     row = np.empty(out.shape[1])
     for e in range(e_):
         for k in range(k_):
@@ -161,8 +162,8 @@ def observation(pos, end, bs, slot, mi_bits, last_rate, last_delta, consts, low,
             row[2 * k_ + 2 * k] = (end[e, k, 0] - cx) / scale
             row[2 * k_ + 2 * k + 1] = (end[e, k, 1] - cy) / scale
         for m in range(m_):
-            row[4 * k_ + 2 * m] = (bs[m, 0] - cx) / scale
-            row[4 * k_ + 2 * m + 1] = (bs[m, 1] - cy) / scale
+            row[4 * k_ + 2 * m] = (bs[e, m, 0] - cx) / scale
+            row[4 * k_ + 2 * m + 1] = (bs[e, m, 1] - cy) / scale
         c = 4 * k_ + 2 * m_
         reach = (n_slots - 1 - slot[e]) * step
         for k in range(k_):

@@ -126,7 +126,7 @@ class ObservationLayout:
         _kernels.observation(
             sim.pos,
             sim.end,
-            sc.bs_xy,
+            sim.bs,
             sim.slot,
             sim.mi_bits,
             sim.last_rate,
@@ -280,7 +280,8 @@ class CoISACEnv(gym.Env):
 
     @property
     def scenario(self) -> Scenario:
-        return self.sim.scenario
+        """The current episode's scenario (randomized start, end and BS points included)."""
+        return self.sim.episode_scenario(0)
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
         super().reset(seed=seed)

@@ -78,7 +78,7 @@ def local_observations(sim: Simulator, layout: ObservationLayout) -> np.ndarray:
     ratio = np.where(reach > 0, np.linalg.norm(to_end, axis=-1) / np.maximum(reach, 1e-300), 0.0)
     rel = (pos[:, None, :, :] - pos[:, :, None, :]) / s  # (E, K, K, 2): [e, me, other]
     others = rel[:, ~np.eye(k, dtype=bool)].reshape(e, k, 2 * (k - 1))
-    bs = ((sim.scenario.bs_xy[None, None] - pos[:, :, None, :]) / s).reshape(e, k, -1)
+    bs = ((sim.bs[:, None] - pos[:, :, None, :]) / s).reshape(e, k, -1)
     mi_frac = sim.mi_remaining() / sim.mi_min_bits if sim.mi_min_bits > 0 else np.zeros(e)
     glob = np.stack([sim.slot / (sim.num_slots - 1), mi_frac], axis=-1)  # (E, 2)
     obs = np.concatenate(

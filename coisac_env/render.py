@@ -28,7 +28,7 @@ def render_frame(sim: Simulator, env: int = 0, last: SlotResult | None = None, s
     ax = fig.add_axes((0.08, 0.16, 0.88, 0.78))
     bar = fig.add_axes((0.08, 0.05, 0.88, 0.04))
     played = int(sim.slot[env])
-    bs = sc.bs_xy
+    bs = sim.bs[env]
     colors = ["tab:blue", "tab:orange", "tab:green", "tab:red", "tab:purple", "tab:brown"]
     # beam scan of the last slot: footprints of the codebook beams at the mean altitude
     if played > 0:

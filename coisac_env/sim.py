@@ -95,10 +95,10 @@ class Randomizer:
     Every UAV's start point is drawn uniformly from the square of half-side ``jitter_m``
     around the scenario's start point, and its end point likewise around the scenario's end
     point; with ``bs=True`` every BS position is drawn from the square of half-side
-    ``bs_jitter_m`` around its nominal position (single environment only: the batched
-    simulator shares one BS layout). A draw is rejected and redrawn (up to ``max_tries``
-    times, then the nominal points are used) unless all starts and all ends are at least
-    D_min apart and every end point is reachable, ||q^F - q^I|| <= (N - 1) V_max tau.
+    ``bs_jitter_m`` around its nominal position (per environment, in batches too). A draw is
+    rejected and redrawn (up to ``max_tries`` times, then the nominal points are used) unless
+    all starts and all ends are at least D_min apart and every end point is reachable,
+    ||q^F - q^I|| <= (N - 1) V_max tau.
 
     All randomness comes from the generator passed to :meth:`draw` (the env's ``np_random``).
     """
@@ -173,7 +173,8 @@ class Simulator:
         randomizer: per-reset start/end (and BS) randomization, or None.
         comm_iterations, comm_starts: the optimized communication allocator's effort.
 
-    State (all with the environment axis first): ``pos`` (E, K, 2) m, ``slot`` (E,),
+    State (all with the environment axis first): ``pos`` (E, K, 2) m, ``bs`` (E, M, 2) m (the
+    BS layout of each environment: the scenario's, or drawn by the randomizer), ``slot`` (E,),
     ``mi_bits`` (E,), ``total_rate`` (E,), ``start``/``end`` (E, K, 2) m, ``last_rate`` (E, K)
     (log2(1 + gamma_k) of the previous slot, without the (1 - delta) factor) and
     ``last_delta`` (E,); the episode so far in ``history_*`` arrays (E, N, ...), valid for the
@@ -202,8 +203,6 @@ class Simulator:
             raise ValueError(f"replay_mode: expected one of {REPLAY_MODES}, got {replay_mode!r}")
         if n_envs < 1:
             raise ValueError(f"n_envs: must be >= 1, got {n_envs!r}")
-        if randomizer is not None and randomizer.bs and n_envs != 1:
-            raise ValueError("randomizer.bs: BS randomization needs n_envs == 1 (one BS layout per batch)")
         self.base_scenario = scenario
         self.scenario = scenario
         self.n_envs = int(n_envs)
@@ -235,6 +234,7 @@ class Simulator:
         self._sense_buf, self._sinr_buf = np.empty((e, m, b)), np.empty((e, m, b))
         e, n, k, m, b = self.n_envs, scenario.num_slots, scenario.num_uavs, scenario.num_bs, scenario.num_beams
         self.pos = np.zeros((e, k, 2))
+        self.bs = np.broadcast_to(scenario.bs_xy, (e, m, 2)).copy()
         self.start = np.broadcast_to(scenario.start_xy, (e, k, 2)).copy()
         self.end = np.broadcast_to(scenario.end_xy, (e, k, 2)).copy()
         self.slot = np.zeros(e, dtype=np.int64)
@@ -277,8 +277,7 @@ class Simulator:
             for i in idx:
                 start, end, bs = self.randomizer.draw(self.base_scenario, rngs[i])
                 self.start[i], self.end[i] = start, end
-                if bs is not None:
-                    self.scenario = self.base_scenario.with_overrides(bs_positions_m=bs.tolist())
+                self.bs[i] = self.base_scenario.bs_xy if bs is None else bs
         if self.replay is not None and self.replay_mode == "full":
             self.start[idx] = self.replay.trajectory[0]
             self.end[idx] = self.replay.trajectory[-1]
@@ -350,7 +349,7 @@ class Simulator:
             delta = self.replay.delta[n]
         delta = np.minimum(np.maximum(np.asarray(delta, dtype=float).reshape(self.n_envs), 0.0), 1.0)
         # the environments' current positions (E, K, 2) take the place of the slot axis
-        geo = slot_geometry(self.pos, sc)  # shared by the comm and the sensing gains
+        geo = slot_geometry(self.pos, sc, self.bs)  # shared by the comm and the sensing gains
         gains = channel_gains(self.pos, sc, geo)  # (E, M, K, K)
         coef = sensing_coefficients(self.pos, sc, self._codebook, geo, self._coef_buf)  # (E, M, B), (E, M, J, B)
         raised = np.zeros(self.n_envs)
@@ -425,12 +424,17 @@ class Simulator:
 
     # --- plans ---------------------------------------------------------------------------
     def episode_scenario(self, env: int = 0) -> Scenario:
-        """The scenario of environment ``env``'s episode (its start/end points and MI budget)."""
+        """The scenario of environment ``env``'s episode (its start/end points, BS layout and MI budget)."""
         sc = self.scenario
-        start, end = self.start[env], self.end[env]
-        if np.array_equal(start, sc.start_xy) and np.array_equal(end, sc.end_xy) and self.mi_min_bits == sc.mi_min_bits:
-            return sc
-        return sc.with_overrides(start_m=start.tolist(), end_m=end.tolist(), mi_min_bits=self.mi_min_bits)
+        start, end, bs = self.start[env], self.end[env], self.bs[env]
+        overrides = {}
+        if not (np.array_equal(start, sc.start_xy) and np.array_equal(end, sc.end_xy)):
+            overrides.update(start_m=start.tolist(), end_m=end.tolist())
+        if not np.array_equal(bs, sc.bs_xy):
+            overrides["bs_positions_m"] = bs.tolist()
+        if self.mi_min_bits != sc.mi_min_bits:
+            overrides["mi_min_bits"] = self.mi_min_bits
+        return sc.with_overrides(**overrides) if overrides else sc
 
     def episode_plan(self, env: int = 0, scheme: str = "env") -> Plan:
         """Environment ``env``'s episode so far as a ``coisac-plan/1`` :class:`~coisac_env.plan.Plan`.

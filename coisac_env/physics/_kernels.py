@@ -86,12 +86,15 @@ def _beam_gain(d1, p, w, b, nx, ny):
 
 @njit(cache=True)
 def cosines_table(traj, bs, alt, phi, omega, dist):
-    """phi, omega, dist (P, M, K) of positions traj (P, K, 2), BSs bs (M, 2), altitudes alt (K,)."""
+    """phi, omega, dist (P, M, K) of positions traj (P, K, 2), BSs bs (1 or P, M, 2) (one
+    layout for every row, or one per row), altitudes alt (K,)."""
+    per_row = bs.shape[0] > 1
     for p in range(traj.shape[0]):
-        for m in range(bs.shape[0]):
+        r = p if per_row else 0
+        for m in range(bs.shape[1]):
             for k in range(traj.shape[1]):
-                dx = traj[p, k, 0] - bs[m, 0]
-                dy = traj[p, k, 1] - bs[m, 1]
+                dx = traj[p, k, 0] - bs[r, m, 0]
+                dy = traj[p, k, 1] - bs[r, m, 1]
                 d = math.sqrt(dx * dx + dy * dy + alt[k] * alt[k])
                 phi[p, m, k] = dx / d
                 omega[p, m, k] = dy / d

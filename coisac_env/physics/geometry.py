@@ -77,21 +77,27 @@ def direction_cosines(
 
     Args:
         traj: (..., N, K, 2) UAV horizontal positions, metres.
-        bs_xy: (M, 2) BS positions, metres.
+        bs_xy: (M, 2) BS positions, metres, or (..., N, M, 2) (broadcastable against traj's
+            leading axes): a BS layout per slot, e.g. one per environment in a batch.
         altitude: (K,) altitudes, metres.
 
     Returns:
         phi, omega, dist: each (..., N, M, K); phi and omega are dimensionless, dist in metres.
     """
     traj = np.asarray(traj)
+    bs_xy = np.asarray(bs_xy)
     lead, k = traj.shape[:-2], traj.shape[-2]
-    m = len(bs_xy)
+    m = bs_xy.shape[-2]
     shape = (*lead, m, k)
     phi, omega, dist = np.empty(shape), np.empty(shape), np.empty(shape)
     flat = (-1, m, k)
+    if bs_xy.ndim == 2:
+        bs = _kernels.as_rows(bs_xy, (m, 2), (1, m, 2))
+    else:
+        bs = _kernels.as_rows(bs_xy, (*lead, m, 2), (-1, m, 2))
     _kernels.cosines_table(
         _kernels.as_rows(traj, traj.shape, (-1, k, 2)),
-        _kernels.as_rows(bs_xy, (m, 2), (m, 2)),
+        bs,
         _kernels.as_rows(altitude, (k,), (k,)),
         phi.reshape(flat),
         omega.reshape(flat),
@@ -253,9 +259,14 @@ class SlotGeometry(NamedTuple):
     phases: np.ndarray
 
 
-def slot_geometry(traj: np.ndarray, scenario: Scenario) -> SlotGeometry:
-    """Direction cosines, distances and phases of a trajectory (..., N, K, 2), computed once."""
-    phi, omega, dist = direction_cosines(traj, scenario.bs_xy, scenario.altitudes)
+def slot_geometry(traj: np.ndarray, scenario: Scenario, bs_xy: np.ndarray | None = None) -> SlotGeometry:
+    """Direction cosines, distances and phases of a trajectory (..., N, K, 2), computed once.
+
+    ``bs_xy``: BS positions other than the scenario's, (M, 2) or (..., N, M, 2) as
+    :func:`direction_cosines` takes them (the batched simulator's per-environment layouts).
+    """
+    bs = scenario.bs_xy if bs_xy is None else bs_xy
+    phi, omega, dist = direction_cosines(traj, bs, scenario.altitudes)
     return SlotGeometry(phi, omega, dist, direction_phases(phi, omega, scenario.array))
 
 

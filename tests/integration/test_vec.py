@@ -8,10 +8,18 @@ from stable_baselines3.common.vec_env import DummyVecEnv
 
 import coisac_env
 from coisac_env.gym_env import CoISACEnv
+from coisac_env.sim import Randomizer
 from coisac_env.vec import SharedUAVVecEnv
 
 
-@pytest.mark.parametrize("kwargs", [{"power": "optimized"}, {"power": "uniform", "randomize": True, "mi_shield": True}])
+@pytest.mark.parametrize(
+    "kwargs",
+    [
+        {"power": "optimized"},
+        {"power": "uniform", "randomize": True, "mi_shield": True},
+        {"randomize": Randomizer(bs=True)},  # a BS layout per environment
+    ],
+)
 def test_batched_matches_single_envs(kwargs):
     n = 3
     vec = coisac_env.make_vec(n, **kwargs)

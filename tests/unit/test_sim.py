@@ -128,5 +128,27 @@ def test_randomizer_is_valid_and_reproducible():
         start, end, bs = a
         # Scenario validation checks separation of starts and ends and reachability of ends
         SC.with_overrides(start_m=start.tolist(), end_m=end.tolist(), bs_positions_m=bs.tolist())
-    with pytest.raises(ValueError):
-        Simulator(SC, n_envs=2, randomizer=r)
+
+
+def test_batched_bs_randomization_gives_each_env_its_layout_and_plan():
+    """Each environment of a batch draws its own BS layout; its episode plan carries it and
+    evaluates to the episode's totals, which equal a single simulator's with the same draw."""
+    rngs = [np.random.default_rng(s) for s in (7, 8, 9)]
+    sim = Simulator(SC, n_envs=3, randomizer=Randomizer(bs=True))
+    sim.reset(rngs=rngs)
+    assert not np.array_equal(sim.bs[0], sim.bs[1]) and not np.array_equal(sim.bs[0], SC.bs_xy)
+    single = Simulator(SC, n_envs=1, randomizer=Randomizer(bs=True))
+    single.reset(rngs=np.random.default_rng(8))
+    np.testing.assert_array_equal(single.bs[0], sim.bs[1])
+    rng = np.random.default_rng(0)
+    for _ in range(SC.num_slots):
+        v, d = rng.uniform(-30, 30, size=(3, 3, 2)), rng.uniform(0.1, 0.6, size=3)
+        sim.step(v, d)
+        single.step(v[1:2], d[1:2])
+    np.testing.assert_array_equal(sim.history_rate[1], single.history_rate[0])
+    for e in range(3):
+        plan = sim.episode_plan(e)
+        np.testing.assert_array_equal(plan.scenario.bs_xy, sim.bs[e])
+        ev = plan.evaluate()
+        assert abs(ev.sum_rate - sim.total_rate[e]) <= 1e-9 * ev.sum_rate
+        assert abs(ev.radar_mi - sim.mi_bits[e]) <= 1e-9 * max(1.0, ev.radar_mi)
