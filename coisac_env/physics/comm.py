@@ -11,6 +11,8 @@ and the slot rate R[n] = (1 - delta[n]) sum_k log2(1 + gamma_k[n]).
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 
 from coisac_env.physics import _kernels
@@ -64,6 +66,12 @@ def channel_gains(traj: np.ndarray, scenario: Scenario, geometry: SlotGeometry |
     return out
 
 
+@functools.lru_cache(maxsize=16)
+def _off_diagonal(k: int) -> np.ndarray:
+    """(K, K) 1 - I."""
+    return 1.0 - np.eye(k)
+
+
 def signal_interference(gains: np.ndarray, comm_power: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Desired and interference powers at each UAV.
 
@@ -75,9 +83,12 @@ def signal_interference(gains: np.ndarray, comm_power: np.ndarray) -> tuple[np.n
         signal, interference: each (..., N, K), W;
         signal_k = sum_m eta_mk G_mkk, interference_k = sum_m sum_{i != k} eta_mi G_mki.
     """
-    total = np.einsum("...mki,...mi->...k", gains, comm_power)
+    k = gains.shape[-1]
     signal = np.einsum("...mkk,...mk->...k", gains, comm_power)
-    return signal, total - signal
+    # summed over i != k directly, not as total - signal: that difference loses the
+    # interference to rounding when the signal is many orders above it
+    interference = np.einsum("...mki,...mi->...k", gains * _off_diagonal(k), comm_power)
+    return signal, interference
 
 
 def comm_sinr(gains: np.ndarray, comm_power: np.ndarray, noise_w: float) -> np.ndarray:

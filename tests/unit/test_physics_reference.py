@@ -203,3 +203,14 @@ def test_batched_leading_axes_equal_a_loop(rng, random_scenario, random_plan):
         ref = reference_evaluate(sc, traj[b], delta[b], comm[b], sense[b])
         assert mi[b] == pytest.approx(ref["radar_mi"], rel=RTOL)
         close(sinr[b], ref["comm_sinr"])
+
+
+def test_comm_sinr_keeps_interference_far_below_the_signal():
+    """Hand-derived: one BS, two UAVs, desired gain 1e15, cross gain 1e-3, unit powers, noise
+    1e-9 W: gamma = 1e15 / (1e-3 + 1e-9). As total - signal the 1e-3 W of interference would
+    vanish below the rounding of 1e15 (gamma 1e24)."""
+    from coisac_env.physics.comm import comm_sinr
+
+    gains = np.array([[[1e15, 1e-3], [1e-3, 1e15]]])  # (M=1, K=2, K=2)
+    sinr = comm_sinr(gains, np.ones((1, 2)), 1e-9)
+    np.testing.assert_allclose(sinr, 1e15 / (1e-3 + 1e-9), rtol=1e-12)
