@@ -61,6 +61,41 @@ def _log_ratio_sum(ti, k_):
     return s * _INV_LN2
 
 
+@njit(cache=True, inline="always")
+def project_row(x, base, k_, cap, u):
+    """x[base : base + K] projected onto {y >= 0, sum y <= cap} in place; u: (K,) scratch.
+
+    max(x - theta, 0) with theta = max(0, max_j (sum_{i<=j} u_i - cap) / j), u = x sorted in
+    decreasing order (insertion sort: K is small): for rows over the cap this is the simplex
+    projection of Duchi et al. (2008) (the maximum is attained at their rho), for the others
+    theta = 0, i.e. max(x, 0).
+    """
+    for i in range(k_):
+        v = x[base + i]
+        j = i
+        while j > 0 and u[j - 1] < v:
+            u[j] = u[j - 1]
+            j -= 1
+        u[j] = v
+    theta = 0.0
+    css = 0.0
+    for j in range(k_):
+        css += u[j]
+        t = (css - cap) / (j + 1.0)
+        if t > theta:
+            theta = t
+    for i in range(k_):
+        x[base + i] = max(x[base + i] - theta, 0.0)
+
+
+@njit(cache=True)
+def project_rows(x, cap):
+    """:func:`project_row` of every row of x (R, K), in place."""
+    u = np.empty(x.shape[1])
+    for r in range(x.shape[0]):
+        project_row(x[r], 0, x.shape[1], cap, u)
+
+
 @njit(cache=True)
 def ascent_scratch(m_, k_):
     """Scratch floats :func:`_ascend_one` needs for M BSs and K UAVs."""
@@ -105,26 +140,8 @@ def _ascend_one(p, p_max, noise, eta, iterations, m_, k_, work):
             cand[0, j] = eta[j] + step_newton * d
             cand[1, j] = eta[j] + step_plain * grad[j]
         for c in range(2):
-            # project each BS's row of the proposal onto {y >= 0, sum y <= P^c_max}, in place
-            # (as coisac_env.allocation.project_capped_simplex)
-            for m in range(m_):
-                base = m * k_
-                for i in range(k_):  # insertion sort, decreasing (K is small)
-                    v = cand[c, base + i]
-                    j = i
-                    while j > 0 and u[j - 1] < v:
-                        u[j] = u[j - 1]
-                        j -= 1
-                    u[j] = v
-                theta = 0.0
-                css = 0.0
-                for j in range(k_):
-                    css += u[j]
-                    t = (css - p_max) / (j + 1.0)
-                    if t > theta:
-                        theta = t
-                for i in range(k_):
-                    cand[c, base + i] = max(cand[c, base + i] - theta, 0.0)
+            for m in range(m_):  # each BS's row onto {y >= 0, sum y <= P^c_max}
+                project_row(cand[c], m * k_, k_, p_max, u)
             for q in range(k2):
                 cti[c, q] = noise
             for j in range(mk):

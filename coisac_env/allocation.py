@@ -37,6 +37,7 @@ import numpy as np
 
 from coisac_env import _allocation_kernels as _kernels
 from coisac_env._threads import use_threads
+from coisac_env.physics.comm import comm_sinr
 from coisac_env.physics.sensing import SensingCoefficients, sensing_sinr
 from coisac_env.scenario import Scenario
 
@@ -58,7 +59,6 @@ __all__ = [
 
 POWER_MODES = ("optimized", "uniform")
 DELTA_FLOOR = 1e-3
-_LN2 = np.log(2.0)
 
 
 # --- communication power ---------------------------------------------------------------------
@@ -70,42 +70,23 @@ def uniform_comm_power(gains: np.ndarray, p_max: float) -> np.ndarray:
     return np.full(gains.shape[:-1], p_max / k)
 
 
-def _split_gains(gains: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    k = gains.shape[-1]
-    diag = np.diagonal(gains, axis1=-2, axis2=-1).copy()  # (..., M, K): G_mkk
-    off = gains * (1.0 - np.eye(k))  # (..., M, K, K): zero on i == k
-    return diag, off
-
-
-def _comm_terms(diag, off, eta, noise_w):
-    """Signal S_k, interference-plus-noise I_k (both (..., K)) at powers eta (..., M, K)."""
-    sig = np.einsum("...mk,...mk->...k", diag, eta)
-    inn = np.einsum("...mki,...mi->...k", off, eta) + noise_w
-    return sig, inn
-
-
 def comm_objective(gains: np.ndarray, comm_power: np.ndarray, noise_w: float) -> np.ndarray:
-    """sum_k log2(1 + gamma_k) (...,) for one slot: gains (..., M, K, K), powers (..., M, K).
-
-    The same SINR as :func:`coisac_env.physics.comm.comm_sinr` (tested equal); a helper for
-    the allocator's line search, not a second definition of the reported rate.
-    """
-    diag, off = _split_gains(gains)
-    sig, inn = _comm_terms(diag, off, comm_power, noise_w)
-    return np.log2(1.0 + sig / inn).sum(axis=-1)
+    """sum_k log2(1 + gamma_k) (...,) for one slot: gains (..., M, K, K), powers (..., M, K),
+    with the SINR of :func:`coisac_env.physics.comm.comm_sinr` (the allocator's objective)."""
+    return np.log2(1.0 + comm_sinr(gains, comm_power, noise_w)).sum(axis=-1)
 
 
 def project_capped_simplex(x: np.ndarray, cap: float) -> np.ndarray:
     """Euclidean projection of each row x[..., :] onto {y >= 0, sum(y) <= cap}.
 
-    max(x - theta, 0) with theta = max(0, max_j (sum_{i<=j} u_i - cap) / j), u = x sorted in
-    decreasing order: for rows over the cap this is the simplex projection of Duchi et al.
-    (2008) (the maximum is attained at their rho), for the others theta = 0, i.e. max(x, 0).
+    The allocator's own projection (:func:`coisac_env._allocation_kernels.project_row`, a
+    compiled loop) for any leading axes: max(x - theta, 0) with theta = max(0, max_j
+    (sum_{i<=j} u_i - cap) / j), u = x sorted in decreasing order.
     """
-    u = np.sort(x, axis=-1)[..., ::-1]
-    css = (np.cumsum(u, axis=-1) - cap) / np.arange(1.0, x.shape[-1] + 1.0)
-    theta = np.maximum(css.max(axis=-1, keepdims=True), 0.0)
-    return np.maximum(x - theta, 0.0)
+    x = np.asarray(x, dtype=float)
+    out = np.array(x, dtype=np.float64, order="C").reshape(-1, x.shape[-1])
+    _kernels.project_rows(out, float(cap))
+    return out.reshape(x.shape)
 
 
 def support_subsets(num_bs: int, num_uavs: int, p_max: float, limit: int = 4096) -> np.ndarray:
