@@ -53,7 +53,7 @@ def fejer_sin(sh, snh, n):
     return r * r
 
 
-@vectorize(["float64(float64, float64, int64)"], cache=True)
+@vectorize(cache=True)  # compiled at first call (an explicit signature would compile at import)
 def fejer_sin_ufunc(sh, snh, n):
     """:func:`fejer_sin` as a broadcasting ufunc."""
     return fejer_sin(sh, snh, n)
