@@ -36,7 +36,7 @@ import itertools
 import numpy as np
 
 from coisac_env import _allocation_kernels as _kernels
-from coisac_env._threads import use_threads
+from coisac_env._kernel_calls import as_rows, pick
 from coisac_env.physics.comm import comm_sinr
 from coisac_env.physics.sensing import SensingCoefficients, sensing_sinr
 from coisac_env.scenario import Scenario
@@ -123,12 +123,6 @@ def _cached_subsets(num_bs: int, num_uavs: int, p_max: float) -> np.ndarray:
     return support_subsets(num_bs, num_uavs, p_max)
 
 
-def _flat_gains(gains: np.ndarray) -> tuple[np.ndarray, tuple[int, ...]]:
-    """gains (..., M, K, K) as a C-contiguous (E, M, K, K) float array, and the batch shape."""
-    batch = gains.shape[:-3]
-    return np.ascontiguousarray(gains, dtype=float).reshape(-1, *gains.shape[-3:]), batch
-
-
 def ascend_comm_power(
     gains: np.ndarray, p_max: float, noise_w: float, init: np.ndarray, iterations: int = 12
 ) -> tuple[np.ndarray, np.ndarray]:
@@ -149,8 +143,8 @@ def ascend_comm_power(
     m, k = gains.shape[-3], gains.shape[-1]
     init = np.asarray(init, dtype=float)
     batch = np.broadcast_shapes(gains.shape[:-3], init.shape[:-2])
-    flat, _ = _flat_gains(np.broadcast_to(gains, (*batch, m, k, k)))
-    start = np.ascontiguousarray(np.broadcast_to(init, (*batch, m, k))).reshape(-1, m, k)
+    flat = as_rows(gains, (*batch, m, k, k), (-1, m, k, k))
+    start = as_rows(init, (*batch, m, k), (-1, m, k))
     eta, val = np.empty_like(start), np.empty(len(start))
     _kernels.comm_ascend(flat, float(p_max), float(noise_w), start, int(iterations), eta, val)
     return eta.reshape(*batch, m, k), val.reshape(batch)
@@ -187,11 +181,11 @@ def optimize_comm_power(
     """
     m, k = gains.shape[-3], gains.shape[-1]
     subsets = _cached_subsets(m, k, float(p_max))
-    flat, batch = _flat_gains(gains)
+    batch = gains.shape[:-3]
+    flat = as_rows(gains, gains.shape, (-1, m, k, k))
     eta, val = np.empty((len(flat), m, k)), np.empty(len(flat))
     starts = min(int(num_starts), len(subsets) ** m if len(subsets) else 0)
-    threaded = use_threads(len(flat), _kernels.PARALLEL_FROM)
-    kernel = _kernels.comm_allocate_parallel if threaded else _kernels.comm_allocate
+    kernel = pick(_kernels.comm_allocate, _kernels.comm_allocate_parallel, len(flat), _kernels.PARALLEL_FROM)
     kernel(flat, float(p_max), float(noise_w), subsets, starts, int(iterations), eta, val)
     return eta.reshape(*batch, m, k), val.reshape(batch)
 
@@ -248,18 +242,12 @@ def optimize_sensing_power(
     """
     shape = coef.signal.shape
     m, b = shape[-2:]
-    budget = sensing_budget(delta, scenario)
-    if budget.shape != shape[:-2]:
-        budget = np.broadcast_to(budget, shape[:-2])
-    cross = coef.cross
-    if cross.shape[:-3] != shape[:-2]:
-        cross = np.broadcast_to(cross, (*shape[:-2], m, m, b))
-    signal = np.ascontiguousarray(coef.signal, dtype=float).reshape(-1, m, b)
-    cross = np.ascontiguousarray(cross, dtype=float).reshape(-1, m, m, b)
+    lead = shape[:-2]
+    budget = as_rows(sensing_budget(delta, scenario), lead, (-1,))
+    signal = as_rows(coef.signal, shape, (-1, m, b))
+    cross = as_rows(coef.cross, (*lead, m, m, b), (-1, m, m, b))
     eta = np.empty(signal.shape) if out is None else out.reshape(signal.shape)
     val = np.empty(len(signal))
-    threaded = use_threads(len(signal), _kernels.PARALLEL_FROM)
-    kernel = _kernels.sensing_allocate_parallel if threaded else _kernels.sensing_allocate
-    budget = np.ascontiguousarray(budget, dtype=float).reshape(-1)
+    kernel = pick(_kernels.sensing_allocate, _kernels.sensing_allocate_parallel, len(signal), _kernels.PARALLEL_FROM)
     kernel(signal, cross, float(coef.noise_w), budget, int(rounds), bool(exact_value), eta, val)
     return eta.reshape(shape), val.reshape(shape[:-2])

@@ -9,6 +9,7 @@ import numpy as np
 from gymnasium import spaces
 
 from coisac_env import _step_kernels as _kernels
+from coisac_env._kernel_calls import as_rows
 from coisac_env.plan import Plan
 from coisac_env.scenario import Scenario, get_scenario
 from coisac_env.sim import Randomizer, Simulator, SlotResult
@@ -74,7 +75,7 @@ def action_to_controls(action: np.ndarray, scenario: Scenario) -> tuple[np.ndarr
     if a.shape[-1] != 2 * k + 1:
         raise ValueError(f"action: expected {2 * k + 1} entries per environment, got shape {a.shape}")
     vel, delta = np.empty((*lead, k, 2)), np.empty(lead)
-    rows = np.ascontiguousarray(a).reshape(-1, 2 * k + 1)
+    rows = as_rows(a, a.shape, (-1, 2 * k + 1))
     _kernels.action_controls(rows, k, float(scenario.v_max_mps), vel.reshape(-1, k, 2), delta.reshape(-1))
     return vel, delta
 

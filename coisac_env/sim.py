@@ -37,6 +37,7 @@ from typing import NamedTuple
 import numpy as np
 
 from coisac_env import _step_kernels as _kernels
+from coisac_env._kernel_calls import as_rows
 from coisac_env.allocation import (
     POWER_MODES,
     optimize_comm_power,
@@ -75,15 +76,15 @@ def project_two_discs(p: np.ndarray, ca: np.ndarray, ra: np.ndarray, cb: np.ndar
         lies in both discs.
     """
     p = np.asarray(p, dtype=float)
-    ca, cb = np.broadcast_to(ca, p.shape), np.broadcast_to(cb, p.shape)
-    ra, rb = np.broadcast_to(ra, p.shape[:-1]), np.broadcast_to(rb, p.shape[:-1])
+    lead = p.shape[:-1]
     out = np.empty(p.shape)
-
-    def flat(x, *shape):
-        return np.ascontiguousarray(x, dtype=float).reshape(*shape)
-
     _kernels.project_points(
-        flat(p, -1, 2), flat(ca, -1, 2), flat(ra, -1), flat(cb, -1, 2), flat(rb, -1), out.reshape(-1, 2)
+        as_rows(p, p.shape, (-1, 2)),
+        as_rows(ca, p.shape, (-1, 2)),
+        as_rows(ra, lead, (-1,)),
+        as_rows(cb, p.shape, (-1, 2)),
+        as_rows(rb, lead, (-1,)),
+        out.reshape(-1, 2),
     )
     return out
 
@@ -400,7 +401,7 @@ class Simulator:
             nxt = np.where(moving, self.replay.trajectory[np.minimum(n + 1, self.num_slots - 1)], self.pos)
             shield_m = np.zeros(self.n_envs)
         else:
-            vel = np.ascontiguousarray(velocity, dtype=float).reshape(self.n_envs, sc.num_uavs, 2)
+            vel = as_rows(velocity, np.shape(velocity), (self.n_envs, sc.num_uavs, 2))
             nxt, shield_m = np.empty_like(self.pos), np.empty(self.n_envs)
             _kernels.shielded_move(
                 self.pos, vel, self.end, n, self.num_slots, sc.v_max_mps, sc.slot_s, sc.max_step_m, nxt, shield_m

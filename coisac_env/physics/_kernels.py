@@ -30,18 +30,6 @@ FEJER_TAYLOR_BELOW = 1e-4
 PARALLEL_FROM = 65536
 
 
-def as_rows(x: np.ndarray, shape: tuple[int, ...], rows: tuple[int, ...]) -> np.ndarray:
-    """x as a C-contiguous float64 array of ``shape`` (broadcast, copied only when needed),
-    viewed as ``rows``: the loops below take flat batches, and their callers' arrays usually
-    already are (a numpy call costs about a microsecond on the per-step path)."""
-    x = np.asarray(x)
-    if x.shape != shape:
-        x = np.broadcast_to(x, shape)
-    if x.dtype != np.float64 or not x.flags.c_contiguous:
-        x = np.ascontiguousarray(x, dtype=np.float64)
-    return x.reshape(rows)
-
-
 @njit(cache=True, inline="always")
 def fejer_sin(sh, snh, n):
     """F_n = (sin(n h) / sin h)^2 from sin h and sin(n h); the Taylor form where |sin h| is tiny."""

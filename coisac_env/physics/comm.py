@@ -15,6 +15,7 @@ import functools
 
 import numpy as np
 
+from coisac_env._kernel_calls import as_rows
 from coisac_env.physics import _kernels
 from coisac_env.physics.geometry import SlotGeometry, slot_geometry
 from coisac_env.scenario import Scenario
@@ -56,8 +57,8 @@ def channel_gains(traj: np.ndarray, scenario: Scenario, geometry: SlotGeometry |
     out = np.empty((*beta.shape, k))
     # |a_mk^H a_mi|^2 = F_Nx F_Ny of every UAV pair, from the phases (compiled loop)
     _kernels.pair_gain_table(
-        _kernels.as_rows(geo.phases, geo.phases.shape, (8, -1)),
-        _kernels.as_rows(beta, beta.shape, (-1, m, k)),
+        as_rows(geo.phases, geo.phases.shape, (8, -1)),
+        as_rows(beta, beta.shape, (-1, m, k)),
         arr.nx,
         arr.ny,
         1.0 / arr.num_elements,

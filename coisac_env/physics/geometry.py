@@ -26,7 +26,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from coisac_env._threads import use_threads
+from coisac_env._kernel_calls import as_rows, pick
 from coisac_env.physics import _kernels
 from coisac_env.scenario import ArrayConfig, CodebookConfig, Scenario
 
@@ -92,13 +92,13 @@ def direction_cosines(
     phi, omega, dist = np.empty(shape), np.empty(shape), np.empty(shape)
     flat = (-1, m, k)
     if bs_xy.ndim == 2:
-        bs = _kernels.as_rows(bs_xy, (m, 2), (1, m, 2))
+        bs = as_rows(bs_xy, (m, 2), (1, m, 2))
     else:
-        bs = _kernels.as_rows(bs_xy, (*lead, m, 2), (-1, m, 2))
+        bs = as_rows(bs_xy, (*lead, m, 2), (-1, m, 2))
     _kernels.cosines_table(
-        _kernels.as_rows(traj, traj.shape, (-1, k, 2)),
+        as_rows(traj, traj.shape, (-1, k, 2)),
         bs,
-        _kernels.as_rows(altitude, (k,), (k,)),
+        as_rows(altitude, (k,), (k,)),
         phi.reshape(flat),
         omega.reshape(flat),
         dist.reshape(flat),
@@ -207,8 +207,8 @@ def direction_phases(phi: np.ndarray, omega: np.ndarray, array: ArrayConfig) -> 
     out = np.empty((8, *shape))
     half = np.pi * array.spacing_wavelengths  # u / 2
     _kernels.phases_table(
-        _kernels.as_rows(phi, shape, (-1,)),
-        _kernels.as_rows(omega, shape, (-1,)),
+        as_rows(phi, shape, (-1,)),
+        as_rows(omega, shape, (-1,)),
         half,
         half,
         float(array.nx),
@@ -303,11 +303,10 @@ def array_gain_from_phases(
         as a numpy expression this is the costliest array of a slot.
     """
     w = sine_weights(d2) if weights is None else weights
-    w = _kernels.as_rows(w, w.shape, w.shape)
+    w = as_rows(w, w.shape, w.shape)
     lead = d1.shape[1:]
-    flat = _kernels.as_rows(d1, d1.shape, (8, -1))
+    flat = as_rows(d1, d1.shape, (8, -1))
     out = np.empty((flat.shape[1], w.shape[2]))
-    threaded = use_threads(out.size, _kernels.PARALLEL_FROM)
-    kernel = _kernels.gain_table_parallel if threaded else _kernels.gain_table
+    kernel = pick(_kernels.gain_table, _kernels.gain_table_parallel, out.size, _kernels.PARALLEL_FROM)
     kernel(flat, w, array.nx, array.ny, float(scale), out)
     return out.reshape(*lead, w.shape[2])

@@ -20,7 +20,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from coisac_env._threads import use_threads
+from coisac_env._kernel_calls import as_rows, pick
 from coisac_env.physics import _kernels
 from coisac_env.physics.geometry import (
     Codebook,
@@ -138,12 +138,13 @@ def sensing_coefficients(
         signal, cross = np.empty((len(inv_d2), m, b)), np.empty((len(inv_d2), m, m, b))
     else:
         signal, cross = out.signal.reshape(-1, m, b), out.cross.reshape(-1, m, m, b)
-    threaded = use_threads(inv_d2.size * b, _kernels.PARALLEL_FROM)
-    kernel = _kernels.coefficient_table_parallel if threaded else _kernels.coefficient_table
+    kernel = pick(
+        _kernels.coefficient_table, _kernels.coefficient_table_parallel, inv_d2.size * b, _kernels.PARALLEL_FROM
+    )
     kernel(
-        _kernels.as_rows(geo.phases, geo.phases.shape, (8, -1)),
+        as_rows(geo.phases, geo.phases.shape, (8, -1)),
         inv_d2,
-        _kernels.as_rows(codebook.weights, codebook.weights.shape, codebook.weights.shape),
+        as_rows(codebook.weights, codebook.weights.shape, codebook.weights.shape),
         arr.nx,
         arr.ny,
         1.0 / arr.num_elements,
@@ -171,12 +172,13 @@ def sensing_sinr(coef: SensingCoefficients, sensing_power: np.ndarray, out: np.n
         lead = np.broadcast_shapes(lead, cross.shape[:-3], power.shape[:-2])
     if out is None:
         out = np.empty((*lead, m, b))
-    threaded = use_threads(out.size * m, _kernels.PARALLEL_FROM)
-    kernel = _kernels.sensing_sinr_table_parallel if threaded else _kernels.sensing_sinr_table
+    kernel = pick(
+        _kernels.sensing_sinr_table, _kernels.sensing_sinr_table_parallel, out.size * m, _kernels.PARALLEL_FROM
+    )
     kernel(
-        _kernels.as_rows(signal, (*lead, m, b), (-1, m, b)),
-        _kernels.as_rows(cross, (*lead, m, m, b), (-1, m, m, b)),
-        _kernels.as_rows(power, (*lead, m, b), (-1, m, b)),
+        as_rows(signal, (*lead, m, b), (-1, m, b)),
+        as_rows(cross, (*lead, m, m, b), (-1, m, m, b)),
+        as_rows(power, (*lead, m, b), (-1, m, b)),
         float(coef.noise_w),
         out.reshape(-1, m, b),
     )

@@ -106,7 +106,7 @@ def _step_in_child(queue):
 
 def test_a_process_forked_after_threaded_steps_still_steps():
     """GNU OpenMP is not fork-safe: a child forked after threaded kernels ran takes the serial
-    ones (coisac_env._threads) instead of being terminated, with the same numbers."""
+    ones (coisac_env._kernel_calls) instead of being terminated, with the same numbers."""
     import multiprocessing
 
     vec = coisac_env.make_vec(32)
