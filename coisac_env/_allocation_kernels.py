@@ -142,19 +142,8 @@ def _ascend_one(p, p_max, noise, eta, iterations, m_, k_, work):
         for c in range(2):
             for m in range(m_):  # each BS's row onto {y >= 0, sum y <= P^c_max}
                 project_row(cand[c], m * k_, k_, p_max, u)
-            for q in range(k2):
-                cti[c, q] = noise
-            for j in range(mk):
-                e = cand[c, j]
-                for q in range(k2):
-                    cti[c, q] += e * p[j, q]
-            r = 1.0
-            for k in range(k_):
-                r *= cti[c, k] / cti[c, k_ + k]
-            if 1e-300 < r < 1e300:
-                cval[c] = math.log(r) * _INV_LN2
-            else:
-                cval[c] = _log_ratio_sum(cti[c], k_)
+            _received(cand[c], p, noise, cti[c])
+            cval[c] = _log_ratio_sum(cti[c], k_)
         # keep the current point unless a proposal is strictly better; ties go to Newton
         best = -1
         best_val = val

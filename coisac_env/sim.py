@@ -229,11 +229,10 @@ class Simulator:
                 raise ValueError("replay: the plan's scenario differs from the env's in N, K, M or Q*L")
             self._replay_sense = replay.sensing_power.reshape(scenario.num_slots, scenario.num_bs, -1)
         self._codebook = codebook_directions(scenario)  # the same beams whatever the BS layout
+        e, n, k, m, b = self.n_envs, scenario.num_slots, scenario.num_uavs, scenario.num_bs, scenario.num_beams
         # per-step buffers of the largest arrays (E M M B floats): reused, not reallocated
-        e, m, b = self.n_envs, scenario.num_bs, scenario.num_beams
         self._coef_buf = SensingCoefficients(np.empty((e, m, b)), np.empty((e, m, m, b)), scenario.noise_bs_w)
         self._sense_buf, self._sinr_buf = np.empty((e, m, b)), np.empty((e, m, b))
-        e, n, k, m, b = self.n_envs, scenario.num_slots, scenario.num_uavs, scenario.num_bs, scenario.num_beams
         self.pos = np.zeros((e, k, 2))
         self.bs = np.broadcast_to(scenario.bs_xy, (e, m, 2)).copy()
         self.start = np.broadcast_to(scenario.start_xy, (e, k, 2)).copy()
