@@ -11,13 +11,15 @@ OpenMP"). So a child forked after threads started (e.g. by ``multiprocessing`` w
 
 from __future__ import annotations
 
+import contextlib
 import os
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 
 import numpy as np
 
 _started = False  # this process has run a threaded loop
 _forked = False  # this process was forked after threads started (directly or further up)
+_serial_depth = 0  # > 0 inside :func:`serial`
 
 
 def as_rows(x: np.ndarray, shape: tuple[int, ...], rows: tuple[int, ...]) -> np.ndarray:
@@ -37,10 +39,27 @@ def pick(serial: Callable, threaded: Callable, size: int, threshold: int) -> Cal
     their start-up), else ``serial``; always ``serial`` in a process forked after threads
     started."""
     global _started
-    if size < threshold or _forked:
+    if size < threshold or _forked or _serial_depth:
         return serial
     _started = True
     return threaded
+
+
+@contextlib.contextmanager
+def serial() -> Iterator[None]:
+    """Run every compiled loop serially inside the block (same numbers, one core).
+
+    The optimizer makes thousands of calls on mid-size batches; there numba's two threads
+    mostly wait for each other at the barriers, and they collapse when another process keeps
+    the second core busy (issue 12 measured the sensing-time block 7-13x faster with one
+    thread). Not thread-safe to nest from several Python threads (a process-wide counter).
+    """
+    global _serial_depth
+    _serial_depth += 1
+    try:
+        yield
+    finally:
+        _serial_depth -= 1
 
 
 def _after_fork_in_child() -> None:

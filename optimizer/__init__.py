@@ -16,14 +16,27 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+from coisac_env._kernel_calls import serial as serial_kernels
 from coisac_env.errors import InputError
 from coisac_env.plan import Plan
 from coisac_env.scenario import Scenario
-from optimizer.ao import AOOptions, IterationRecord, Result, run_ao
+from optimizer.ao import AOOptions, IterationRecord, Result, load_init_plan, run_ao, start_names
 from optimizer.blocks.trajectory import TrajectoryOptions
 from optimizer.schemes import SCHEMES, SchemeConfig
 
-__all__ = ["solve", "Result", "SCHEMES", "SchemeConfig", "AOOptions", "TrajectoryOptions", "IterationRecord"]
+__all__ = [
+    "solve",
+    "Result",
+    "SCHEMES",
+    "SchemeConfig",
+    "AOOptions",
+    "TrajectoryOptions",
+    "IterationRecord",
+    "SEARCH_LEVELS",
+]
+
+#: ``search`` levels of :func:`solve`: the paper's AO-SCA alone, or a global search first
+SEARCH_LEVELS = ("none", "fast", "full")
 
 
 def solve(
@@ -31,6 +44,8 @@ def solve(
     scheme: str = "proposed",
     progress: Callable[[IterationRecord], None] | None = None,
     init_plan: Plan | str | Path | None = None,
+    search: str = "fast",
+    search_log: Callable[[dict[str, Any]], None] | None = None,
     **options: Any,
 ) -> Result:
     """Optimize one scenario with one scheme.
@@ -43,6 +58,13 @@ def solve(
         init_plan: an extra start (a :class:`coisac_env.plan.Plan` or a ``coisac-plan/1``
             file, e.g. a learned policy's episode plan): its trajectory, and its powers and
             delta when they are feasible. Ignored by the static scheme (fixed trajectory).
+        search: ``none``: the paper's AO-SCA alone, from the named starts (``init``) and
+            ``init_plan``; ``fast`` (default) / ``full``: the global trajectory search of
+            :mod:`optimizer.search` first (its starts: bs-visit, straight and ``init_plan``'s
+            trajectory), then AO-SCA polishes the search's plan (one start; ``init`` is then
+            ignored unless given explicitly). Schemes with a fixed trajectory (``static``)
+            always run ``none``. ``Result.search`` records the stages.
+        search_log: optional callback receiving each search stage's record.
         **options: fields of :class:`AOOptions` (``max_iter``, ``tol``, ``mi_margin``,
             ``sensing_objective``, ``max_beams``, ``init``, ``allocator_start``) and of
             :class:`TrajectoryOptions` (``max_outer``, ``max_inner``, ``psi0_m``, ...).
@@ -64,5 +86,45 @@ def solve(
         ao["init"] = (ao["init"],)
     elif ao.get("init") is not None:
         ao["init"] = tuple(ao["init"])
-    opts = AOOptions(**ao, trajectory=tr)
-    return run_ao(scenario, SCHEMES[scheme], opts, progress, init_plan=init_plan)
+    if search not in SEARCH_LEVELS:
+        raise InputError(f"search: expected one of {', '.join(SEARCH_LEVELS)}, got {search!r}")
+    cfg = SCHEMES[scheme]
+    start_names(cfg, AOOptions(**ao), allow_empty=True)  # a bad ``init`` fails now, not after the search
+    with serial_kernels():  # many mid-size batches: threads lose here (see _kernel_calls.serial)
+        if search == "none" or not cfg.optimize_trajectory:
+            return run_ao(scenario, cfg, AOOptions(**ao, trajectory=tr), progress, init_plan=init_plan)
+        return _solve_with_search(scenario, cfg, search, ao, tr, progress, init_plan, search_log)
+
+
+def _solve_with_search(scenario, cfg, level, ao, tr, progress, init_plan, search_log) -> Result:
+    """The global search, then AO-SCA from its plan (and from ``init`` if given explicitly)."""
+    import time
+
+    from optimizer.search import SearchOptions, allocation_plan
+    from optimizer.search import search as run_search
+
+    t0 = time.perf_counter()
+    extra = [] if init_plan is None else [load_init_plan(scenario, init_plan).trajectory]
+    found = run_search(scenario, cfg, SearchOptions.level(level), log=search_log, starts=extra)
+    record = {"level": level, "sum_rate": found.sum_rate if found.allocation else None,
+              "stages": found.stages, "time_s": found.time_s}  # fmt: skip
+    if found.allocation is None:  # no trajectory met the budget: the AO's own starts decide
+        res = run_ao(scenario, cfg, AOOptions(**ao, trajectory=tr), progress, init_plan=init_plan)
+    else:
+        ao = {"init": (), **ao}  # polish the search's plan only, unless starts were named
+        plan = allocation_plan(scenario, found.allocation, cfg.name)
+        res = run_ao(scenario, cfg, AOOptions(**ao, trajectory=tr), progress, init_plan=plan)
+    if found.allocation is not None:  # the plan start is the search's, not a user's plan
+        for st in res.starts:
+            if st["name"] == "init_plan":
+                st["name"] = "search"
+        res.start = "search" if res.start == "init_plan" else res.start
+        res.start_histories = {("search" if k == "init_plan" else k): v for k, v in res.start_histories.items()}
+    res.search = record
+    res.time_s = time.perf_counter() - t0
+    if res.plan is not None:
+        res.plan.extra.setdefault("optimizer", {}).update(
+            {"search": level, "search_sum_rate": record["sum_rate"], "time_s": res.time_s,
+             "start": res.start, "starts": res.starts}
+        )  # fmt: skip
+    return res

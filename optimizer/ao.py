@@ -116,6 +116,8 @@ class Result:
         starts: one dict per start tried: name, status, objective (its final sum rate, None
             when infeasible), radar_mi, iterations, time_s, how it was initialized.
         start_histories: every start's history (``history`` is the winner's).
+        search: the global search's record when one ran (:func:`optimizer.solve` with
+            ``search="fast"|"full"``): level, sum rate, stages, time; empty otherwise.
     """
 
     plan: Plan | None
@@ -128,6 +130,7 @@ class Result:
     start: str = ""
     starts: list[dict[str, Any]] = field(default_factory=list)
     start_histories: dict[str, list[IterationRecord]] = field(default_factory=dict)
+    search: dict[str, Any] = field(default_factory=dict)
 
     @property
     def feasible(self) -> bool:
@@ -235,13 +238,16 @@ def _info(res: BlockResult, accepted: bool) -> dict[str, Any]:
     }
 
 
-def start_names(cfg: SchemeConfig, opts: AOOptions) -> tuple[str, ...]:
-    """The named initial trajectories a scheme runs (see :attr:`AOOptions.init`)."""
+def start_names(cfg: SchemeConfig, opts: AOOptions, allow_empty: bool = False) -> tuple[str, ...]:
+    """The named initial trajectories a scheme runs (see :attr:`AOOptions.init`).
+
+    ``allow_empty``: an empty ``init`` is allowed (the run has another start, a plan).
+    """
     if not cfg.optimize_trajectory:
         return ("straight",)
     names = INIT_TRAJECTORIES if opts.init is None else tuple(opts.init)
     bad = [x for x in names if x not in INIT_TRAJECTORIES]
-    if bad or not names:
+    if bad or not (names or allow_empty):
         raise InputError(f"init: expected a non-empty tuple of {', '.join(INIT_TRAJECTORIES)}, got {names!r}")
     return tuple(dict.fromkeys(names))
 
@@ -318,7 +324,7 @@ def run_ao(
     sc = scenario
     opts = options or AOOptions()
     starts: list[tuple[str, Callable[[], tuple[_State, bool, float, str]]]] = []
-    for name in start_names(cfg, opts):
+    for name in start_names(cfg, opts, allow_empty=init_plan is not None):
         starts.append((name, lambda name=name: _named_state(sc, cfg, opts, name)))
     skipped = []
     if init_plan is not None:

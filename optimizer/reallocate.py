@@ -25,13 +25,15 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from coisac_env.allocation import optimize_comm_power
-from coisac_env.physics.comm import channel_gains, comm_sinr
+from coisac_env.allocation import optimize_comm_power, uniform_sensing_power
+from coisac_env.physics.comm import best_server_mask, channel_gains, comm_sinr
 from coisac_env.physics.metrics import Evaluation, evaluate, flat_beams
+from coisac_env.physics.sensing import sensing_coefficients, sensing_sinr, slot_mi
 from coisac_env.scenario import Scenario
 from optimizer.blocks.sensing_time import solve_sensing_time
+from optimizer.schemes import SCHEMES, SchemeConfig
 
-__all__ = ["Allocation", "reallocate", "allocator_comm_power"]
+__all__ = ["Allocation", "reallocate", "allocator_comm_power", "scheme_comm_power"]
 
 #: (grid points, ternary refinements, multiplier bisections) of the sensing-time block
 FULL_SCHEDULE = (61, 16, 30)
@@ -65,15 +67,64 @@ class Allocation:
         return float(ev.sum_rate) if ev.feasible and np.isfinite(ev.sum_rate) else float("-inf")
 
 
-def allocator_comm_power(scenario: Scenario, traj: np.ndarray, comm_power: np.ndarray | None = None) -> np.ndarray:
-    """Per slot the better of the env allocator's comm powers and ``comm_power``: (N, M, K) W."""
+def scheme_comm_power(scenario: Scenario, cfg: SchemeConfig, gains: np.ndarray) -> np.ndarray:
+    """The comm powers a scheme allows, from the env allocator: (..., M, K) W for gains (..., M, K, K).
+
+    ``proposed`` / ``uniform-time``: :func:`coisac_env.allocation.optimize_comm_power`;
+    ``uniform-power``: P^c/K on every link; ``best-server``: the allocator on the serving
+    links only (a non-serving link carries no signal, so the ascent gives it no power; it is
+    zeroed all the same).
+    """
     sc = scenario
+    if not cfg.optimize_comm:
+        return np.full(gains.shape[:-1], sc.p_comm_max_w / sc.num_uavs)
+    if not cfg.best_server:
+        return optimize_comm_power(gains, sc.p_comm_max_w, sc.noise_uav_w)[0]
+    mask = best_server_mask(gains)  # (..., M, K)
+    eta, _ = optimize_comm_power(gains * mask[..., None], sc.p_comm_max_w, sc.noise_uav_w)
+    return eta * mask
+
+
+def allocator_comm_power(
+    scenario: Scenario, traj: np.ndarray, comm_power: np.ndarray | None = None, cfg: SchemeConfig | None = None
+) -> np.ndarray:
+    """Per slot the better of the scheme's allocator powers and ``comm_power``: (N, M, K) W.
+
+    ``comm_power`` is only kept where the scheme allows it (not for uniform-power; for
+    best-server only on the links that serve at this trajectory).
+    """
+    sc = scenario
+    cfg = SCHEMES["proposed"] if cfg is None else cfg
     gains = channel_gains(traj, sc)  # (N, M, K, K)
-    eta, val = optimize_comm_power(gains, sc.p_comm_max_w, sc.noise_uav_w)
-    if comm_power is None:
+    eta = scheme_comm_power(sc, cfg, gains)
+    if comm_power is None or not cfg.optimize_comm:
         return eta
+    if cfg.best_server:
+        comm_power = comm_power * best_server_mask(gains)
+    val = np.log2(1.0 + comm_sinr(gains, eta, sc.noise_uav_w)).sum(axis=-1)
     cur = np.log2(1.0 + comm_sinr(gains, comm_power, sc.noise_uav_w)).sum(axis=-1)
-    return np.where((cur >= val)[:, None, None], comm_power, eta)
+    return np.where((cur > val)[:, None, None], comm_power, eta)
+
+
+def _uniform_power_schedule(sc: Scenario, traj: np.ndarray, target: float) -> tuple[np.ndarray, np.ndarray, bool]:
+    """The uniform-power scheme's schedule: the smallest common delta meeting ``target`` with
+    eta^s = P^s/delta on every beam (bisection; the AO's delta LP may then shorten slots)."""
+    coef = sensing_coefficients(traj, sc)
+    n = sc.num_slots
+
+    def mi(d: float) -> float:
+        dd = np.full(n, d)
+        return float(slot_mi(sensing_sinr(coef, uniform_sensing_power(dd, sc)), dd).sum())
+
+    if mi(1.0) < target:
+        one = np.ones(n)
+        return one, uniform_sensing_power(one, sc), False
+    lo, hi = 0.0, 1.0
+    for _ in range(50):
+        mid = 0.5 * (lo + hi)
+        lo, hi = (lo, mid) if mi(mid) >= target else (mid, hi)
+    delta = np.full(n, hi)
+    return delta, uniform_sensing_power(delta, sc), True
 
 
 def reallocate(
@@ -84,6 +135,7 @@ def reallocate(
     target_bits: float | None = None,
     uniform_delta: bool = False,
     fast: bool = False,
+    scheme: SchemeConfig | None = None,
 ) -> Allocation:
     """Re-allocate comm powers, sensing powers and delta for ``traj``.
 
@@ -95,6 +147,9 @@ def reallocate(
         target_bits: the MI the schedule aims at (default R_min (1 + 2e-3), the AO's margin).
         uniform_delta: one delta for every slot (the uniform-time scheme).
         fast: coarse schedule (ranking only).
+        scheme: the scheme whose freedoms the allocation may use (default ``proposed``;
+            its ``uniform_delta`` overrides the argument): see :func:`scheme_comm_power`;
+            ``uniform-power`` gets the uniform sensing powers at the smallest common delta.
 
     Returns:
         An :class:`Allocation` with the physics' evaluation.
@@ -102,7 +157,12 @@ def reallocate(
     sc = scenario
     traj = np.asarray(traj, dtype=float)
     target = sc.mi_min_bits * (1 + 2e-3) if target_bits is None else float(target_bits)
-    eta_c = allocator_comm_power(sc, traj, comm_power)
+    cfg = SCHEMES["proposed"] if scheme is None else scheme
+    uniform_delta = uniform_delta or cfg.uniform_delta
+    eta_c = allocator_comm_power(sc, traj, comm_power, cfg)
+    if not cfg.optimize_sensing:
+        delta, eta_s, ok = _uniform_power_schedule(sc, traj, target)
+        return Allocation(traj, delta, eta_c, eta_s, evaluate(sc, traj, delta, eta_c, eta_s), ok)
     eta_s0 = None if sensing_power is None else flat_beams(np.asarray(sensing_power, dtype=float), sc)
     grid, refine, bisect = FAST_SCHEDULE if fast else FULL_SCHEDULE
     delta, eta_s, res = solve_sensing_time(

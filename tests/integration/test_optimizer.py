@@ -1,5 +1,6 @@
 """The AO loop and the benchmark schemes on small scenarios; paper-size runs are marked slow."""
 
+import functools
 import json
 
 import numpy as np
@@ -11,7 +12,12 @@ from coisac_env.physics import best_server_mask, channel_gains, evaluate
 from coisac_env.plan import Plan, read_plan, straight_line_trajectory, write_plan
 from coisac_env.scenario import get_scenario
 from coisac_env.trajectories import greedy_trajectory
-from optimizer import SCHEMES, solve
+from optimizer import SCHEMES
+from optimizer import solve as _solve
+
+# These tests are about the AO-SCA loop itself (the paper's algorithm): no global search.
+# The search is tested in tests/integration/test_search.py.
+solve = functools.partial(_solve, search="none")
 
 SMALL = {"num_slots": 8, "codebook": {"q": 3, "l": 4}, "mi_min_bits": 5.0}
 

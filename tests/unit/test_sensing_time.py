@@ -147,8 +147,8 @@ def test_refinement_never_worse_than_the_grid():
 @pytest.mark.parametrize("scheme", ["proposed", "uniform-time"])
 def test_ao_option_switches_the_block(scheme):
     sc = _paper_small(6)
-    on = solve(sc, scheme, max_iter=2, init=("straight",))
-    off = solve(sc, scheme, max_iter=2, init=("straight",), sensing_time=False)
+    on = solve(sc, scheme, max_iter=2, init=("straight",), search="none")
+    off = solve(sc, scheme, max_iter=2, init=("straight",), sensing_time=False, search="none")
     assert "sensing_time" in on.history[1].blocks
     assert "sensing_time" not in off.history[1].blocks
     for res in (on, off):
