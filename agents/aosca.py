@@ -2,11 +2,13 @@
 
 :class:`AOSCAPolicy` is a plan policy (:class:`agents.base.PlanPolicy`): ``plan(scenario)``
 runs :func:`optimizer.solve` for the scenario and returns its plan. Solves are cached on disk
-as ``coisac-plan/1`` files named by a hash of (scenario, scheme, options, the optimizer's
-source code), so that a
+as ``coisac-plan/1`` files named by a hash of (scenario, scheme, options with the search
+level, every source file the plan depends on: :func:`optimizer_fingerprint`), so that a
 comparison over many scenarios solves each one once; the cached file also keeps the solve's
-wall time, status and iteration count (``extra`` keys ``solve_time_s``, ``status``,
-``iterations``), which the comparison reports as the oracle's decision time.
+wall time, status, iteration count and search level (``extra`` keys ``solve_time_s``,
+``status``, ``iterations``, ``search``), which the comparison reports as the oracle's
+decision time. ``optimizer.solve`` runs the global search (``fast``) unless the options say
+``search: none``: the reference is the strongest plan the toolkit can find.
 """
 
 from __future__ import annotations
@@ -29,32 +31,48 @@ __all__ = ["AOSCAPolicy", "cache_key", "DEFAULT_CACHE"]
 DEFAULT_CACHE = Path("results") / "cache" / "aosca"
 
 
-def optimizer_fingerprint() -> str:
-    """A hash of the optimizer's source files (and the env allocator it may start from).
+#: What an optimizer plan depends on besides the optimizer itself (paths under the repo root):
+#: the physics, the allocators and their compiled loops, plans, scenarios, start trajectories.
+PLAN_SOURCES = (
+    "coisac_env/physics",
+    "coisac_env/allocation.py",
+    "coisac_env/_allocation_kernels.py",
+    "coisac_env/_kernel_calls.py",
+    "coisac_env/plan.py",
+    "coisac_env/scenario.py",
+    "coisac_env/trajectories.py",
+)
 
-    Part of the cache key, so that a changed optimizer never serves plans of the old one.
+
+def optimizer_fingerprint() -> str:
+    """A hash of every source file an optimizer plan depends on.
+
+    The optimizer package and :data:`PLAN_SOURCES` (the physics, the allocators, plans,
+    scenarios, start trajectories). Part of the cache key, so that a changed optimizer or a
+    physics edit never serves plans of the old code.
     """
     import optimizer
 
-    root = Path(optimizer.__file__).parent
-    files = sorted(root.rglob("*.py"))
-    alloc = Path(__file__).resolve().parents[1] / "coisac_env" / "allocation.py"
-    if alloc.is_file():
-        files.append(alloc)
+    pkg = Path(optimizer.__file__).parent
+    root = pkg.parent
+    files = sorted(pkg.rglob("*.py"))
+    for rel in PLAN_SOURCES:
+        path = root / rel
+        files += sorted(path.rglob("*.py")) if path.is_dir() else [path] if path.is_file() else []
     digest = hashlib.sha256()
     for f in files:
-        digest.update(f.relative_to(f.parents[1]).as_posix().encode())
+        digest.update(f.relative_to(root).as_posix().encode())
         digest.update(f.read_bytes())
     return digest.hexdigest()[:16]
 
 
 def cache_key(scenario: Scenario, scheme: str, options: Mapping[str, Any], fingerprint: str | None = None) -> str:
-    """A stable hash (16 hex digits) of the scenario, the scheme, the solver options and the
-    optimizer's code (:func:`optimizer_fingerprint` unless ``fingerprint`` is given)."""
+    """A stable hash (16 hex digits) of the scenario, the scheme, the solver options (the search
+    level included, default ``fast``) and the code (:func:`optimizer_fingerprint` unless
+    ``fingerprint`` is given)."""
     code = optimizer_fingerprint() if fingerprint is None else fingerprint
-    blob = json.dumps(
-        {"scenario": scenario.to_dict(), "scheme": scheme, "options": dict(options), "code": code}, sort_keys=True
-    )
+    opts = {"search": "fast", **dict(options)}
+    blob = json.dumps({"scenario": scenario.to_dict(), "scheme": scheme, "options": opts, "code": code}, sort_keys=True)
     return hashlib.sha256(blob.encode()).hexdigest()[:16]
 
 
@@ -115,6 +133,7 @@ class AOSCAPolicy:
             "status": self.last_status,
             "iterations": len(getattr(result, "history", []) or []),
             "options": dict(self.options),
+            "search": (getattr(result, "search", None) or {}).get("level", self.options.get("search", "none")),
         }
         plan = Plan(plan.scenario, plan.trajectory, plan.delta, plan.comm_power, plan.sensing_power,
                     plan.scheme, dict(plan.metrics), extra)  # fmt: skip

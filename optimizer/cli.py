@@ -2,6 +2,7 @@
 
     coisac optimize --scenario paper-1 --scheme proposed --mi-min 100 --p-max 10 --out plan.json
     coisac optimize --scenario paper-1 --mi-min 60 --init-plan runs/ppo-paper1/best_plan.json --out plan.json
+    coisac optimize --scenario paper-1 --mi-min 60 --search none --init straight   # the paper's AO-SCA alone
 
 Exit status 0 on success, 2 on bad input, 3 when the MI budget cannot be met (no plan written).
 """
@@ -32,6 +33,7 @@ def cmd_optimize(args: argparse.Namespace) -> int:
     if args.max_iter is not None and args.max_iter < 1:
         raise InputError(f"--max-iter: must be >= 1, got {args.max_iter!r}")
     options = {} if args.max_iter is None else {"max_iter": args.max_iter}
+    options["search"] = args.search
     if args.init:
         options["init"] = tuple(x.strip() for x in args.init.split(",") if x.strip())
     init_plan = None
@@ -45,8 +47,13 @@ def cmd_optimize(args: argparse.Namespace) -> int:
         bar.set_postfix(rate=f"{rec.objective:.2f}", mi=f"{rec.radar_mi:.2f}")
         bar.update(1)
 
+    def search_log(rec) -> None:
+        rate = "-" if rec["sum_rate"] is None else f"{rec['sum_rate']:.2f}"
+        bar.set_description(f"{args.scheme} search:{rec['stage']}")
+        bar.set_postfix(rate=rate)
+
     try:
-        res = solve(sc, args.scheme, progress=progress, init_plan=init_plan, **options)
+        res = solve(sc, args.scheme, progress=progress, init_plan=init_plan, search_log=search_log, **options)
     finally:
         bar.close()
     if res.plan is None:
@@ -64,6 +71,11 @@ def cmd_optimize(args: argparse.Namespace) -> int:
         f"(budget {sc.mi_min_bits:g}), feasible {m['feasible']}, status {res.status}, "
         f"{len(res.history) - 1} iterations, {res.time_s:.1f} s ({times})" + (f"; wrote {args.out}" if args.out else "")
     )
+    if res.search:
+        stages = ", ".join(
+            f"{st['stage']} {st['sum_rate']:.2f}" for st in res.search["stages"] if st["sum_rate"] is not None
+        )
+        print(f"  search {res.search['level']} ({res.search['time_s']:.1f} s): {stages}; then AO-SCA from its plan")
     if len(res.starts) > 1:
         each = ", ".join(
             f"{s['name']} {s['objective']:.2f}" if s["objective"] is not None else f"{s['name']} {s['status']}"
@@ -93,6 +105,12 @@ def register(subparsers) -> None:
         metavar="PLAN.json",
         default=None,
         help="an extra start: a plan file (e.g. a learned policy's); its powers and delta too if feasible",
+    )
+    p.add_argument(
+        "--search",
+        choices=["none", "fast", "full"],
+        default="fast",
+        help="global trajectory search before AO-SCA: none (the paper's algorithm alone), fast (default), full",
     )
     p.add_argument("--out", metavar="PLAN.json", help="write the plan here (atomically)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
