@@ -86,6 +86,8 @@ class SearchOptions:
         pattern_steps_m: step sizes of the pattern moves, metres (tried in this order).
         pattern_sweeps: sweeps per step size.
         delta_grid: points of the proxy's delta grid over [0, 1].
+        cycles: rounds of the stages (after the first: DP and pattern moves only), while a
+            round improves the sum rate by more than 0.01 %.
         time_limit_s: the search stops starting new stages after this many seconds.
     """
 
@@ -98,6 +100,7 @@ class SearchOptions:
     pattern_steps_m: tuple[float, ...] = (4.0, 1.0)
     pattern_sweeps: int = 2
     delta_grid: int = 11
+    cycles: int = 1
     time_limit_s: float = 240.0
 
     @classmethod
@@ -108,8 +111,8 @@ class SearchOptions:
         if name == "full":
             return cls(
                 routes="all", route_keep=8, offsets_m=(10.0, 20.0, 30.0, 45.0), dp_rounds=3, dp_radius_m=150.0,
-                dp_max_states=120000,
-                pattern_steps_m=(8.0, 4.0, 2.0, 1.0, 0.5), pattern_sweeps=4, delta_grid=13, time_limit_s=600.0,
+                dp_max_states=120000, cycles=3,
+                pattern_steps_m=(8.0, 4.0, 2.0, 1.0, 0.5), pattern_sweeps=4, delta_grid=13, time_limit_s=270.0,
             )  # fmt: skip
         raise ValueError(f"search level: expected fast or full, got {name!r}")
 
@@ -739,12 +742,18 @@ def _run(s: _Search, starts) -> SearchResult:
     if s.best is None or not np.isfinite(s.best.sum_rate):
         s.best = None
         return SearchResult(None, s.stages, time.perf_counter() - t0)
-    for name, stage in (("routes", s.routes), ("offsets", s.offsets), ("dp", s.dp), ("pattern", s.pattern)):
-        if s.out_of_time():
+    stages = [("routes", s.routes), ("offsets", s.offsets), ("dp", s.dp), ("pattern", s.pattern)]
+    for cycle in range(1, s.opts.cycles + 1):
+        before = s.best.sum_rate
+        for name, stage in stages:
+            if s.out_of_time():
+                break
+            t1, st0 = time.perf_counter(), s.proxy.states
+            stage()
+            s.record(name if cycle == 1 else f"{name}-{cycle}", t1, st0)
+        if s.best.sum_rate <= before * (1 + 1e-4) or s.out_of_time():
             break
-        t1, st0 = time.perf_counter(), s.proxy.states
-        stage()
-        s.record(name, t1, st0)
+        stages = [("dp", s.dp), ("pattern", s.pattern)]  # later cycles: the local stages again
     return SearchResult(s.best, s.stages, time.perf_counter() - t0)
 
 
