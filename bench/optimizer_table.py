@@ -1,8 +1,9 @@
 # ruff: noqa: E402  (the import-path fix below must run before the imports)
 """Regenerate docs/optimizer-results.md: the 5 schemes x {paper-1, paper-2} x {60, 100 bits} at P = 10 W,
-and the oracle against the heuristics and a learned plan on paper-1, R_min = 60.
+each without and with the global search, the upper bound, and the oracle against the heuristics
+and a learned plan on paper-1, R_min = 60.
 
-/work/venv/bin/python bench/optimizer_table.py [--out docs/optimizer-results.md] [--max-iter N]
+python bench/optimizer_table.py [--out docs/optimizer-results.md] [--max-iter N] [--levels none,fast]
     [--ppo-plan runs/ppo-paper1/best_plan.json]
 """
 
@@ -16,7 +17,6 @@ sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != Path(__file__)
 
 import argparse
 import time
-from pathlib import Path
 
 import numpy as np
 
@@ -63,13 +63,14 @@ def _comparison(ppo_path: str, opts: dict) -> list[str]:
     if Path(ppo_path).exists():
         ppo = read_plan(ppo_path)
         rows.append((f"PPO (`{ppo_path}`)", ppo, float("nan"), ""))
-    t0 = time.perf_counter()
-    res = solve(sc, "proposed", **opts)
-    rows.append(("proposed (multi-start)", res.plan, time.perf_counter() - t0, _starts(res)))
+    for level in ("none", "fast", "full"):
+        t0 = time.perf_counter()
+        res = solve(sc, "proposed", search=level, **opts)
+        rows.append((f"proposed, search {level}", res.plan, time.perf_counter() - t0, _starts(res)))
     if ppo is not None:
         t0 = time.perf_counter()
         res = solve(sc, "proposed", init_plan=ppo, **opts)
-        rows.append(("proposed (warm-started from PPO)", res.plan, time.perf_counter() - t0, _starts(res)))
+        rows.append(("proposed (search fast, warm-started from PPO)", res.plan, time.perf_counter() - t0, _starts(res)))
     out = [
         "## The oracle against the heuristics and a learned policy (paper-1, R_min = 60 bits, P = 10 W)",
         "",
@@ -83,56 +84,76 @@ def _comparison(ppo_path: str, opts: dict) -> list[str]:
         t = "-" if dt != dt else f"{dt:.1f}"
         out.append(f"| {label} | {ev.sum_rate:.2f} | {ev.radar_mi:.2f} | {ev.feasible} | {t} | {start} |")
         print(out[-1], flush=True)
-    best = rows[-1][1]
-    out += ["", f"- best oracle plan: {_behaviour(best)}", ""]
+    best = max((r[1] for r in rows), key=lambda p: p.evaluate().sum_rate)
+    out += ["", f"- best plan: {_behaviour(best)}", ""]
     return out
+
+
+def _bound(sc) -> float | None:
+    try:
+        from optimizer import upper_bound
+    except ImportError:  # no bound in this version
+        return None
+    return float(upper_bound(sc).value)
 
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--out", default="docs/optimizer-results.md")
     ap.add_argument("--max-iter", type=int, default=None)
+    ap.add_argument("--levels", default="none,fast", help="search levels, one column each")
     ap.add_argument("--ppo-plan", default="runs/ppo-paper1/best_plan.json", help="a learned plan for paper-1, 60 bits")
     args = ap.parse_args(argv)
+    levels = [x for x in args.levels.split(",") if x]
     opts = {} if args.max_iter is None else {"max_iter": args.max_iter}
-    cmd = "/work/venv/bin/python bench/optimizer_table.py" + (f" --max-iter {args.max_iter}" if args.max_iter else "")
+    cmd = "python bench/optimizer_table.py" + (f" --max-iter {args.max_iter}" if args.max_iter else "")
+    cmd += f" --levels {args.levels}" if args.levels != "none,fast" else ""
+    heads = " | ".join(f"sum rate ({lv}) | time ({lv})" for lv in levels)
     lines = [
         "# AO-SCA oracle: the paper's settings at P = 10 W",
         "",
         f"Regenerate with `{cmd}` (2-core machine, shared with other jobs, so times are indicative).",
-        "Sum rate in bits/s/Hz summed over the 40 slots, MI in bits, time in seconds (all starts).",
-        "Every feasible row was checked by `coisac_env.physics.evaluate`. `start` is the initial",
-        "trajectory whose result won (the multi-start of docs/optimizer.md: `straight` and `bs-visit`",
-        "for every scheme that optimizes the trajectory, `straight` only for `static`), with each",
-        "start's final sum rate in brackets.",
+        "Sum rate in bits/s/Hz summed over the 40 slots, MI in bits (of the last level's plan), time in",
+        "seconds. `none` is the paper's AO-SCA alone (multi-start: `straight` and `bs-visit` for every",
+        "scheme that optimizes the trajectory); `fast` runs the global search of docs/search.md first,",
+        "then AO-SCA from its plan (`static` has a fixed trajectory: no search). Every feasible plan",
+        "was checked by `coisac_env.physics.evaluate`. `bound` is `optimizer.upper_bound` (valid for",
+        "every feasible plan of the setting); `gap` is (bound - best) / bound.",
         "",
-        "| setting | R_min | scheme | sum rate | MI | status | feasible | time | start |",
-        "|---|---|---|---|---|---|---|---|---|",
+        f"| setting | R_min | scheme | {heads} | MI | status | bound | gap |",
+        "|---|---|---|" + "---|---|" * len(levels) + "---|---|---|---|",
     ]
     notes = []
     for preset, mi in CASES:
         sc = get_scenario(preset, mi_min_bits=mi, p_comm_max_w=10.0, p_sense_max_w=10.0)
+        bound = _bound(sc)
         for name in SCHEMES:
-            t0 = time.perf_counter()
-            res = solve(sc, name, **opts)
-            dt = time.perf_counter() - t0
-            if res.plan is not None:
-                m = res.plan.metrics
-                lines.append(
-                    f"| {preset} | {mi:g} | {name} | {m['sum_rate']:.2f} | {m['radar_mi']:.2f} | {res.status} "
-                    f"| {m['feasible']} | {dt:.1f} | {_starts(res)} |"
-                )
-                if name == "proposed":
-                    notes.append(f"- {preset}, R_min = {mi:g}: {_behaviour(res.plan)}")
-            else:
-                lines.append(
-                    f"| {preset} | {mi:g} | {name} | - | {res.best_mi:.2f} | infeasible | False | {dt:.1f} | - |"
-                )
+            cells, best, last = [], float("-inf"), None
+            for lv in levels:
+                t0 = time.perf_counter()
+                res = solve(sc, name, search=lv, **opts)
+                dt = time.perf_counter() - t0
+                last = res
+                if res.plan is not None:
+                    ev = res.plan.evaluate()
+                    assert ev.feasible, ev.violations
+                    best = max(best, ev.sum_rate)
+                    cells.append(f"{ev.sum_rate:.2f} | {dt:.1f}")
+                else:
+                    cells.append(f"infeasible (MI {res.best_mi:.2f}) | {dt:.1f}")
+            mi_txt = "-" if last.plan is None else f"{last.plan.metrics['radar_mi']:.2f}"
+            b_txt = "-" if bound is None else f"{bound:.1f}"
+            gap = "-" if bound is None or best == float("-inf") else f"{100 * (bound - best) / bound:.1f} %"
+            lines.append(f"| {preset} | {mi:g} | {name} | {' | '.join(cells)} | {mi_txt} | {last.status} "
+                         f"| {b_txt} | {gap} |")  # fmt: skip
+            if name == "proposed" and last.plan is not None:
+                notes.append(f"- {preset}, R_min = {mi:g} ({levels[-1]}): {_behaviour(last.plan)}")
             print(lines[-1], flush=True)
     lines += ["", "Trajectory and delta of the proposed plans:", "", *notes, ""]
     lines += _comparison(args.ppo_plan, opts)
-    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
-    Path(args.out).write_text("\n".join(lines))
+    from coisac_env.plan import write_text_atomic
+
+    write_text_atomic(args.out, "\n".join(lines))
     print(f"wrote {args.out}")
     return 0
 
