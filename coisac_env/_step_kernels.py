@@ -124,9 +124,17 @@ def separation_shortfall(pos, alt, d_min, out):
 
 @njit(cache=True)
 def action_controls(action, k_, v_max, vel, delta):
-    """vel (E, K, 2) m/s and delta (E,) from actions (E, 2K + 1): entries clipped to [-1, 1]
-    (NaN stays NaN), each UAV's pair scaled back to the unit disc, times v_max; delta = (a + 1) / 2."""
+    """vel (E, K, 2) m/s and delta (E,) from actions (E, 2K + 1): entries clipped to [-1, 1],
+    each UAV's pair scaled back to the unit disc, times v_max; delta = (a + 1) / 2.
+
+    Returns -1 when every entry is finite, else the flat (row-major) index of the first
+    non-finite entry (then vel and delta are incomplete: the caller raises).
+    """
+    width = 2 * k_ + 1
     for e in range(action.shape[0]):
+        for i in range(width):
+            if not math.isfinite(action[e, i]):
+                return e * width + i
         for k in range(k_):
             ax = min(max(action[e, 2 * k], -1.0), 1.0)
             ay = min(max(action[e, 2 * k + 1], -1.0), 1.0)
@@ -134,6 +142,7 @@ def action_controls(action, k_, v_max, vel, delta):
             vel[e, k, 0] = ax / norm * v_max
             vel[e, k, 1] = ay / norm * v_max
         delta[e] = 0.5 * (min(max(action[e, 2 * k_], -1.0), 1.0) + 1.0)
+    return -1
 
 
 @njit(cache=True)

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+from collections.abc import Callable, Mapping
 from typing import Any
 
 import gymnasium as gym
@@ -10,14 +12,19 @@ from gymnasium import spaces
 
 from coisac_env import _step_kernels as _kernels
 from coisac_env._kernel_calls import as_rows
+from coisac_env.allocation import POWER_MODES
+from coisac_env.errors import InputError
 from coisac_env.plan import Plan
 from coisac_env.scenario import Scenario, get_scenario
-from coisac_env.sim import Randomizer, Simulator, SlotResult
+from coisac_env.sim import REPLAY_MODES, Randomizer, Simulator, SlotResult
 
 __all__ = [
     "CoISACEnv",
     "ObservationLayout",
+    "ENV_OPTIONS",
+    "action_array",
     "action_to_controls",
+    "check_env_options",
     "controls_to_action",
     "make_simulator",
     "resolve_scenario",
@@ -28,6 +35,65 @@ __all__ = [
 RATE_NORM = 20.0
 #: Normalised coordinates are clipped to [-POS_BOUND, POS_BOUND].
 POS_BOUND = 10.0
+
+
+#: The keyword options of every view of the simulator (CoISAC-v0, the PettingZoo env, the VecEnvs).
+ENV_OPTIONS = ("scenario", "mi_min_bits", "power", "mi_shield", "randomize", "render_mode", "replay", "replay_mode",
+               "rate_scale", "separation_penalty", "mi_penalty")  # fmt: skip
+RENDER_MODES = ("rgb_array",)
+
+
+def _weight(name: str, value: Any, allow_none: bool = False) -> None:
+    """A finite real number >= 0 (bools, strings and huge integers refused)."""
+    if value is None and allow_none:
+        return
+    ok = isinstance(value, (int, float, np.integer, np.floating)) and not isinstance(value, (bool, np.bool_))
+    try:
+        ok = ok and math.isfinite(float(value)) and float(value) >= 0
+    except OverflowError:
+        ok = False
+    if not ok:
+        raise InputError(f"{name}: expected a finite number >= 0{' or None' if allow_none else ''}, got {value!r}")
+
+
+def check_env_options(options: Mapping[str, Any], extra: tuple[str, ...] = ()) -> None:
+    """Check env keyword options by name and type, before anything is built.
+
+    Args:
+        options: option name -> value, names from :data:`ENV_OPTIONS` (plus ``extra``, which
+            the caller checks itself).
+        extra: further names the caller accepts (e.g. the VecEnvs' ``scheduler``).
+
+    Raises:
+        InputError: naming the option and its value, for an unknown name, a ``power``,
+            ``replay_mode`` or ``render_mode`` not among the choices, a ``mi_shield`` that is
+            not a bool, a ``randomize`` that is neither a bool nor a
+            :class:`~coisac_env.sim.Randomizer`, or a ``mi_min_bits``, ``rate_scale``,
+            ``separation_penalty`` or ``mi_penalty`` that is not a finite number >= 0
+            (``mi_min_bits`` and ``rate_scale`` may be None: the defaults).
+    """
+    for name, value in options.items():
+        if name not in ENV_OPTIONS and name not in extra:
+            known = ", ".join((*ENV_OPTIONS, *extra))
+            raise InputError(f"env option {name!r}={value!r}: unknown (known: {known})")
+    o = options
+    for name, choices in (("power", POWER_MODES), ("replay_mode", REPLAY_MODES)):
+        if name in o and (not isinstance(o[name], str) or o[name] not in choices):
+            raise InputError(f"{name}: expected one of {', '.join(choices)}, got {o[name]!r}")
+    if o.get("render_mode") is not None and o["render_mode"] not in RENDER_MODES:
+        raise InputError(f"render_mode: expected one of {', '.join(RENDER_MODES)} or None, got {o['render_mode']!r}")
+    if "mi_shield" in o and not isinstance(o["mi_shield"], (bool, np.bool_)):
+        raise InputError(f"mi_shield: expected true or false, got {o['mi_shield']!r}")
+    if "randomize" in o and not isinstance(o["randomize"], (bool, np.bool_, Randomizer)):
+        raise InputError(f"randomize: expected true, false or a Randomizer, got {o['randomize']!r}")
+    if o.get("replay") is not None and not isinstance(o["replay"], (Plan, Mapping)):
+        raise InputError(f"replay: expected a plan (or its dict), got {type(o['replay']).__name__}")
+    for name in ("mi_min_bits", "rate_scale"):
+        if name in o:
+            _weight(name, o[name], allow_none=True)
+    for name in ("separation_penalty", "mi_penalty"):
+        if name in o:
+            _weight(name, o[name])
 
 
 def resolve_scenario(scenario: str | Scenario) -> Scenario:
@@ -62,22 +128,66 @@ def make_simulator(
     )
 
 
-def action_to_controls(action: np.ndarray, scenario: Scenario) -> tuple[np.ndarray, np.ndarray]:
+def action_array(action: Any, shape: tuple[int, ...], name: str = "action") -> np.ndarray:
+    """``action`` as an array of exactly ``shape`` with a real (integer or float) dtype.
+
+    Raises:
+        InputError: for strings, bools, complex numbers, objects, ragged sequences or another
+            shape (never reshaped, even when the total size matches).
+    """
+    try:
+        a = np.asarray(action)
+    except (ValueError, TypeError) as exc:
+        raise InputError(f"{name}: expected an array of shape {shape}, got {type(action).__name__} ({exc})") from None
+    if a.dtype.kind not in "fiu":
+        raise InputError(f"{name}: expected real numbers, got dtype {a.dtype} ({_short(action)})")
+    if a.shape != shape:
+        raise InputError(f"{name}: expected shape {shape}, got shape {a.shape}")
+    return a
+
+
+def _short(value: Any) -> str:
+    text = repr(value)
+    return text if len(text) <= 60 else text[:57] + "..."
+
+
+def action_to_controls(
+    action: np.ndarray, scenario: Scenario, describe: Callable[[int], str] | None = None
+) -> tuple[np.ndarray, np.ndarray]:
     """Map actions (E, 2K + 1) in [-1, 1] to velocities (E, K, 2) m/s and delta (E,).
 
     a[2k:2k+2] is UAV k's velocity in units of V_max (vectors longer than 1 are scaled back to
     the unit disc, so the speed is at most V_max); delta = (a[2K] + 1) / 2. Out-of-range
     entries are clipped to [-1, 1] first.
+
+    Args:
+        action: (..., 2K + 1) real numbers.
+        scenario: gives K and V_max.
+        describe: names the entry at a flat (row-major) index in error messages (default
+            ``action[i, j]``); the envs name the agent or the env index.
+
+    Raises:
+        InputError: for a non-real dtype, a last axis other than 2K + 1 or a non-finite entry
+            (nothing is computed from such an action, so the caller's state is untouched).
     """
-    a = np.asarray(action, dtype=float)
     k = scenario.num_uavs
+    a = np.asarray(action)
+    if a.dtype.kind not in "fiu":
+        raise InputError(f"action: expected real numbers, got dtype {a.dtype}")
     lead = a.shape[:-1]
-    if a.shape[-1] != 2 * k + 1:
-        raise ValueError(f"action: expected {2 * k + 1} entries per environment, got shape {a.shape}")
+    if a.ndim == 0 or a.shape[-1] != 2 * k + 1:
+        raise InputError(f"action: expected {2 * k + 1} entries per environment, got shape {a.shape}")
     vel, delta = np.empty((*lead, k, 2)), np.empty(lead)
     rows = as_rows(a, a.shape, (-1, 2 * k + 1))
-    _kernels.action_controls(rows, k, float(scenario.v_max_mps), vel.reshape(-1, k, 2), delta.reshape(-1))
+    bad = _kernels.action_controls(rows, k, float(scenario.v_max_mps), vel.reshape(-1, k, 2), delta.reshape(-1))
+    if bad >= 0:
+        where = describe(bad) if describe else "action[" + ", ".join(map(str, np.unravel_index(bad, a.shape))) + "]"
+        raise InputError(f"{where}: must be finite, got {float(rows.flat[bad])!r}")
     return vel, delta
+
+
+def _describe_single(i: int) -> str:
+    return f"action[{i}]"
 
 
 def controls_to_action(pos: np.ndarray, next_pos: np.ndarray, delta: np.ndarray, scenario: Scenario) -> np.ndarray:
@@ -180,7 +290,11 @@ class CoISACEnv(gym.Env):
     | 2k, 2k+1    | UAV k's velocity (x, y)        | V_max * a / max(1, ||a||)  (m/s; speed <= V_max)  |
     | 2K          | sensing fraction delta of slot | (a + 1) / 2, in [0, 1]                           |
 
-    :meth:`action_for` gives the action that moves the UAVs to given next positions.
+    :meth:`action_for` gives the action that moves the UAVs to given next positions. An action
+    is real numbers (integer or float dtype) of exactly this shape, every entry finite; any
+    other (NaN, inf, strings, bools, complex, another shape) raises
+    :class:`~coisac_env.errors.InputError` naming the entry, before anything changes, so the
+    episode goes on as if that call had not been made.
 
     ## Observation Space
 
@@ -242,6 +356,10 @@ class CoISACEnv(gym.Env):
     * ``render_mode``: None or ``"rgb_array"``.
     * ``replay``: a :class:`~coisac_env.plan.Plan` (or its dict): delta and powers come from
       it; with ``replay_mode="full"`` the trajectory too (actions ignored).
+    * ``rate_scale``, ``separation_penalty``, ``mi_penalty``: the reward weights (finite, >= 0).
+
+    An unknown option or a bad value (``power="foo"``, ``mi_min_bits=nan``, ``mi_penalty=inf``)
+    raises :class:`~coisac_env.errors.InputError` naming it (:func:`check_env_options`).
 
     ## Version History
 
@@ -263,11 +381,13 @@ class CoISACEnv(gym.Env):
         rate_scale: float | None = None,
         separation_penalty: float = 1.0,
         mi_penalty: float = 50.0,
+        **unknown: Any,
     ) -> None:
-        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
-            raise ValueError(
-                f"render_mode: expected one of {self.metadata['render_modes']} or None, got {render_mode!r}"
-            )
+        check_env_options({
+            "mi_min_bits": mi_min_bits, "power": power, "mi_shield": mi_shield, "randomize": randomize,
+            "render_mode": render_mode, "replay": replay, "replay_mode": replay_mode, "rate_scale": rate_scale,
+            "separation_penalty": separation_penalty, "mi_penalty": mi_penalty, **unknown,
+        })  # fmt: skip
         self.render_mode = render_mode
         self.sim = make_simulator(scenario, 1, mi_min_bits, power, mi_shield, randomize, replay, replay_mode)
         sc = self.sim.scenario
@@ -291,7 +411,9 @@ class CoISACEnv(gym.Env):
         return self.layout.build(self.sim)[0], self._info(None)
 
     def step(self, action):
-        vel, delta = action_to_controls(np.asarray(action)[None], self.sim.scenario)
+        # checked before anything changes: a bad action raises InputError and the episode goes on
+        a = action_array(action, self.action_space.shape)
+        vel, delta = action_to_controls(a[None], self.sim.scenario, _describe_single)
         res = self.sim.step(vel, delta)
         self._last = res
         reward = float(step_rewards(res, self.sim, self.rate_scale, self.separation_penalty, self.mi_penalty)[0])

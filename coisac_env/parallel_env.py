@@ -29,21 +29,34 @@ divided by the same scale):
 | 2K+2M+6            | last delta                                                  |
 
 Scheduler: action ``Box(-1, 1, (1,))`` with delta = (a + 1) / 2; observation: CoISAC-v0's.
+
+Actions
+-------
+
+:meth:`CoISACParallelEnv.step` takes a dict naming exactly the live agents (``env.agents``),
+each action real numbers of exactly its space's shape with finite entries. A missing or
+unknown agent, a wrong shape or dtype, or a NaN/inf entry raises
+:class:`~coisac_env.errors.InputError` naming the agent (and the entry), before anything
+changes: the episode goes on as if that call had not been made.
 """
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from typing import Any
 
 import numpy as np
 from gymnasium import spaces
 from pettingzoo import ParallelEnv
 
+from coisac_env.errors import InputError
 from coisac_env.gym_env import (
     POS_BOUND,
     RATE_NORM,
     ObservationLayout,
+    action_array,
     action_to_controls,
+    check_env_options,
     make_simulator,
     step_rewards,
 )
@@ -125,7 +138,13 @@ class CoISACParallelEnv(ParallelEnv):
         rate_scale: float | None = None,
         separation_penalty: float = 1.0,
         mi_penalty: float = 50.0,
+        **unknown: Any,
     ) -> None:
+        check_env_options({
+            "mi_min_bits": mi_min_bits, "power": power, "mi_shield": mi_shield, "randomize": randomize,
+            "render_mode": render_mode, "replay": replay, "replay_mode": replay_mode, "rate_scale": rate_scale,
+            "separation_penalty": separation_penalty, "mi_penalty": mi_penalty, **unknown,
+        })  # fmt: skip
         self.sim = make_simulator(scenario, 1, mi_min_bits, power, mi_shield, randomize, replay, replay_mode)
         sc = self.sim.scenario
         self.render_mode = render_mode
@@ -165,13 +184,32 @@ class CoISACParallelEnv(ParallelEnv):
         self._last = None
         return self._observations(), {a: {} for a in self.agents}
 
-    def step(self, actions: dict[str, np.ndarray]):
-        k = self.sim.scenario.num_uavs
-        flat = np.zeros(2 * k + 1)
+    def _flat_action(self, actions: Mapping[str, Any]) -> np.ndarray:
+        """The (2K + 1,) CoISAC-v0 action of a dict naming exactly the live agents (see the module docstring)."""
+        if not isinstance(actions, Mapping):
+            raise InputError(f"actions: expected a dict agent -> action, got {type(actions).__name__}")
+        if not self.agents:
+            raise InputError("actions: the episode is over (no live agents); call reset() first")
+        for name in actions:
+            if name not in self.agents:
+                raise InputError(f"actions: unknown agent {name!r} (live agents: {', '.join(self.agents)})")
+        missing = [a for a in self.agents if a not in actions]
+        if missing:
+            raise InputError(f"actions: no action for agent {missing[0]!r} (every live agent needs one)")
+        k = len(self.uav_agents)
+        flat = np.empty(2 * k + 1)
         for i, a in enumerate(self.uav_agents):
-            flat[2 * i : 2 * i + 2] = np.asarray(actions.get(a, np.zeros(2)), dtype=float).reshape(2)
-        flat[2 * k] = float(np.asarray(actions.get(SCHEDULER, -1.0)).reshape(-1)[0])
-        vel, delta = action_to_controls(flat[None], self.sim.scenario)
+            flat[2 * i : 2 * i + 2] = action_array(actions[a], (2,), f"actions[{a!r}]")
+        flat[2 * k] = action_array(actions[SCHEDULER], (1,), f"actions[{SCHEDULER!r}]")[0]
+        return flat
+
+    def _describe(self, i: int) -> str:
+        k = len(self.uav_agents)
+        return f"actions['uav_{i // 2}'][{i % 2}]" if i < 2 * k else f"actions[{SCHEDULER!r}][0]"
+
+    def step(self, actions: dict[str, np.ndarray]):
+        # every check before anything changes: a bad dict raises InputError and the episode goes on
+        vel, delta = action_to_controls(self._flat_action(actions)[None], self.sim.scenario, self._describe)
         res = self.sim.step(vel, delta)
         self._last = res
         reward = float(step_rewards(res, self.sim, self.rate_scale, self.separation_penalty, self.mi_penalty)[0])

@@ -45,6 +45,7 @@ from coisac_env.allocation import (
     uniform_comm_power,
     uniform_sensing_power,
 )
+from coisac_env.errors import InputError
 from coisac_env.physics.comm import channel_gains, comm_sinr, uav_rates
 from coisac_env.physics.geometry import codebook_directions, slot_geometry
 from coisac_env.physics.sensing import SensingCoefficients, sensing_coefficients, sensing_sinr, slot_mi
@@ -199,18 +200,18 @@ class Simulator:
         comm_starts: int = 2,
     ) -> None:
         if power not in POWER_MODES:
-            raise ValueError(f"power: expected one of {POWER_MODES}, got {power!r}")
+            raise InputError(f"power: expected one of {POWER_MODES}, got {power!r}")
         if replay_mode not in REPLAY_MODES:
-            raise ValueError(f"replay_mode: expected one of {REPLAY_MODES}, got {replay_mode!r}")
-        if n_envs < 1:
-            raise ValueError(f"n_envs: must be >= 1, got {n_envs!r}")
+            raise InputError(f"replay_mode: expected one of {REPLAY_MODES}, got {replay_mode!r}")
+        if isinstance(n_envs, bool) or not isinstance(n_envs, (int, np.integer)) or n_envs < 1:
+            raise InputError(f"n_envs: expected an integer >= 1, got {n_envs!r}")
         self.base_scenario = scenario
         self.scenario = scenario
         self.n_envs = int(n_envs)
         self.power = power
         self.mi_min_bits = float(scenario.mi_min_bits if mi_min_bits is None else mi_min_bits)
-        if self.mi_min_bits < 0:
-            raise ValueError(f"mi_min_bits: must be >= 0, got {mi_min_bits!r}")
+        if not (np.isfinite(self.mi_min_bits) and self.mi_min_bits >= 0):
+            raise InputError(f"mi_min_bits: expected a finite number >= 0, got {mi_min_bits!r}")
         self.mi_shield = bool(mi_shield)
         self.randomizer = randomizer
         self.comm_iterations = int(comm_iterations)
@@ -226,7 +227,7 @@ class Simulator:
                 scenario.num_beams,
             )
             if not same:
-                raise ValueError("replay: the plan's scenario differs from the env's in N, K, M or Q*L")
+                raise InputError("replay: the plan's scenario differs from the env's in N, K, M or Q*L")
             self._replay_sense = replay.sensing_power.reshape(scenario.num_slots, scenario.num_bs, -1)
         self._codebook = codebook_directions(scenario)  # the same beams whatever the BS layout
         e, n, k, m, b = self.n_envs, scenario.num_slots, scenario.num_uavs, scenario.num_bs, scenario.num_beams

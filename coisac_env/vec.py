@@ -11,6 +11,12 @@
   third entry, delta = (mean vote + 1) / 2), a constant in [0, 1], or a callable
   ``f(global_obs (n_games, D)) -> delta (n_games,)``.
 
+Actions are checked in ``step_async``, before anything changes: an array of another shape
+(never reshaped, even when the total size matches), a non-real dtype (strings, bools,
+complex, objects) or a NaN/inf entry raises :class:`~coisac_env.errors.InputError` naming the
+env index (and, for the parameter-sharing env, the game and the UAV) and the entry; the
+envs go on as if that call had not been made.
+
 Both follow SB3's auto-reset semantics: when an episode ends, the returned observation is
 the first of the next episode and ``infos[i]["terminal_observation"]`` holds the last one
 (``"TimeLimit.truncated"`` is False: episodes end by termination after N steps).
@@ -26,7 +32,16 @@ import numpy as np
 from gymnasium import spaces
 from stable_baselines3.common.vec_env import VecEnv
 
-from coisac_env.gym_env import ObservationLayout, action_to_controls, make_simulator, step_rewards
+from coisac_env.errors import InputError
+from coisac_env.gym_env import (
+    ObservationLayout,
+    action_array,
+    action_to_controls,
+    check_env_options,
+    make_simulator,
+    resolve_scenario,
+    step_rewards,
+)
 from coisac_env.parallel_env import local_observation_space, local_observations
 from coisac_env.plan import Plan
 
@@ -40,9 +55,9 @@ class _BatchedBase(VecEnv):
     """Shared machinery: one simulator of ``n_games`` rows, per-game generators, rewards."""
 
     def __init__(self, n_games: int, num_envs: int, observation_space, action_space, **kwargs: Any) -> None:
-        unknown = set(kwargs) - set(_SIM_KEYS) - set(_REWARD_KEYS) - {"render_mode"}
-        if unknown:
-            raise TypeError(f"unknown keyword arguments: {sorted(unknown)}")
+        check_env_options(kwargs)
+        if kwargs.get("render_mode") is not None:
+            raise InputError(f"render_mode: the VecEnvs do not render, got {kwargs['render_mode']!r}")
         sim_kwargs = {k: kwargs[k] for k in _SIM_KEYS if k in kwargs}
         sim_kwargs.setdefault("scenario", "paper-1")
         self.sim = make_simulator(n_envs=n_games, **sim_kwargs)
@@ -78,9 +93,24 @@ class _BatchedBase(VecEnv):
         """Game ``game``'s current episode as a plan (before its auto-reset: see ``infos``)."""
         return self.sim.episode_plan(game, scheme=scheme)
 
+    def _describe(self, i: int) -> str:
+        """Names the flat index ``i`` of the (num_envs, A) action batch."""
+        width = int(np.prod(self.action_space.shape))
+        return f"actions: env {i // width}, entry {i % width}"
+
+    def _check_actions(self, actions: Any) -> np.ndarray:
+        """The (num_envs, A) batch as float64, or InputError (see the module docstring)."""
+        a = action_array(actions, (self.num_envs, *self.action_space.shape), "actions")
+        finite = np.isfinite(a)
+        if not finite.all():
+            bad = int(np.flatnonzero(~finite.ravel())[0])
+            raise InputError(f"{self._describe(bad)}: must be finite, got {float(a.flat[bad])!r}")
+        return a.astype(np.float64, copy=False)
+
     # --- VecEnv plumbing -------------------------------------------------------------------
     def step_async(self, actions: np.ndarray) -> None:
-        self._actions = np.asarray(actions)
+        self._actions = None
+        self._actions = self._check_actions(actions)
 
     def close(self) -> None:
         pass
@@ -132,7 +162,9 @@ class CoISACVecEnv(_BatchedBase):
         return self.layout.build(self.sim)
 
     def step_wait(self):
-        vel, delta = action_to_controls(self._actions.reshape(self.num_envs, -1), self.sim.scenario)
+        if self._actions is None:
+            raise RuntimeError("step_wait: no actions (call step_async first)")
+        vel, delta = action_to_controls(self._actions, self.sim.scenario, self._describe)
         res, reward = self._advance(vel, delta)
         obs = self.layout.build(self.sim)
         done = res.done.copy()
@@ -174,7 +206,11 @@ class SharedUAVVecEnv(_BatchedBase):
         self, n_games: int = 1, scheduler: str | float | Callable[[np.ndarray], np.ndarray] = "vote", **kwargs: Any
     ) -> None:
         if isinstance(scheduler, str) and scheduler != "vote":
-            raise ValueError(f"scheduler: expected 'vote', a number or a callable, got {scheduler!r}")
+            raise InputError(f"scheduler: expected 'vote', a number in [0, 1] or a callable, got {scheduler!r}")
+        if not (isinstance(scheduler, str) or callable(scheduler)):
+            ok = isinstance(scheduler, (int, float, np.integer, np.floating)) and not isinstance(scheduler, bool)
+            if not (ok and 0.0 <= float(scheduler) <= 1.0):
+                raise InputError(f"scheduler: expected 'vote', a number in [0, 1] or a callable, got {scheduler!r}")
         self.scheduler = scheduler
         vote = scheduler == "vote"
 
@@ -184,7 +220,7 @@ class SharedUAVVecEnv(_BatchedBase):
             high = np.concatenate([base.high, np.ones(sc.num_uavs, dtype=np.float32)])
             return spaces.Box(low, high, dtype=np.float32)
 
-        k = make_simulator(kwargs.get("scenario", "paper-1")).scenario.num_uavs
+        k = resolve_scenario(kwargs.get("scenario", "paper-1")).num_uavs
         super().__init__(
             n_games,
             n_games * k,
@@ -207,13 +243,23 @@ class SharedUAVVecEnv(_BatchedBase):
         self._reset_sim()
         return self._obs()
 
+    def _describe(self, i: int) -> str:
+        width = int(np.prod(self.action_space.shape))
+        slot = i // width
+        return f"actions: env {slot} (game {slot // self.k}, uav_{slot % self.k}), entry {i % width}"
+
     def step_wait(self):
+        if self._actions is None:
+            raise RuntimeError("step_wait: no actions (call step_async first)")
         g, k = self.n_games, self.k
-        a = np.clip(self._actions.reshape(g, k, -1).astype(float), -1.0, 1.0)
+        a = np.clip(self._actions.reshape(g, k, -1), -1.0, 1.0)
         if self.scheduler == "vote":
             delta_a = a[..., 2].mean(axis=-1)
         elif callable(self.scheduler):
-            delta_a = 2.0 * np.asarray(self.scheduler(self.layout.build(self.sim)), dtype=float).reshape(g) - 1.0
+            out = action_array(self.scheduler(self.layout.build(self.sim)), (g,), "scheduler's delta")
+            if not np.isfinite(out).all():
+                raise InputError(f"scheduler's delta: must be finite, got {out.tolist()!r}")
+            delta_a = 2.0 * out.astype(float) - 1.0
         else:
             delta_a = np.full(g, 2.0 * float(self.scheduler) - 1.0)
         flat = np.concatenate([a[..., :2].reshape(g, 2 * k), delta_a[:, None]], axis=-1)
