@@ -43,16 +43,28 @@ class SharedPolicy:
     Attributes:
         name: label in tables.
         model: the SB3 model trained on :class:`coisac_env.vec.SharedUAVVecEnv`.
-        env_kwargs: options of the parallel env (the MI shield, ...), set by the loader.
+        env_kwargs: options of the parallel env (the MI shield, ...), set by the loader; a
+            ``scheduler`` among them (the adapter's constant delta, when the policy has no
+            vote) is the scheduler agent's action.
+        learned: what :func:`agents.model_file.load_model` knows of the model, or None.
     """
 
-    def __init__(self, model: Any, name: str = "mappo") -> None:
+    def __init__(self, model: Any, name: str = "mappo", learned: Any = None) -> None:
         self.model = model
         self.name = name
         self.env_kwargs: dict[str, Any] = {}
+        self.learned = learned
 
-    def actions(self, obs: dict[str, np.ndarray], uav_agents: list[str]) -> dict[str, np.ndarray]:
-        """Every agent's action: the shared policy for each UAV, the mean vote for the scheduler."""
+    def check_scenario(self, scenario: Scenario) -> None:
+        """Raise :class:`~coisac_env.errors.InputError` unless the model fits ``scenario`` (K, M, sizes)."""
+        if self.learned is not None:
+            self.learned.check_scenario(scenario, self.name)
+
+    def actions(
+        self, obs: dict[str, np.ndarray], uav_agents: list[str], scheduler: float | None = None
+    ) -> dict[str, np.ndarray]:
+        """Every agent's action: the shared policy for each UAV; for the scheduler the mean vote,
+        or (a policy without a vote) the constant delta ``scheduler`` (default 0)."""
         k = len(uav_agents)
         ids = np.eye(k, dtype=np.float32)
         batch = np.stack([np.concatenate([obs[a], ids[i]]) for i, a in enumerate(uav_agents)])
@@ -61,19 +73,25 @@ class SharedPolicy:
         out = {a: act[i, :2] for i, a in enumerate(uav_agents)}
         if act.shape[-1] >= 3:
             out["scheduler"] = np.array([act[:, 2].mean()])
+        else:
+            out["scheduler"] = np.array([2.0 * (0.0 if scheduler is None else float(scheduler)) - 1.0])
         return out
 
     def run_episode(self, scenario: Scenario, episode: int, env_kwargs: dict[str, Any]) -> tuple[Plan, float]:
         """One deterministic episode on the parallel env: (episode plan, decision time in s)."""
         from coisac_env.parallel_env import CoISACParallelEnv
 
+        self.check_scenario(scenario)
+        env_kwargs = dict(env_kwargs)
+        scheduler = env_kwargs.pop("scheduler", None)  # the adapter's option, not the parallel env's
+        scheduler = None if scheduler == "vote" else scheduler
         env = CoISACParallelEnv(scenario=scenario, **env_kwargs)
         obs, _ = env.reset(seed=episode)
         uavs = [a for a in env.possible_agents if a.startswith("uav_")]
         spent = 0.0
         while env.agents:
             start = time.perf_counter()
-            actions = self.actions(obs, uavs)
+            actions = self.actions(obs, uavs, scheduler)
             spent += time.perf_counter() - start
             obs, _, _, _, _ = env.step(actions)
         return env.episode_plan(scheme=self.name), spent

@@ -16,18 +16,22 @@ Why these values (the defaults of :data:`PPO_HYPERPARAMETERS`):
 * ``net_arch = [128, 128]`` (separate policy and value heads), ``tanh``: the observation is
   small (positions, time, MI so far); two layers of 128 are plenty and fast on a CPU.
 
-Override any of them with ``make_ppo(env, **overrides)`` or ``coisac train --hp key=value``.
+Override any of them with ``make_ppo(env, **overrides)`` or ``coisac train --hp key=value``;
+:func:`hyperparameters` checks every value (type, range, size limits; see :data:`HP_LIMITS`).
 """
 
 from __future__ import annotations
 
 import copy
+import math
 from pathlib import Path
 from typing import Any
 
 import torch
 
-__all__ = ["PPO_HYPERPARAMETERS", "make_ppo", "load_ppo", "SB3Policy", "hyperparameters"]
+from coisac_env.errors import InputError
+
+__all__ = ["PPO_HYPERPARAMETERS", "HP_LIMITS", "make_ppo", "load_ppo", "SB3Policy", "hyperparameters"]
 
 PPO_HYPERPARAMETERS: dict[str, Any] = {
     "learning_rate": 3e-4,
@@ -45,9 +49,75 @@ PPO_HYPERPARAMETERS: dict[str, Any] = {
 
 _ACTIVATIONS = {"tanh": torch.nn.Tanh, "relu": torch.nn.ReLU, "elu": torch.nn.ELU}
 
+#: name -> (integer?, low, low excluded?, high): the accepted range of each numeric hyperparameter.
+#: The upper limits of the sizes keep a typo from allocating a rollout buffer larger than memory.
+HP_LIMITS: dict[str, tuple[bool, float, bool, float]] = {
+    "learning_rate": (False, 0.0, True, 1.0),
+    "n_steps": (True, 2, False, 100_000),
+    "batch_size": (True, 2, False, 1_000_000),
+    "n_epochs": (True, 1, False, 1_000),
+    "gamma": (False, 0.0, False, 1.0),
+    "gae_lambda": (False, 0.0, False, 1.0),
+    "clip_range": (False, 0.0, True, 10.0),
+    "ent_coef": (False, 0.0, False, 1e3),
+    "vf_coef": (False, 0.0, False, 1e3),
+    "max_grad_norm": (False, 0.0, True, 1e6),
+}
+#: policy_kwargs accepted (and how many hidden layers of how many units at most).
+POLICY_KWARGS = ("net_arch", "activation_fn", "log_std_init", "ortho_init")
+MAX_LAYERS, MAX_UNITS = 8, 4096
+
+
+def _check_number(name: str, value: Any, integer: bool, low: float, low_open: bool, high: float) -> None:
+    ok = isinstance(value, int if integer else (int, float)) and not isinstance(value, bool)
+    try:
+        ok = ok and math.isfinite(float(value)) and (value > low if low_open else value >= low) and value <= high
+    except OverflowError:
+        ok = False
+    if not ok:
+        kind = "an integer" if integer else "a number"
+        raise InputError(f"{name}: expected {kind} in {'(' if low_open else '['}{low:g}, {high:g}], got {value!r}")
+
+
+def _check_layers(name: str, value: Any) -> None:
+    ok = isinstance(value, list) and len(value) <= MAX_LAYERS
+    ok = ok and all(isinstance(u, int) and not isinstance(u, bool) and 1 <= u <= MAX_UNITS for u in value)
+    if not ok:
+        raise InputError(f"{name}: expected a list of at most {MAX_LAYERS} layer sizes in [1, {MAX_UNITS}], "
+                         f"got {value!r}")  # fmt: skip
+
+
+def _check_policy_kwargs(pk: Any) -> None:
+    if not isinstance(pk, dict):
+        raise InputError(f"policy_kwargs: expected an object, got {pk!r}")
+    for key, value in pk.items():
+        name = f"policy_kwargs.{key}"
+        if key not in POLICY_KWARGS:
+            raise InputError(f"{name}: unknown (known: {', '.join(POLICY_KWARGS)})")
+        if key == "net_arch":
+            if isinstance(value, dict):
+                if set(value) != {"pi", "vf"}:
+                    raise InputError(f"{name}: expected a list or {{'pi': [...], 'vf': [...]}}, got {value!r}")
+                for head in ("pi", "vf"):
+                    _check_layers(f"{name}.{head}", value[head])
+            else:
+                _check_layers(name, value)
+        elif key == "activation_fn" and value not in _ACTIVATIONS:
+            raise InputError(f"{name}: expected one of {', '.join(_ACTIVATIONS)}, got {value!r}")
+        elif key == "log_std_init":
+            _check_number(name, value, False, -20.0, False, 5.0)
+        elif key == "ortho_init" and not isinstance(value, bool):
+            raise InputError(f"{name}: expected true or false, got {value!r}")
+
 
 def hyperparameters(**overrides: Any) -> dict[str, Any]:
-    """The defaults with ``overrides`` applied (``policy_kwargs`` merged key by key); JSON-ready."""
+    """The defaults with ``overrides`` applied (``policy_kwargs`` merged key by key); JSON-ready.
+
+    Raises:
+        InputError: for an unknown name, a value of the wrong type (a string, a bool, a
+            fraction for an integer) or out of its range (:data:`HP_LIMITS`), or unknown or
+            malformed ``policy_kwargs`` (:data:`POLICY_KWARGS`).
+    """
     hp = copy.deepcopy(PPO_HYPERPARAMETERS)
     for key, value in overrides.items():
         if key == "policy_kwargs" and isinstance(value, dict):
@@ -55,7 +125,10 @@ def hyperparameters(**overrides: Any) -> dict[str, Any]:
         elif key in hp:
             hp[key] = value
         else:
-            raise ValueError(f"unknown PPO hyperparameter {key!r} (known: {', '.join(sorted(hp))})")
+            raise InputError(f"unknown PPO hyperparameter {key!r} (known: {', '.join(sorted(hp))})")
+    for key, limits in HP_LIMITS.items():
+        _check_number(key, hp[key], *limits)
+    _check_policy_kwargs(hp["policy_kwargs"])
     return hp
 
 
@@ -93,7 +166,12 @@ def make_ppo(env: Any, seed: int | None = None, tensorboard_log: str | Path | No
 
 
 def load_ppo(path: str | Path, env: Any = None):
-    """A saved SB3 PPO model (``model.zip``) on the CPU."""
+    """A saved SB3 PPO model (``model.zip``) on the CPU, through SB3's own loader.
+
+    Dangerous with files you did not write: SB3's loader unpickles parts of the file, and a
+    crafted ``model.zip`` runs code while it loads. :mod:`agents.model_file` loads models
+    without that (``--trust-model`` on the command line selects this loader).
+    """
     from stable_baselines3 import PPO
 
     return PPO.load(str(path), env=env, device="cpu")
@@ -105,14 +183,23 @@ class SB3Policy:
     Attributes:
         name: label in tables.
         model: the SB3 model (anything with ``predict(obs, deterministic=True)``).
+        learned: what :func:`agents.model_file.load_model` knows of the model (its sizes and
+            the K, M it was trained for), or None.
     """
 
-    def __init__(self, model: Any, name: str = "ppo") -> None:
+    def __init__(self, model: Any, name: str = "ppo", learned: Any = None) -> None:
         self.model = model
         self.name = name
+        self.learned = learned
+
+    def check_scenario(self, scenario: Any) -> None:
+        """Raise :class:`~coisac_env.errors.InputError` unless the model fits ``scenario`` (K, M, sizes)."""
+        if self.learned is not None:
+            self.learned.check_scenario(scenario, self.name)
 
     def reset(self, scenario: Any = None) -> None:
-        pass
+        if scenario is not None:
+            self.check_scenario(scenario)
 
     def act(self, obs: Any) -> Any:
         action, _ = self.model.predict(obs, deterministic=True)

@@ -10,15 +10,21 @@ spec                      policy
 ``static``,               the optimizer's benchmark schemes (``static``, ``uniform-power``,
 ``uniform-power``, ...    ``uniform-time``, ``best-server``), also through AOSCAPolicy
 ``greedy``, ``straight``  the heuristics of :mod:`agents.heuristics`
-``NAME=PATH.zip``         a trained SB3 model; ``ppo`` or ``mappo`` from the run's
-                          ``config.json`` beside it, else from NAME (``mappo*`` -> mappo)
+``NAME=PATH.zip``         a trained SB3 model, rebuilt from the run's ``config.json`` beside
+                          it without running code from the file (:mod:`agents.model_file`);
+                          with ``trust_model`` SB3's unpickling loader (dangerous)
 ``NAME=PLAN.json``        a fixed plan file (replayed as is, for one scenario)
 ========================  =====================================================================
+
+Labels name files (``plans/<scenario>/<label>-<episode>.json``), so they must be plain file
+names: letters, digits, ``_``, ``-``, ``+`` and ``.``, not starting with ``.``, no ``..``, at
+most 64 characters (:func:`check_label`); anything else (a path separator) is refused, not
+rewritten.
 """
 
 from __future__ import annotations
 
-import json
+import re
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
@@ -28,7 +34,8 @@ from coisac_env.errors import InputError
 from coisac_env.plan import Plan, read_plan
 from coisac_env.scenario import Scenario
 
-__all__ = ["OPTIMIZER_SCHEMES", "HEURISTICS", "parse_policies", "make_policy", "FilePlanPolicy", "load_learned"]
+__all__ = ["OPTIMIZER_SCHEMES", "HEURISTICS", "parse_policies", "make_policy", "FilePlanPolicy", "load_learned",
+           "check_label"]  # fmt: skip
 
 #: label -> optimizer scheme
 OPTIMIZER_SCHEMES = {
@@ -39,6 +46,17 @@ OPTIMIZER_SCHEMES = {
     "best-server": "best-server",
 }
 HEURISTICS = ("greedy", "straight")
+_LABEL = re.compile(r"[A-Za-z0-9_+\-][A-Za-z0-9_.+\-]{0,63}")
+
+
+def check_label(label: str, what: str = "--policies") -> str:
+    """``label`` if it is a plain file name (see the module docstring), else :class:`InputError`."""
+    if not isinstance(label, str) or not _LABEL.fullmatch(label) or ".." in label:
+        raise InputError(
+            f"{what}: label {label!r} is not a plain name (letters, digits, _ - + ., not starting with '.', "
+            "at most 64 characters): labels name the result files"
+        )
+    return label
 
 
 @dataclass
@@ -64,32 +82,36 @@ class FilePlanPolicy:
                     self.name, dict(plan.metrics), dict(plan.extra))  # fmt: skip
 
 
-def load_learned(name: str, path: str | Path):
-    """A trained model file as a reactive policy (PPO or shared-policy MAPPO)."""
-    from agents.ppo import SB3Policy, load_ppo
+def load_learned(name: str, path: str | Path, trust_model: bool = False):
+    """A trained model file as a reactive policy (PPO or shared-policy MAPPO).
+
+    The model is rebuilt from its run's ``config.json`` without running code from the file
+    (:func:`agents.model_file.load_model`); ``trust_model`` selects SB3's loader, which
+    unpickles the file and so runs any code in it.
+    """
+    from agents.model_file import load_model
+    from agents.ppo import SB3Policy
 
     path = Path(path)
     if not path.is_file():
         raise InputError(f"policy {name}: {str(path)!r}: no such file")
-    algo = "mappo" if name.startswith("mappo") else "ppo"
-    cfg_path = path.parent / "config.json"
-    env_kwargs: dict[str, Any] = {}
-    if cfg_path.is_file():
-        cfg = json.loads(cfg_path.read_text())
-        algo = cfg.get("algo", algo)
-        env_kwargs = {k: v for k, v in cfg.get("env_kwargs", {}).items() if k not in ("vec", "randomize")}
-    model = load_ppo(path)
-    if algo == "mappo":
+    learned = load_model(path, name=name, trust=trust_model)
+    if learned.algo == "mappo":
         from agents.mappo import SharedPolicy
 
-        policy = SharedPolicy(model, name=name)
+        policy = SharedPolicy(learned.model, name=name, learned=learned)
     else:
-        policy = SB3Policy(model, name=name)
-    policy.env_kwargs = env_kwargs
+        policy = SB3Policy(learned.model, name=name, learned=learned)
+    policy.env_kwargs = dict(learned.env_kwargs)
     return policy
 
 
-def make_policy(spec: str, aosca_options: Mapping[str, Any] | None = None, cache_dir: str | Path | None = None):
+def make_policy(
+    spec: str,
+    aosca_options: Mapping[str, Any] | None = None,
+    cache_dir: str | Path | None = None,
+    trust_model: bool = False,
+):
     """(label, policy) for one spec (see the module docstring)."""
     from agents.aosca import DEFAULT_CACHE, AOSCAPolicy
     from agents.heuristics import GreedyPolicy, StraightPolicy
@@ -99,9 +121,10 @@ def make_policy(spec: str, aosca_options: Mapping[str, Any] | None = None, cache
     if sep:
         if not name:
             raise InputError(f"--policies: {spec!r} has no name before '='")
+        check_label(name)
         if path.endswith(".json"):
             return name, FilePlanPolicy(name, path)
-        return name, load_learned(name, path)
+        return name, load_learned(name, path, trust_model=trust_model)
     if name in OPTIMIZER_SCHEMES:
         return name, AOSCAPolicy(
             name=name, scheme=OPTIMIZER_SCHEMES[name], options=dict(aosca_options or {}),
@@ -115,11 +138,16 @@ def make_policy(spec: str, aosca_options: Mapping[str, Any] | None = None, cache
     raise InputError(f"--policies: unknown policy {spec!r} (known: {known})")
 
 
-def parse_policies(text: str, aosca_options: Mapping[str, Any] | None = None, cache_dir: str | Path | None = None):
+def parse_policies(
+    text: str,
+    aosca_options: Mapping[str, Any] | None = None,
+    cache_dir: str | Path | None = None,
+    trust_model: bool = False,
+):
     """label -> policy for a comma-separated list of specs (labels must be distinct)."""
     out: dict[str, Any] = {}
     for item in filter(None, (s.strip() for s in text.split(","))):
-        name, policy = make_policy(item, aosca_options, cache_dir)
+        name, policy = make_policy(item, aosca_options, cache_dir, trust_model)
         if name in out:
             raise InputError(f"--policies: {name!r} appears twice")
         out[name] = policy

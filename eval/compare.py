@@ -236,7 +236,18 @@ def run_comparison(
 
     Returns:
         (summary rows, episode rows).
+
+    Raises:
+        InputError: (with ``out``) a scenario or policy label that is not a plain file name
+            (:func:`agents.registry.check_label`): the files stay inside ``out``.
     """
+    if out is not None:
+        from agents.registry import check_label
+
+        for label in scenarios:
+            check_label(label, "scenario")
+        for label in policies:
+            check_label(label, "--policies")
     eps: list[Episode] = []
     for sc_name, sc in scenarios.items():
         for pol_name, policy in policies.items():

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import re
 import time
 from collections.abc import Sequence
 from pathlib import Path
@@ -45,6 +46,9 @@ def add_compare_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seeds", default="100-119", help="the random scenarios' seeds (with --randomize)")
     p.add_argument("--spread", type=float, default=50.0, metavar="M", help="jitter of starts and ends (metres)")
     p.add_argument("--randomize-bs", action="store_true", help="with --randomize, move the BSs too")
+    p.add_argument("--trust-model", action="store_true",
+                   help="DANGEROUS: load NAME=MODEL.zip with SB3's unpickling loader, which runs any code in "
+                        "the file (only files you made; default: weights only, rebuilt from config.json)")  # fmt: skip
 
 
 def compare_main(args: argparse.Namespace | Sequence[str]) -> tuple[list[dict], list[dict]]:
@@ -61,6 +65,7 @@ def compare_main(args: argparse.Namespace | Sequence[str]) -> tuple[list[dict], 
         args = p.parse_args(args)
     if args.episodes < 1:
         raise InputError(f"--episodes: must be >= 1, got {args.episodes}")
+    check_out_dir(args.out)
     import torch
 
     torch.set_num_threads(1)  # decision times of one core, as in training; the machine is shared
@@ -70,8 +75,13 @@ def compare_main(args: argparse.Namespace | Sequence[str]) -> tuple[list[dict], 
         scenarios = {f"seed-{s}": random_scenario(base, s, spread_m=args.spread, bs=args.randomize_bs)
                      for s in seeds}  # fmt: skip
     else:
-        scenarios = {Path(args.scenario).stem: base}
-    policies = parse_policies(args.policies, parse_pairs(args.aosca_opt, "--aosca-opt"), args.cache)
+        scenarios = {scenario_label(args.scenario): base}
+    policies = parse_policies(args.policies, parse_pairs(args.aosca_opt, "--aosca-opt"), args.cache,
+                              trust_model=getattr(args, "trust_model", False))  # fmt: skip
+    for policy in policies.values():  # a model for other K, M fails here, before any episode
+        if hasattr(policy, "check_scenario"):
+            for sc in scenarios.values():
+                policy.check_scenario(sc)
     reference = "aosca" if "aosca" in policies else None
     from agents.aosca import AOSCAPolicy, optimizer_fingerprint
 
@@ -97,6 +107,23 @@ def compare_main(args: argparse.Namespace | Sequence[str]) -> tuple[list[dict], 
         + ("" if args.no_figures else ", compare_*.png")
     )
     return summary, rows
+
+
+def check_out_dir(out: str | Path, flag: str = "--out") -> Path:
+    """``out`` as a folder to write into: refused (InputError) when it exists and is not a folder."""
+    path = Path(out)
+    if "\0" in str(out):
+        raise InputError(f"{flag}: {str(out)!r} holds a NUL byte")
+    if path.exists() and not path.is_dir():
+        raise InputError(f"{flag}: {str(out)!r} exists and is not a folder")
+    return path
+
+
+def scenario_label(scenario: str) -> str:
+    """The results' name for ``--scenario``: its file stem, characters other than letters, digits,
+    ``_ - + .`` replaced by ``_`` (it names files, see :func:`agents.registry.check_label`)."""
+    label = re.sub(r"[^A-Za-z0-9_+.\-]", "_", Path(scenario).stem)[:64].replace("..", "__")
+    return "_" + label[1:] if label.startswith(".") else (label or "scenario")
 
 
 def add_demo_args(p: argparse.ArgumentParser) -> None:

@@ -7,8 +7,12 @@ A run folder (``--out runs/NAME``) holds:
 * ``model.zip``: the final model (SB3 format); ``best_model.zip``: the evaluation with the
   highest sum rate among those meeting the MI budget with no violation (if any);
 * ``checkpoints/model_<steps>.zip``: periodic checkpoints (``--resume`` continues from the
-  newest one, or from ``model.zip``);
-* ``progress.csv``: one row per periodic evaluation (deterministic episodes scored by
+  newest one, or from ``model.zip``; with none, ``--resume`` is an error, never a silent
+  restart). Models are loaded without running code from the file (:mod:`agents.model_file`:
+  weights only, the policy rebuilt from ``config.json``); ``--trust-model`` selects SB3's
+  unpickling loader, which runs any code in the file;
+* ``progress.csv``: one row per evaluation, timesteps strictly increasing (the last row is
+  the final model; a resume drops rows past its checkpoint); deterministic episodes scored by
   :meth:`Plan.evaluate`: sum rate, radar MI, budget met, violations, ratio to a reference
   plan's sum rate) and ``learning_curve.png`` drawn from it at the end;
 * ``eval_plan.json``: the last evaluation's episode plan; ``tb/``: TensorBoard logs when
@@ -21,6 +25,7 @@ from __future__ import annotations
 
 import argparse
 import csv
+import io
 import json
 import math
 import os
@@ -33,13 +38,13 @@ from typing import Any
 
 import numpy as np
 
+from agents.model_file import ALGOS
 from coisac_env.errors import InputError
-from coisac_env.plan import Plan, read_plan, write_json_atomic, write_plan
+from coisac_env.plan import Plan, read_plan, write_json_atomic, write_plan, write_text_atomic
 from coisac_env.scenario import Scenario, parse_pairs
 
 __all__ = ["TrainConfig", "main", "build_parser", "add_train_args", "train", "PROGRESS_FIELDS"]
 
-ALGOS = ("ppo", "mappo")
 PROGRESS_FIELDS = (
     "timesteps", "wall_s", "sum_rate", "radar_mi", "mi_min", "budget_met", "violations", "feasible", "ratio",
     "ep_reward_mean",
@@ -68,6 +73,9 @@ class TrainConfig:
         reference_sum_rate: that sum rate (filled in by :func:`train`).
         max_minutes: stop training after this much wall time (0: no limit); the run then ends
             as usual (final evaluation, model.zip, learning curve).
+
+    Every field is checked on construction (before any file is touched): bad values raise
+    :class:`InputError` naming the option.
     """
 
     scenario: dict[str, Any]
@@ -89,12 +97,43 @@ class TrainConfig:
     def __post_init__(self) -> None:
         if self.algo not in ALGOS:
             raise InputError(f"--algo: expected one of {', '.join(ALGOS)}, got {self.algo!r}")
-        for name in ("timesteps", "n_envs", "eval_episodes"):
-            if int(getattr(self, name)) < 1:
-                raise InputError(f"--{name.replace('_', '-')}: must be >= 1, got {getattr(self, name)!r}")
-        for name in ("eval_every", "checkpoint_every"):
-            if int(getattr(self, name)) < 0:
-                raise InputError(f"--{name.replace('_', '-')}: must be >= 0, got {getattr(self, name)!r}")
+        for name, low in (("timesteps", 1), ("n_envs", 1), ("eval_episodes", 1), ("eval_every", 0),
+                          ("checkpoint_every", 0), ("seed", 0)):  # fmt: skip
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or value < low:
+                raise InputError(f"--{name.replace('_', '-')}: expected an integer >= {low}, got {value!r}")
+        m = self.max_minutes
+        if isinstance(m, bool) or not isinstance(m, (int, float)) or not math.isfinite(m) or m < 0:
+            raise InputError(f"--max-minutes: expected a finite number >= 0 (0: no limit), got {m!r}")
+        from agents.ppo import hyperparameters
+
+        try:
+            self.hyperparameters = hyperparameters(**self.hyperparameters)
+        except InputError as exc:
+            raise InputError(f"--hp: {exc}") from None
+        check_training_env_options(self.algo, self.env_kwargs)
+
+
+def check_training_env_options(algo: str, options: dict[str, Any]) -> None:
+    """``--env-opt`` checked by name and value (:func:`coisac_env.gym_env.check_env_options`),
+    plus ``vec`` (``batched`` or ``dummy``, ppo) and ``scheduler`` (``vote`` or a delta in
+    [0, 1], mappo); ``scenario`` and ``render_mode`` are not env options of a run."""
+    from coisac_env.gym_env import check_env_options
+
+    for name in ("scenario", "render_mode"):
+        if name in options:
+            raise InputError(f"--env-opt: {name!r}={options[name]!r} is not an option of a training run")
+    extra = ("vec",) if algo == "ppo" else ("scheduler",)
+    try:
+        check_env_options(options, extra=extra)
+    except InputError as exc:
+        raise InputError(f"--env-opt: {exc}") from None
+    if "vec" in options and options["vec"] not in ("batched", "dummy"):
+        raise InputError(f"--env-opt: vec: expected batched or dummy, got {options['vec']!r}")
+    sched = options.get("scheduler", "vote")
+    number = isinstance(sched, (int, float)) and not isinstance(sched, bool) and 0.0 <= sched <= 1.0
+    if sched != "vote" and not number:
+        raise InputError(f"--env-opt: scheduler: expected 'vote' or a delta in [0, 1], got {sched!r}")
 
 
 # --- envs and rollouts -------------------------------------------------------------------------
@@ -154,15 +193,34 @@ def evaluate_model(cfg: TrainConfig, model: Any, scenario: Scenario, episodes: i
 # --- progress, checkpoints, evaluation ----------------------------------------------------------
 
 
-def _append_csv(path: Path, row: dict[str, Any]) -> None:
-    new = not path.is_file()
-    with open(path, "a", newline="") as fh:
-        writer = csv.DictWriter(fh, fieldnames=list(PROGRESS_FIELDS), extrasaction="ignore")
-        if new:
-            writer.writeheader()
+def _read_progress(path: Path) -> list[dict[str, str]]:
+    """The rows of ``progress.csv`` (none when there is no file)."""
+    if not path.is_file():
+        return []
+    try:
+        with open(path, newline="") as fh:
+            rows = list(csv.DictReader(fh))
+        for r in rows:
+            int(r["timesteps"])
+    except (OSError, UnicodeDecodeError, csv.Error, KeyError, TypeError, ValueError) as exc:
+        raise InputError(f"{path}: not a progress file of this toolkit ({exc}); move it away") from None
+    return rows
+
+
+def _write_progress(path: Path, rows: list[dict[str, Any]]) -> None:
+    buf = io.StringIO()
+    writer = csv.DictWriter(buf, fieldnames=list(PROGRESS_FIELDS), extrasaction="ignore", lineterminator="\n")
+    writer.writeheader()
+    for row in rows:
         writer.writerow({k: ("" if row.get(k) is None else row[k]) for k in PROGRESS_FIELDS})
-        fh.flush()
-        os.fsync(fh.fileno())
+    write_text_atomic(path, buf.getvalue())
+
+
+def _append_progress(path: Path, row: dict[str, Any]) -> None:
+    """Add ``row`` to ``progress.csv``, atomically, dropping earlier rows at its timesteps or later
+    (so timesteps strictly increase and the last row at a step is the newest evaluation)."""
+    rows = [r for r in _read_progress(path) if int(r["timesteps"]) < int(row["timesteps"])]
+    _write_progress(path, [*rows, row])
 
 
 def _save_model(model: Any, path: Path) -> None:
@@ -196,19 +254,24 @@ def _make_callback(cfg: TrainConfig, scenario: Scenario, out: Path, start_wall: 
             self.next_ckpt = now + cfg.checkpoint_every if cfg.checkpoint_every else math.inf
             best_file = out / "best.json"
             if best_file.is_file():
-                self.best = float(json.loads(best_file.read_text()).get("sum_rate", -math.inf))
+                try:
+                    best = json.loads(best_file.read_text()).get("sum_rate", -math.inf)
+                    self.best = float(best) if isinstance(best, (int, float)) else -math.inf
+                except (OSError, UnicodeDecodeError, json.JSONDecodeError, AttributeError):
+                    self.best = -math.inf  # unreadable: the next good evaluation replaces it
 
         def _on_step(self) -> bool:
             self.bar.update(self.training_env.num_envs)
+            stop = bool(cfg.max_minutes) and time.time() - start_wall > 60.0 * cfg.max_minutes
             if self.num_timesteps >= self.next_eval:
-                self.evaluate()
+                # the last step's evaluation is the final one, after learn() (the model's last update)
+                if self.num_timesteps < total and not stop:
+                    self.evaluate()
                 self.next_eval += cfg.eval_every
             if self.num_timesteps >= self.next_ckpt:
                 _save_model(self.model, out / "checkpoints" / f"model_{self.num_timesteps}.zip")
                 self.next_ckpt += cfg.checkpoint_every
-            if cfg.max_minutes and time.time() - start_wall > 60.0 * cfg.max_minutes:
-                return False
-            return True
+            return not stop
 
         def evaluate(self) -> dict[str, Any]:
             plans = evaluate_model(cfg, self.model, scenario, cfg.eval_episodes, seed=10_000 + cfg.seed)
@@ -229,7 +292,7 @@ def _make_callback(cfg: TrainConfig, scenario: Scenario, out: Path, start_wall: 
                 "ratio": rate / cfg.reference_sum_rate if cfg.reference_sum_rate else None,
                 "ep_reward_mean": float(np.mean(rewards)) if rewards else None,
             }
-            _append_csv(out / "progress.csv", row)
+            _append_progress(out / "progress.csv", row)
             write_plan(out / "eval_plan.json", plans[0])
             if budget and viol == 0 and rate > self.best:
                 self.best = rate
@@ -257,10 +320,13 @@ def _latest_checkpoint(out: Path) -> Path | None:
     final = out / "model.zip"
     candidates = sorted(found)
     if final.is_file():
-        steps = (
-            json.loads((out / "state.json").read_text()).get("timesteps", 0) if (out / "state.json").is_file() else 0
-        )
-        candidates.append((steps, final))
+        steps = 0
+        if (out / "state.json").is_file():
+            try:
+                steps = json.loads((out / "state.json").read_text()).get("timesteps", 0)
+            except (OSError, UnicodeDecodeError, json.JSONDecodeError, AttributeError):
+                steps = 0
+        candidates.append((steps if isinstance(steps, int) and not isinstance(steps, bool) else 0, final))
         candidates.sort(key=lambda t: (t[0], t[1] == final))
     return candidates[-1][1] if candidates else None
 
@@ -277,33 +343,66 @@ def _clear_run(out: Path) -> None:
         p.unlink()
 
 
-def train(cfg: TrainConfig, resume: bool = False) -> dict[str, Any]:
+def check_out(out: Path) -> None:
+    """``--out`` as a run folder: refused when it exists and is not a folder."""
+    if "\0" in str(out):
+        raise InputError(f"--out: {str(out)!r} holds a NUL byte")
+    if out.exists() and not out.is_dir():
+        raise InputError(f"--out: {str(out)!r} exists and is not a folder")
+
+
+def _check_resume(cfg: TrainConfig, out: Path) -> Path:
+    """The checkpoint ``--resume`` continues from, after checking the run folder's config.json."""
+    from agents.model_file import read_run_config
+
+    cfg_file = out / "config.json"
+    if not cfg_file.is_file():
+        raise InputError(f"--resume: {str(out)!r} has no config.json (not a run folder); drop --resume to start one")
+    read_run_config(cfg_file)  # readable and well formed (a truncated file is refused here)
+    saved = json.loads(cfg_file.read_text())
+    for key in ("scenario", "algo", "hyperparameters", "env_kwargs", "n_envs"):
+        if saved.get(key) != asdict(cfg)[key]:
+            raise InputError(f"--resume: {key} differs from the run's config.json; use another --out")
+    loaded = _latest_checkpoint(out)
+    if loaded is None:
+        raise InputError(
+            f"--resume: {str(out)!r} has no checkpoint (checkpoints/model_<steps>.zip or model.zip) to continue "
+            "from; drop --resume to start the run over"
+        )
+    return loaded
+
+
+def train(cfg: TrainConfig, resume: bool = False, trust_model: bool = False) -> dict[str, Any]:
     """Train, evaluate periodically, save everything in ``cfg.out``; returns a summary.
 
     Without ``resume``, the run files of an earlier run in ``cfg.out`` (:data:`RUN_FILES`,
-    checkpoints) are removed first, so that ``progress.csv`` is this run's alone.
+    checkpoints) are removed first, so that ``progress.csv`` is this run's alone. With
+    ``resume``, the run continues from its newest checkpoint (an error when there is none, or
+    when ``config.json`` is unreadable or differs); the checkpoint is loaded without running
+    code from it (:func:`agents.model_file.resume_model`) unless ``trust_model``.
 
     Returns:
         ``{"out", "timesteps", "wall_s", "final": last evaluation row, "best": best.json or None}``.
     """
     import torch
 
-    from agents.ppo import load_ppo, make_ppo
+    from agents.model_file import resume_model
+    from agents.ppo import make_ppo
 
     torch.set_num_threads(int(os.environ.get("COISAC_TORCH_THREADS", "1")))
     out = Path(cfg.out)
-    out.mkdir(parents=True, exist_ok=True)
+    check_out(out)
     scenario = Scenario.from_dict(cfg.scenario)
     if cfg.reference_plan:
         ref = read_plan(cfg.reference_plan)
         if ref.scenario != scenario:
             raise InputError(f"--reference: {cfg.reference_plan!r} is a plan for another scenario")
         cfg.reference_sum_rate = ref.evaluate().sum_rate
-    if resume and (out / "config.json").is_file():
-        saved = json.loads((out / "config.json").read_text())
-        for key in ("scenario", "algo", "hyperparameters", "env_kwargs", "n_envs"):
-            if saved.get(key) != asdict(cfg)[key]:
-                raise InputError(f"--resume: {key} differs from the run's config.json; use another --out")
+    loaded = _check_resume(cfg, out) if resume else None
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise InputError(f"--out: cannot make the folder {str(out)!r} ({exc.strerror})") from None
     if not resume:
         _clear_run(out)
     write_json_atomic(out / "config.json", asdict(cfg))
@@ -311,10 +410,13 @@ def train(cfg: TrainConfig, resume: bool = False) -> dict[str, Any]:
     env = make_training_env(cfg, scenario)
     tb = out / "tb"
     start = time.time()
-    loaded = _latest_checkpoint(out) if resume else None
     if loaded is not None:
-        model = load_ppo(loaded, env=env)
-        model.tensorboard_log = model.tensorboard_log and str(tb)
+        model = resume_model(loaded, env, cfg.algo, scenario, cfg.hyperparameters, cfg.seed, tb, trust=trust_model)
+        # rows past the checkpoint (an interrupted run's) are redone: drop them
+        progress = out / "progress.csv"
+        rows = _read_progress(progress)
+        if any(int(r["timesteps"]) > model.num_timesteps for r in rows):
+            _write_progress(progress, [r for r in rows if int(r["timesteps"]) <= model.num_timesteps])
     else:
         model = make_ppo(env, seed=cfg.seed, tensorboard_log=tb, **cfg.hyperparameters)
     done = int(model.num_timesteps)
@@ -362,6 +464,9 @@ def add_train_args(p: argparse.ArgumentParser) -> None:
                    help="plan (e.g. AO-SCA's) whose sum rate progress.csv's ratio divides by")  # fmt: skip
     p.add_argument("--max-minutes", type=float, default=0.0, help="stop after this much wall time (0: no limit)")
     p.add_argument("--resume", action="store_true", help="continue the run in --out from its newest checkpoint")
+    p.add_argument("--trust-model", action="store_true",
+                   help="DANGEROUS: with --resume, load the checkpoint with SB3's unpickling loader, which runs any "
+                        "code in the file (only for files you made; default: weights only)")  # fmt: skip
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -371,13 +476,9 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def config_from_args(args: argparse.Namespace) -> TrainConfig:
-    from agents.ppo import hyperparameters
     from coisac_env.cli import scenario_from_args
 
-    try:
-        hp = hyperparameters(**parse_pairs(args.hp, "--hp"))
-    except ValueError as exc:
-        raise InputError(f"--hp: {exc}") from None
+    hp = parse_pairs(args.hp, "--hp")  # checked by TrainConfig
     sc = scenario_from_args(args)
     return TrainConfig(
         scenario=sc.to_dict(), scenario_name=args.scenario, algo=args.algo, timesteps=args.timesteps,
@@ -392,7 +493,7 @@ def main(args: argparse.Namespace | Sequence[str] | None = None) -> dict[str, An
     """Train from parsed arguments or CLI words; prints a short summary and returns it."""
     if not isinstance(args, argparse.Namespace):
         args = build_parser().parse_args(args)
-    result = train(config_from_args(args), resume=args.resume)
+    result = train(config_from_args(args), resume=args.resume, trust_model=getattr(args, "trust_model", False))
     f = result["final"]
     ratio = f" = {100 * f['ratio']:.1f}% of the reference" if f.get("ratio") else ""
     print(f"trained {result['timesteps']} steps in {result['wall_s']:.0f} s -> {result['out']}")

@@ -53,7 +53,7 @@ def test_run_folder(run):
     assert cfg["env_kwargs"] == {"mi_shield": True}
     with open(out / "progress.csv") as fh:
         rows = list(csv.DictReader(fh))
-    assert [int(r["timesteps"]) for r in rows] == [128, 256, 256]
+    assert [int(r["timesteps"]) for r in rows] == [128, 256]  # the last row is the final model's, once
     assert result["timesteps"] == 256
 
 
@@ -144,7 +144,7 @@ def test_same_seed_same_run(run, tmp_path, monkeypatch):
     with open(again / "progress.csv") as fh:
         mine = [(r["timesteps"], r["sum_rate"], r["radar_mi"]) for r in csv.DictReader(fh)]
     with open(out / "progress.csv") as fh:
-        first = [(r["timesteps"], r["sum_rate"], r["radar_mi"]) for r in csv.DictReader(fh)][:3]
+        first = [(r["timesteps"], r["sum_rate"], r["radar_mi"]) for r in csv.DictReader(fh)][: len(mine)]
     assert mine == first
 
 
