@@ -246,3 +246,292 @@ def test_bad_env_options_raise_at_construction(view, options, pattern):
 def test_good_env_options_still_build():
     env = CoISACEnv(scenario=small(), mi_min_bits=0, rate_scale=None, mi_penalty=0, power="uniform", mi_shield=False)
     assert env.sim.mi_min_bits == 0.0 and env.mi_penalty == 0.0
+
+
+# --- model files: no code runs from them ---------------------------------------------------------
+
+SMALL_ARGS = ["--scenario", "paper-1", "--mi-min", "6", "--set", "num_slots=8", "--set", "codebook.q=3",
+              "--set", "codebook.l=4"]  # fmt: skip
+TINY = ["--n-envs", "2", "--hp", "n_steps=64", "--hp", "batch_size=64", "--hp", "n_epochs=1"]
+
+
+class Payload:
+    """A pickle that, when loaded, writes ``marker``: what a crafted model file would do."""
+
+    def __init__(self, marker):
+        self.marker = str(marker)
+
+    def __reduce__(self):
+        return exec, (f"open({self.marker!r}, 'w').write('ran')",)
+
+
+@pytest.fixture(scope="module")
+def trained(tmp_path_factory):
+    """A tiny PPO run folder (model.zip, config.json)."""
+    mp = pytest.MonkeyPatch()
+    mp.setenv("COISAC_NO_PROGRESS", "1")
+    from train.main import main
+
+    out = tmp_path_factory.mktemp("safety") / "run"
+    main([*SMALL_ARGS, *TINY, "--timesteps", "128", "--eval-every", "0", "--checkpoint-every", "0",
+          "--out", str(out)])  # fmt: skip
+    mp.undo()
+    return out
+
+
+def _copy_run(run, dest, model_bytes=None, config_text=None):
+    import shutil
+
+    shutil.copytree(run, dest)
+    if model_bytes is not None:
+        (dest / "model.zip").write_bytes(model_bytes)
+    if config_text is not None:
+        (dest / "config.json").write_text(config_text)
+    return dest
+
+
+def _rezip(src, replace: dict[str, bytes]) -> bytes:
+    import io
+    import zipfile
+
+    buf = io.BytesIO()
+    with zipfile.ZipFile(src) as zin, zipfile.ZipFile(buf, "w") as zout:
+        for item in zin.infolist():
+            zout.writestr(item, replace.get(item.filename, zin.read(item.filename)))
+    return buf.getvalue()
+
+
+def _evil_data(src, marker) -> bytes:
+    """The model's ``data`` member with a pickled payload where SB3 keeps pickled objects."""
+    import base64
+    import json
+    import pickle
+    import zipfile
+
+    with zipfile.ZipFile(src) as z:
+        data = json.loads(z.read("data"))
+    data["ep_info_buffer"] = {":serialized:": base64.b64encode(pickle.dumps(Payload(marker))).decode()}
+    return _rezip(src, {"data": json.dumps(data).encode()})
+
+
+def _compare(run_model, out, *extra):
+    from coisac_env.cli import main as coisac
+
+    return coisac(["compare", *SMALL_ARGS, "--policies", f"ppo={run_model}", "--episodes", "1", "--out", str(out),
+                   "--no-figures", *extra])  # fmt: skip
+
+
+def _one_line_error(capsys, *fragments):
+    err = capsys.readouterr().err
+    assert err.startswith("coisac: error:") and err.count("\n") == 1, err
+    for f in fragments:
+        assert f in err, err
+    return err
+
+
+def test_pickled_payload_in_data_does_not_run(trained, tmp_path, capsys):
+    marker = tmp_path / "marker"
+    run = _copy_run(trained, tmp_path / "evil", _evil_data(trained / "model.zip", marker))
+    assert _compare(run / "model.zip", tmp_path / "res") == 0  # the weights are fine: the payload is ignored
+    assert not marker.exists()
+    capsys.readouterr()
+    # the dangerous path really unpickles: the payload runs (the reason --trust-model is opt-in)
+    assert _compare(run / "model.zip", tmp_path / "res2", "--trust-model") == 0
+    assert marker.read_text() == "ran"
+
+
+def test_pickled_payload_in_weights_is_refused(trained, tmp_path, capsys):
+    import io
+
+    import torch
+
+    marker = tmp_path / "marker"
+    blob = io.BytesIO()
+    torch.save({"mlp_extractor.policy_net.0.weight": Payload(marker)}, blob)
+    run = _copy_run(trained, tmp_path / "evil", _rezip(trained / "model.zip", {"policy.pth": blob.getvalue()}))
+    assert _compare(run / "model.zip", tmp_path / "res") == 2
+    _one_line_error(capsys, "policy.pth: not a weights-only tensor file")
+    assert not marker.exists() and not (tmp_path / "res").exists()
+
+
+def test_resume_from_a_malicious_checkpoint_runs_nothing(trained, tmp_path, capsys):
+    from coisac_env.cli import main as coisac
+
+    marker = tmp_path / "marker"
+    run = _copy_run(trained, tmp_path / "evil", _evil_data(trained / "model.zip", marker))
+    status = coisac(["train", *SMALL_ARGS, *TINY, "--timesteps", "256", "--eval-every", "0", "--checkpoint-every",
+                     "0", "--out", str(run), "--resume"])  # fmt: skip
+    assert status == 0 and not marker.exists()
+    assert "trained 256 steps" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize(
+    ("damage", "message"),
+    [
+        (lambda b: b"this is not a zip file\n", "not a readable zip file"),
+        (lambda b: b[: len(b) // 2], "not a readable zip file"),
+        (lambda b: b[:2000] + bytes(x ^ 0xFF for x in b[2000:2400]) + b[2400:], "model"),
+    ],
+    ids=["not-a-zip", "truncated", "corrupt"],
+)
+def test_damaged_model_files_are_one_line_errors(trained, tmp_path, capsys, damage, message):
+    from coisac_env.cli import main as coisac
+
+    good = (trained / "model.zip").read_bytes()
+    run = _copy_run(trained, tmp_path / "bad", damage(good))
+    assert _compare(run / "model.zip", tmp_path / "res") == 2
+    _one_line_error(capsys, message)
+    status = coisac(["train", *SMALL_ARGS, *TINY, "--timesteps", "256", "--out", str(run), "--resume"])
+    assert status == 2
+    _one_line_error(capsys, "model")
+
+
+def test_model_without_its_run_config_needs_trust(trained, tmp_path, capsys):
+    import shutil
+
+    (tmp_path / "loose").mkdir()
+    shutil.copy(trained / "model.zip", tmp_path / "loose" / "model.zip")
+    assert _compare(tmp_path / "loose" / "model.zip", tmp_path / "res") == 2
+    _one_line_error(capsys, "no config.json", "--trust-model")
+    assert _compare(tmp_path / "loose" / "model.zip", tmp_path / "res", "--trust-model") == 0
+
+
+def test_policy_for_other_sizes_names_them(trained, tmp_path, capsys):
+    from coisac_env.cli import main as coisac
+
+    status = coisac(["compare", *SMALL_ARGS, "--set", "bs_positions_m=[[0,0],[250,100]]", "--policies",
+                     f"ppo={trained / 'model.zip'}", "--episodes", "1", "--out", str(tmp_path / "res")])  # fmt: skip
+    assert status == 2
+    _one_line_error(capsys, "trained for K=3, M=3, observation size 27, action size 7",
+                    "the scenario has K=3, M=2 (observation size 25, action size 7)")  # fmt: skip
+    assert not (tmp_path / "res").exists()
+
+
+def test_weights_that_contradict_the_config_are_refused(trained, tmp_path, capsys):
+    import json
+
+    cfg = json.loads((trained / "config.json").read_text())
+    cfg["hyperparameters"]["policy_kwargs"]["net_arch"] = {"pi": [64], "vf": [64]}
+    run = _copy_run(trained, tmp_path / "other", config_text=json.dumps(cfg))
+    assert _compare(run / "model.zip", tmp_path / "res") == 2
+    _one_line_error(capsys, "its weights are not those of the run's ppo policy")
+
+
+# --- train's command line ------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize(
+    ("extra", "message"),
+    [
+        (["--hp", "n_steps=-5"], "--hp: n_steps: expected an integer in [2, 100000], got -5"),
+        (["--hp", 'learning_rate="x"'], "--hp: learning_rate: expected a number in (0, 1], got 'x'"),
+        (["--hp", "n_epochs=2.5"], "n_epochs: expected an integer"),
+        (["--hp", "gama=0.9"], "unknown PPO hyperparameter 'gama'"),
+        (["--hp", 'policy_kwargs={"net_arch": [64, -1]}'], "policy_kwargs.net_arch"),
+        (["--hp", 'policy_kwargs={"activation_fn": "sigmoid"}'], "policy_kwargs.activation_fn"),
+        (["--max-minutes", "-1"], "--max-minutes: expected a finite number >= 0"),
+        (["--max-minutes", "inf"], "--max-minutes"),
+        (["--env-opt", "power=foo"], "--env-opt: power: expected one of optimized, uniform, got 'foo'"),
+        (["--env-opt", "bogus=1"], "--env-opt: env option 'bogus'=1: unknown"),
+        (["--env-opt", "mi_penalty=NaN"], "--env-opt: mi_penalty: expected a finite number >= 0, got nan"),
+        (["--env-opt", "mi_min_bits=Infinity"], "mi_min_bits"),
+        (["--env-opt", "rate_scale=NaN"], "rate_scale"),
+        (["--env-opt", "vec=threads"], "vec: expected batched or dummy"),
+    ],
+)
+def test_train_bad_options_are_one_line_errors_and_write_nothing(tmp_path, capsys, extra, message):
+    from coisac_env.cli import main as coisac
+
+    out = tmp_path / "run"
+    assert coisac(["train", *SMALL_ARGS, "--timesteps", "64", "--out", str(out), *extra]) == 2
+    _one_line_error(capsys, message)
+    assert not out.exists()
+
+
+def test_train_out_that_is_a_file(tmp_path, capsys):
+    from coisac_env.cli import main as coisac
+
+    target = tmp_path / "notes.txt"
+    target.write_text("keep me")
+    assert coisac(["train", *SMALL_ARGS, "--timesteps", "64", "--out", str(target)]) == 2
+    _one_line_error(capsys, "exists and is not a folder")
+    assert target.read_text() == "keep me"
+
+
+def test_resume_without_a_checkpoint_is_an_error_and_keeps_the_run(trained, tmp_path, capsys):
+    from coisac_env.cli import main as coisac
+
+    run = _copy_run(trained, tmp_path / "run")
+    (run / "model.zip").unlink()
+    before = {p.name: p.read_bytes() for p in run.iterdir() if p.is_file()}
+    assert coisac(["train", *SMALL_ARGS, *TINY, "--timesteps", "256", "--eval-every", "0", "--checkpoint-every", "0",
+                   "--out", str(run), "--resume"]) == 2  # fmt: skip
+    _one_line_error(capsys, "has no checkpoint", "drop --resume")
+    assert {p.name: p.read_bytes() for p in run.iterdir() if p.is_file()} == before
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    assert coisac(["train", *SMALL_ARGS, "--out", str(empty), "--resume"]) == 2
+    _one_line_error(capsys, "no config.json")
+
+
+def test_resume_with_a_truncated_config(trained, tmp_path, capsys):
+    from coisac_env.cli import main as coisac
+
+    text = (trained / "config.json").read_text()
+    run = _copy_run(trained, tmp_path / "run", config_text=text[: len(text) // 2])
+    assert coisac(["train", *SMALL_ARGS, *TINY, "--timesteps", "256", "--out", str(run), "--resume"]) == 2
+    _one_line_error(capsys, "config.json", "cannot read it as JSON")
+
+
+def test_resume_drops_progress_rows_past_the_checkpoint(trained, tmp_path, monkeypatch):
+    import csv
+
+    from train.main import main
+
+    monkeypatch.setenv("COISAC_NO_PROGRESS", "1")
+    run = _copy_run(trained, tmp_path / "run")
+    with open(run / "progress.csv", "a") as fh:  # an interrupted run's evaluation after its last checkpoint
+        fh.write("999,1,2,3,6,1,0,1,,\n")
+    main([*SMALL_ARGS, *TINY, "--timesteps", "256", "--eval-every", "0", "--checkpoint-every", "0",
+          "--out", str(run), "--resume"])  # fmt: skip
+    with open(run / "progress.csv") as fh:
+        steps = [int(r["timesteps"]) for r in csv.DictReader(fh)]
+    assert steps == [128, 256]
+
+
+# --- compare's labels ------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("label", ["../../../x", "a/b", "..", ".hidden", "a\\b", "x" * 65, "a..b"])
+def test_compare_labels_cannot_leave_out(tmp_path, capsys, label, monkeypatch):
+    from coisac_env.cli import main as coisac
+    from coisac_env.plan import straight_plan, write_plan
+
+    monkeypatch.chdir(tmp_path)
+    plan = tmp_path / "P.json"
+    write_plan(plan, straight_plan(small()))
+    out = tmp_path / "deep" / "er" / "res"
+    status = coisac(["compare", *SMALL_ARGS, "--policies", f"{label}={plan}", "--episodes", "1", "--out", str(out),
+                     "--no-figures"])  # fmt: skip
+    assert status == 2
+    _one_line_error(capsys, "is not a plain name")
+    assert sorted(p.name for p in tmp_path.rglob("*")) == ["P.json"]
+
+
+def test_compare_plain_labels_and_scenario_file_names(tmp_path, capsys):
+    from coisac_env.cli import main as coisac
+    from coisac_env.plan import straight_plan, write_plan
+
+    plan = tmp_path / "P.json"
+    write_plan(plan, straight_plan(small()))
+    scen = tmp_path / "my scenario.json"
+    scen.write_text(small().to_json())
+    out = tmp_path / "res"
+    assert coisac(["compare", "--scenario", str(scen), "--policies", f"fixed-1.v2={plan}", "--episodes", "1",
+                   "--out", str(out), "--no-figures"]) == 0  # fmt: skip
+    assert (out / "plans" / "my_scenario" / "fixed-1.v2-0.json").is_file()
+    target = tmp_path / "file"
+    target.write_text("x")
+    capsys.readouterr()
+    assert coisac(["compare", *SMALL_ARGS, "--policies", "greedy", "--out", str(target)]) == 2
+    _one_line_error(capsys, "exists and is not a folder")
