@@ -363,6 +363,10 @@ def test_resume_from_a_malicious_checkpoint_runs_nothing(trained, tmp_path, caps
                      "0", "--out", str(run), "--resume"])  # fmt: skip
     assert status == 0 and not marker.exists()
     assert "trained 256 steps" in capsys.readouterr().out
+    run = _copy_run(trained, tmp_path / "evil2", _evil_data(trained / "model.zip", marker))
+    status = coisac(["train", *SMALL_ARGS, *TINY, "--timesteps", "256", "--eval-every", "0", "--checkpoint-every",
+                     "0", "--out", str(run), "--resume", "--trust-model"])  # fmt: skip
+    assert status == 0 and marker.read_text() == "ran"  # SB3's loader: what --trust-model warns about
 
 
 @pytest.mark.parametrize(
