@@ -329,6 +329,20 @@ def _one_line_error(capsys, *fragments):
     return err
 
 
+def test_safe_loader_gives_sb3s_actions(trained):
+    from agents.ppo import load_ppo
+    from agents.registry import load_learned
+
+    safe = load_learned("ppo", trained / "model.zip")
+    sb3 = load_ppo(trained / "model.zip")
+    assert type(safe.model).__name__ == "ActorCriticPolicy" and safe.learned.trained_for == (3, 3)
+    obs = np.random.default_rng(4).uniform(-1, 1, size=(16, 27)).astype(np.float32)
+    mine, theirs = safe.model.predict(obs, deterministic=True)[0], sb3.predict(obs, deterministic=True)[0]
+    np.testing.assert_array_equal(mine, theirs)
+    for key, value in sb3.policy.state_dict().items():
+        np.testing.assert_array_equal(safe.model.state_dict()[key].numpy(), value.numpy())
+
+
 def test_pickled_payload_in_data_does_not_run(trained, tmp_path, capsys):
     marker = tmp_path / "marker"
     run = _copy_run(trained, tmp_path / "evil", _evil_data(trained / "model.zip", marker))
