@@ -42,7 +42,8 @@ __all__ = ["ALGOS", "LearnedModel", "ModelFile", "expected_sizes", "find_run_con
 ALGOS = ("ppo", "mappo")
 #: Members a model.zip may hold that this loader reads (others are ignored, never executed).
 POLICY_MEMBER, OPTIMIZER_MEMBER, DATA_MEMBER = "policy.pth", "policy.optimizer.pth", "data"
-#: A model file larger than this is refused before it is read (ours are about 0.5 MB).
+#: A model file larger than this, or unpacking to more, is refused before it is read (ours are
+#: about 0.5 MB).
 MAX_MODEL_BYTES = 512 * 1024 * 1024
 
 
@@ -106,6 +107,10 @@ def read_model_file(path: str | Path, with_optimizer: bool = False) -> ModelFile
             names = set(archive.namelist())
             if POLICY_MEMBER not in names:
                 raise InputError(f"{where}: not an SB3 model (no {POLICY_MEMBER} inside)")
+            if sum(info.file_size for info in archive.infolist()) > MAX_MODEL_BYTES:  # a zip bomb, say
+                raise InputError(
+                    f"{where}: unpacks to more than {MAX_MODEL_BYTES // 2**20} MB; not a model of this toolkit"
+                )
             broken = archive.testzip()
             if broken is not None:
                 raise InputError(f"{where}: corrupt (member {broken!r} fails its checksum)")

@@ -553,3 +553,25 @@ def test_compare_plain_labels_and_scenario_file_names(tmp_path, capsys):
     capsys.readouterr()
     assert coisac(["compare", *SMALL_ARGS, "--policies", "greedy", "--out", str(target)]) == 2
     _one_line_error(capsys, "exists and is not a folder")
+
+
+def test_oversized_model_is_refused_before_reading(trained, tmp_path, monkeypatch):
+    import zipfile
+
+    import agents.model_file as mf
+
+    packed = tmp_path / "packed.zip"  # the same members, deflated: the file is smaller than its contents
+    with zipfile.ZipFile(trained / "model.zip") as zin, zipfile.ZipFile(packed, "w", zipfile.ZIP_DEFLATED) as zout:
+        for name in zin.namelist():
+            zout.writestr(name, zin.read(name))
+        unpacked = sum(i.file_size for i in zin.infolist())
+    size = packed.stat().st_size
+    assert size < unpacked
+    monkeypatch.setattr(mf, "MAX_MODEL_BYTES", size + 1)  # the file fits, what it unpacks to does not
+    with pytest.raises(InputError, match="unpacks to more than"):
+        mf.read_model_file(packed)
+    monkeypatch.setattr(mf, "MAX_MODEL_BYTES", size - 1)
+    with pytest.raises(InputError, match="larger than"):
+        mf.read_model_file(packed)
+    monkeypatch.setattr(mf, "MAX_MODEL_BYTES", unpacked)
+    assert mf.read_model_file(packed).num_timesteps == 128  # at the limit: read
