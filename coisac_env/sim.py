@@ -323,7 +323,9 @@ class Simulator:
         Args:
             velocity: (E, K, 2) m/s; each UAV's speed is clipped to V_max. Ignored on the last
                 slot and in replay mode ``"full"``.
-            delta: (E,) sensing fractions, clipped to [0, 1]. Ignored in replay mode.
+            delta: (E,) sensing fractions, clipped to [0, 1] (NaN reads as 0, as a non-finite
+                velocity entry does: one bad value never poisons the episode; the envs refuse
+                non-finite actions before they get here). Ignored in replay mode.
 
         With ``mi_shield``, delta is raised, when needed, to collect at least this slot's share
         of the remaining budget, need = remaining / ceil(MI_SHIELD_PACE (N - n)) with
@@ -348,7 +350,8 @@ class Simulator:
         rows = self._rows
         if self.replay is not None:
             delta = self.replay.delta[n]
-        delta = np.minimum(np.maximum(np.asarray(delta, dtype=float).reshape(self.n_envs), 0.0), 1.0)
+        # fmax/fmin: NaN reads as 0 (as non-finite velocities do), so delta is always in [0, 1]
+        delta = np.fmin(np.fmax(np.asarray(delta, dtype=float).reshape(self.n_envs), 0.0), 1.0)
         # the environments' current positions (E, K, 2) take the place of the slot axis
         geo = slot_geometry(self.pos, sc, self.bs)  # shared by the comm and the sensing gains
         gains = channel_gains(self.pos, sc, geo)  # (E, M, K, K)

@@ -575,3 +575,15 @@ def test_oversized_model_is_refused_before_reading(trained, tmp_path, monkeypatc
         mf.read_model_file(packed)
     monkeypatch.setattr(mf, "MAX_MODEL_BYTES", unpacked)
     assert mf.read_model_file(packed).num_timesteps == 128  # at the limit: read
+
+
+def test_simulator_reads_a_nan_delta_as_zero():
+    from coisac_env.sim import Simulator
+
+    sc = small()
+    a, b = Simulator(sc, power="uniform"), Simulator(sc, power="uniform")
+    vel = np.zeros((1, K, 2))
+    ra = a.step(vel, np.array([np.nan]))
+    rb = b.step(vel, np.array([0.0]))
+    assert ra.delta[0] == 0.0 and ra.sum_rate[0] == rb.sum_rate[0] and np.isfinite(a.mi_bits).all()
+    assert a.step(vel, np.array([np.inf])).delta[0] == 1.0 and a.step(vel, np.array([-np.inf])).delta[0] == 0.0
