@@ -112,7 +112,7 @@ class SearchOptions:
             return cls(
                 routes="all", route_keep=8, offsets_m=(10.0, 20.0, 30.0, 45.0), dp_rounds=3, dp_radius_m=150.0,
                 dp_max_states=120000, cycles=3,
-                pattern_steps_m=(8.0, 4.0, 2.0, 1.0, 0.5), pattern_sweeps=4, delta_grid=13, time_limit_s=270.0,
+                pattern_steps_m=(8.0, 4.0, 2.0, 1.0, 0.5), pattern_sweeps=4, delta_grid=13, time_limit_s=200.0,
             )  # fmt: skip
         raise ValueError(f"search level: expected fast or full, got {name!r}")
 
