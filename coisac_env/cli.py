@@ -1,8 +1,10 @@
 """The ``coisac`` command line: thin, it parses, calls the library, prints.
 
-Bad input (an unknown scenario, a malformed plan, a bad ``--set``) prints one line on stderr
-and exits with status 2, never a traceback. Other packages add their subcommands through a
-``register(subparsers)`` function (see :data:`EXTENSIONS`), imported only when present.
+Bad input (an unknown scenario, a malformed plan, a bad ``--set``, a bad option, an ``--out``
+that is not a regular file) prints one line on stderr, ``coisac: error: ...``, and exits with
+status 2, never a traceback (``docs/inputs.md``). Other packages add their subcommands
+through a ``register(subparsers)`` function (see :data:`EXTENSIONS`), imported only when
+present; their parsers are :class:`Parser` too, so their usage errors are one line as well.
 """
 
 from __future__ import annotations
@@ -15,8 +17,9 @@ from collections.abc import Callable, Sequence
 from typing import Any
 
 from coisac_env.errors import InputError
+from coisac_env.validate import safe_text
 
-__all__ = ["main", "build_parser", "scenario_from_args", "add_scenario_args", "fail"]
+__all__ = ["main", "build_parser", "scenario_from_args", "add_scenario_args", "add_out_args", "fail", "Parser"]
 
 #: Modules that contribute subcommands, each with ``register(subparsers)``.
 EXTENSIONS = ("optimizer.cli", "train.cli", "eval.cli")
@@ -25,9 +28,25 @@ EXIT_BAD_INPUT = 2
 
 
 def fail(message: str, status: int = EXIT_BAD_INPUT) -> int:
-    """Print ``coisac: error: message`` on stderr and return ``status``."""
-    print(f"coisac: error: {message}", file=sys.stderr)
+    """Print ``coisac: error: message`` on stderr, as one line, and return ``status``."""
+    line = " ".join(str(message).split())  # one line, whatever the message held
+    print(f"coisac: error: {safe_text(line)}", file=sys.stderr)
     return status
+
+
+class Parser(argparse.ArgumentParser):
+    """An ``ArgumentParser`` whose usage errors are one line (``coisac: error: ...``), exit 2."""
+
+    def error(self, message: str):  # type: ignore[override]
+        self.exit(EXIT_BAD_INPUT, f"coisac: error: {safe_text(' '.join(message.split()))} (see {self.prog} --help)\n")
+
+
+def add_out_args(parser: argparse.ArgumentParser, help: str, required: bool = False, metavar: str = "FILE") -> None:
+    """``--out FILE`` (written atomically, regular files only) and ``--force`` (write through a symlink)."""
+    parser.add_argument("--out", metavar=metavar, required=required, help=help)
+    parser.add_argument(
+        "--force", action="store_true", help="allow --out to be a symbolic link (its target is replaced)"
+    )
 
 
 def add_scenario_args(parser: argparse.ArgumentParser, default: str | None = "paper-1") -> None:
@@ -38,6 +57,7 @@ def add_scenario_args(parser: argparse.ArgumentParser, default: str | None = "pa
         help="override a scenario field (JSON value; nested as array.nx=4); repeatable",
     )  # fmt: skip
     parser.add_argument("--mi-min", type=float, default=None, metavar="BITS", help="radar-MI budget R^MI_min")
+
 
 
 def scenario_from_args(args: argparse.Namespace, name: str | None = None):
@@ -83,7 +103,7 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     plan = read_plan(args.plan)
     ev = plan.evaluate()
     if args.json:
-        print(json.dumps({"scheme": plan.scheme, **ev.to_dict()}))
+        print(json.dumps({"scheme": plan.scheme, **ev.to_dict()}, allow_nan=False))
     else:
         print(_format_table(plan, ev))
     return 0
@@ -107,21 +127,29 @@ def cmd_scenario_list(args: argparse.Namespace) -> int:
 
 # --- plan -------------------------------------------------------------------------------
 def cmd_plan_straight(args: argparse.Namespace) -> int:
-    from coisac_env.plan import straight_plan, write_plan
+    from coisac_env.plan import check_output_path, straight_plan, write_plan
 
-    plan = straight_plan(scenario_from_args(args)).with_metrics()
+    sc = scenario_from_args(args)
     if args.out:
-        write_plan(args.out, plan, with_metrics=False)
+        check_output_path(args.out, force=args.force)
+    plan = straight_plan(sc).with_metrics()
+    if args.out:
+        write_plan(args.out, plan, with_metrics=False, force=args.force)
         ev = plan.metrics
-        print(f"wrote {args.out}: sum rate {ev['sum_rate']:.4f}, radar MI {ev['radar_mi']:.4f}, "
+        print(f"wrote {safe_text(args.out)}: sum rate {_num(ev['sum_rate'])}, radar MI {_num(ev['radar_mi'])}, "
               f"delta {plan.delta[0]:.4f}, feasible {ev['feasible']}")  # fmt: skip
     else:
-        print(json.dumps(plan.to_dict()))
+        print(json.dumps(plan.to_dict(), allow_nan=False))
     return 0
 
 
+def _num(value: float | None) -> str:
+    """A metric for a one-line summary (``None`` is a non-finite value, reported as a violation)."""
+    return "non-finite" if value is None else f"{value:.4f}"
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = Parser(
         prog="coisac", description="Cooperative ISAC for low-altitude UAV networks: physics, optimizer, RL."
     )
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
@@ -144,7 +172,7 @@ def build_parser() -> argparse.ArgumentParser:
     psub = p.add_subparsers(dest="plan_command", metavar="KIND", required=True)
     q = psub.add_parser("straight", help="straight lines, uniform powers, smallest uniform delta meeting the MI budget")
     add_scenario_args(q)
-    q.add_argument("--out", metavar="PLAN.json", help="write here (atomically); default: print JSON")
+    add_out_args(q, "write here (atomically, a regular file); default: print JSON", metavar="PLAN.json")
     q.set_defaults(func=cmd_plan_straight)
 
     for name in EXTENSIONS:
@@ -161,8 +189,20 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    """Run one ``coisac`` command; returns the exit status (0 ok, 2 bad input, others per command).
+
+    Usage errors (argparse) and :class:`InputError` print one line on stderr and return 2.
+    A ``RecursionError``, ``OverflowError``, ``UnicodeError`` or ``MemoryError`` while the
+    arguments are parsed is bad input too; raised later, inside a command, it is a bug and
+    surfaces as a traceback (the library turns malformed input into ``InputError`` itself).
+    """
     parser = build_parser()
-    args = parser.parse_args(argv)
+    try:
+        args = parser.parse_args(argv)
+    except SystemExit as exc:  # --help (0) or a usage error (2, already printed on one line)
+        return exc.code if isinstance(exc.code, int) else (0 if exc.code is None else fail(str(exc.code)))
+    except (RecursionError, OverflowError, UnicodeError, MemoryError) as exc:
+        return fail(f"cannot parse the arguments ({exc.__class__.__name__})")
     try:
         return int(args.func(args) or 0)
     except InputError as exc:

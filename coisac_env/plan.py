@@ -15,6 +15,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import stat
 import tempfile
 from collections.abc import Mapping
 from dataclasses import dataclass, field
@@ -26,12 +27,16 @@ import numpy as np
 from coisac_env.errors import InputError
 from coisac_env.physics.metrics import Evaluation, evaluate
 from coisac_env.scenario import Scenario
+from coisac_env.validate import _kind, boundary, json_value, loads, read_text, real_array, safe_text, show, text
+from coisac_env.validate import path as _path
 
 __all__ = [
     "FORMAT",
     "Plan",
     "read_plan",
     "write_plan",
+    "check_output_path",
+    "write_bytes_atomic",
     "write_json_atomic",
     "write_text_atomic",
     "straight_line_trajectory",
@@ -39,15 +44,16 @@ __all__ = [
 ]
 
 FORMAT = "coisac-plan/1"
+_ARRAYS = ("trajectory", "delta", "comm_power", "sensing_power")
 
 
 def _array(data: Mapping[str, Any], name: str, shape: tuple[int, ...], nonnegative: bool = False) -> np.ndarray:
+    """``data[name]`` as a finite float64 array of ``shape`` (strict: no strings, bools or ragged lists)."""
     if name not in data:
         raise InputError(f"plan.{name}: missing")
-    try:
-        arr = np.asarray(data[name], dtype=float)
-    except (TypeError, ValueError):
-        raise InputError(f"plan.{name}: expected a numeric array of shape {list(shape)}") from None
+    arr = data[name] if isinstance(data[name], np.ndarray) and data[name].dtype == float else None
+    if arr is None:
+        arr = real_array(f"plan.{name}", data[name], shape)
     if arr.shape != shape:
         raise InputError(f"plan.{name}: expected shape {list(shape)}, got {list(arr.shape)}")
     bad = ~np.isfinite(arr)
@@ -57,7 +63,7 @@ def _array(data: Mapping[str, Any], name: str, shape: tuple[int, ...], nonnegati
     if nonnegative and (arr < 0).any():
         where = tuple(int(i) for i in np.argwhere(arr < 0)[0])
         raise InputError(f"plan.{name}{list(where)}: powers must be >= 0, got {float(arr[where])}")
-    return arr
+    return np.array(arr, dtype=float)
 
 
 @dataclass(frozen=True)
@@ -86,10 +92,16 @@ class Plan:
 
     def __post_init__(self) -> None:
         sc = self.scenario
+        if not isinstance(sc, Scenario):
+            raise InputError(f"plan.scenario: expected a Scenario, got {show(sc)}")
+        object.__setattr__(self, "scheme", text("plan.scheme", self.scheme))
         n, k, m = sc.num_slots, sc.num_uavs, sc.num_bs
+        grid = (n, m, sc.codebook.q, sc.codebook.l)
         sensing = self.sensing_power
-        if np.ndim(sensing) == 3 and np.shape(sensing)[-1] == sc.num_beams:  # accept (N, M, B) too
-            sensing = np.reshape(sensing, (*np.shape(sensing)[:2], sc.codebook.q, sc.codebook.l))
+        if not (isinstance(sensing, np.ndarray) and sensing.dtype == float):
+            sensing = real_array("plan.sensing_power", sensing, grid)
+        if sensing.shape == (n, m, sc.num_beams):  # accept (N, M, B) too
+            sensing = sensing.reshape(grid)
         data = {
             "trajectory": self.trajectory,
             "delta": self.delta,
@@ -102,7 +114,7 @@ class Plan:
         object.__setattr__(
             self,
             "sensing_power",
-            _array(data, "sensing_power", (n, m, sc.codebook.q, sc.codebook.l), nonnegative=True),
+            _array(data, "sensing_power", grid, nonnegative=True),
         )
 
     def evaluate(self) -> Evaluation:
@@ -132,10 +144,18 @@ class Plan:
         return out
 
     @classmethod
+    @boundary("plan")
     def from_dict(cls, data: Any) -> Plan:
-        """Validate and build; raises :class:`InputError` naming the bad field."""
+        """Validate and build; raises :class:`InputError` naming the bad field.
+
+        Besides the four arrays (strictly numeric, finite, of the scenario's shapes), every
+        other value of the document (scheme, metrics, extra keys) must be strict JSON:
+        finite numbers, strings without NUL or lone surrogates, at most
+        :data:`~coisac_env.validate.MAX_JSON_DEPTH` levels deep.
+        """
         if not isinstance(data, Mapping):
             raise InputError(f"plan: expected a JSON object, got {type(data).__name__}")
+        json_value("plan", {k: v for k, v in data.items() if k not in _ARRAYS})
         fmt = data.get("format")
         if fmt != FORMAT:
             raise InputError(f"plan.format: expected {FORMAT!r}, got {fmt!r}")
@@ -151,8 +171,8 @@ class Plan:
         if not isinstance(scheme, str):
             raise InputError(f"plan.scheme: expected a string, got {scheme!r}")
         metrics = data.get("metrics", {})
-        known = {"format", "scheme", "scenario", "trajectory", "delta", "comm_power", "sensing_power", "metrics"}
-        for name in ("trajectory", "delta", "comm_power", "sensing_power"):
+        known = {"format", "scheme", "scenario", *_ARRAYS, "metrics"}
+        for name in _ARRAYS:
             if name not in data:
                 raise InputError(f"plan.{name}: missing")
         return cls(
@@ -167,78 +187,143 @@ class Plan:
         )
 
 
-def _nonfinite_at(value: Any, name: str, index: tuple[int, ...] = ()) -> str | None:
-    """Where parsed JSON holds its first NaN or infinity, as an error message naming the field."""
-    where = f"{name}{list(index)}" if index else name
-    if isinstance(value, float):
-        return None if math.isfinite(value) else f"{where}: must be finite, got {value}"
-    if isinstance(value, list):
-        for i, item in enumerate(value):
-            found = _nonfinite_at(item, name, (*index, i))
-            if found:
-                return found
-    elif isinstance(value, dict):
-        for key, item in value.items():
-            found = _nonfinite_at(item, f"{where}.{key}")
-            if found:
-                return found
-    return None
-
-
+@boundary("plan")
 def read_plan(path: str | Path) -> Plan:
-    """Read and validate a plan file."""
-    path = Path(path)
+    """Read and validate a plan file (a regular UTF-8 file of strict JSON, then :meth:`Plan.from_dict`)."""
+    file = _path("plan", path)
     try:
-        text = path.read_text()
+        raw = read_text("plan", file)
     except FileNotFoundError:
-        raise InputError(f"plan: {str(path)!r}: no such file") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise InputError(f"plan: cannot read {str(path)!r} ({exc.__class__.__name__}: {exc})") from None
+        raise InputError(f"plan: {str(file)!r}: no such file") from None
     try:
-        data = json.loads(text)
+        data = loads("plan", raw, check=False)
     except json.JSONDecodeError as exc:
-        raise InputError(f"plan: {str(path)!r} is not valid JSON ({exc})") from None
-    # NaN and Infinity are not JSON, but Python's parser accepts them: reject them, naming the field.
-    problem = _nonfinite_at(data, "plan")
-    if problem:
-        raise InputError(problem)
+        raise InputError(f"plan: {str(file)!r} is not valid JSON ({exc})") from None
     return Plan.from_dict(data)
 
 
-def write_text_atomic(path: str | Path, text: str) -> Path:
-    """Write text to ``path`` atomically: a temporary file in the same folder, then a rename.
+def _umask() -> int:
+    """The process umask (read from /proc where possible, so no other thread sees it change)."""
+    try:
+        with open("/proc/self/status") as fh:
+            for line in fh:
+                if line.startswith("Umask:"):
+                    return int(line.split()[1], 8)
+    except (OSError, ValueError, IndexError):
+        pass
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return mask
+
+
+def check_output_path(path: str | Path, force: bool = False, what: str = "--out") -> Path:
+    """Check an output destination before any work; returns the file that will be replaced.
+
+    Rules (``docs/inputs.md``): the destination is a regular file or does not exist yet (a
+    directory, device, FIFO or socket is refused); a symbolic link is refused unless
+    ``force``, and then its target is what gets replaced; the nearest existing ancestor
+    folder must be a folder we may write in (missing folders are created on write).
+
+    Args:
+        path: the destination the user named.
+        force: allow writing through a symbolic link.
+        what: the option or field, for messages.
+
+    Returns:
+        The real file to write (``path`` itself, or a symlink's resolved target).
+
+    Raises:
+        InputError: naming ``what`` and the path.
+    """
+    dest = _path(what, path)
+    shown = show(safe_text(dest))
+    try:
+        st: os.stat_result | None = os.lstat(dest)
+    except FileNotFoundError:
+        st = None
+    except OSError as exc:
+        raise InputError(f"{what}: cannot use {shown} ({exc.strerror})") from None
+    target = dest
+    if st is not None and stat.S_ISLNK(st.st_mode):
+        if not force:
+            raise InputError(
+                f"{what}: {shown} is a symbolic link; refusing to replace it (--force writes to its target)"
+            )
+        target = Path(os.path.realpath(dest))
+        try:
+            st = os.stat(target)
+        except FileNotFoundError:
+            st = None  # a dangling link: its target is created
+        except OSError as exc:
+            raise InputError(f"{what}: cannot use {shown} ({exc.strerror})") from None
+    if st is not None and not stat.S_ISREG(st.st_mode):
+        raise InputError(f"{what}: {shown} is {_kind(st.st_mode)}; only a regular file can be written")
+    folder = target.parent
+    while not os.path.lexists(folder) and folder != folder.parent:
+        folder = folder.parent
+    if not folder.is_dir():
+        raise InputError(f"{what}: cannot create {shown}: {show(safe_text(folder))} is not a folder")
+    if not os.access(folder, os.W_OK | os.X_OK):
+        raise InputError(f"{what}: cannot write in {show(safe_text(folder))} (permission denied)")
+    return target
+
+
+def write_bytes_atomic(path: str | Path, data: bytes, force: bool = False) -> Path:
+    """Write bytes to ``path`` atomically: a temporary file in the same folder, then a rename.
 
     A failure (full disk, interrupt) leaves any previous file untouched and no half-written
-    result.
+    result. :func:`check_output_path` decides what may be written (regular files only; a
+    symlink only with ``force``, which replaces its target). An existing file keeps its
+    permission bits (and, when run as root, its owner); a new file gets ``0o666 & ~umask``,
+    as a plain ``open`` would.
+
+    Returns:
+        ``path`` as given.
     """
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    target = check_output_path(path, force=force)
     try:
-        with os.fdopen(fd, "w", newline="") as fh:
-            fh.write(text)
+        old: os.stat_result | None = os.stat(target)
+    except FileNotFoundError:
+        old = None
+    target.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp", dir=target.parent)
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            fh.write(data)
             fh.flush()
             os.fsync(fh.fileno())
-        os.replace(tmp, path)
+        os.chmod(tmp, stat.S_IMODE(old.st_mode) if old is not None else 0o666 & ~_umask())
+        if old is not None and os.geteuid() == 0:
+            os.chown(tmp, old.st_uid, old.st_gid)
+        os.replace(tmp, target)
     except BaseException:
         if os.path.exists(tmp):
             os.unlink(tmp)
         raise
-    return path
+    return Path(path)
 
 
-def write_json_atomic(path: str | Path, data: Any, indent: int | None = 1) -> Path:
-    """Write JSON to ``path`` atomically (:func:`write_text_atomic`).
+def write_text_atomic(path: str | Path, text: str, force: bool = False) -> Path:
+    """Write UTF-8 text to ``path`` atomically (:func:`write_bytes_atomic`, same rules)."""
+    try:
+        data = text.encode("utf-8")
+    except UnicodeEncodeError:
+        raise InputError(f"cannot write {show(safe_text(path))}: the text holds a lone surrogate") from None
+    return write_bytes_atomic(path, data, force=force)
+
+
+def write_json_atomic(path: str | Path, data: Any, indent: int | None = 1, force: bool = False) -> Path:
+    """Write strict JSON to ``path`` atomically (:func:`write_text_atomic`).
 
     The JSON text is made before anything is written, so a value JSON cannot hold (NaN, an
     unknown type) fails with no file touched.
     """
-    return write_text_atomic(path, json.dumps(data, indent=indent, allow_nan=False) + "\n")
+    return write_text_atomic(path, json.dumps(data, indent=indent, allow_nan=False) + "\n", force=force)
 
 
-def write_plan(path: str | Path, plan: Plan, with_metrics: bool = True) -> Path:
+def write_plan(path: str | Path, plan: Plan, with_metrics: bool = True, force: bool = False) -> Path:
     """Write a plan atomically (with freshly computed metrics unless told otherwise)."""
-    return write_json_atomic(path, (plan.with_metrics() if with_metrics else plan).to_dict())
+    return write_json_atomic(path, (plan.with_metrics() if with_metrics else plan).to_dict(), force=force)
 
 
 def straight_line_trajectory(scenario: Scenario) -> np.ndarray:

@@ -16,6 +16,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
+import os
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from functools import cached_property
@@ -25,6 +26,27 @@ from typing import Any
 import numpy as np
 
 from coisac_env.errors import InputError
+from coisac_env.validate import (
+    MAX_ARRAY_SIDE,
+    MAX_BEAMS,
+    MAX_BS,
+    MAX_CODEBOOK_SIDE,
+    MAX_MAGNITUDE,
+    MAX_SLOTS,
+    MAX_SPACING_WAVELENGTHS,
+    MAX_UAVS,
+    NOISE_DBM_RANGE,
+    boundary,
+    check_sizes,
+    integer,
+    loads,
+    read_text,
+    real,
+    real_array,
+    show,
+    text,
+)
+from coisac_env.validate import path as _path
 
 __all__ = [
     "ArrayConfig",
@@ -39,53 +61,43 @@ __all__ = [
 
 
 def _finite(name: str, value: Any) -> float:
-    if isinstance(value, (bool, np.bool_)):
-        raise InputError(f"{name}: expected a number, got {value!r}")
-    try:
-        out = float(value)
-    except (TypeError, ValueError):
-        raise InputError(f"{name}: expected a number, got {value!r}") from None
-    if not math.isfinite(out):
-        raise InputError(f"{name}: must be finite, got {value!r}")
-    return out
+    """A finite real within +-MAX_MAGNITUDE (strings, bools and NaN refused)."""
+    return real(name, value, low=-MAX_MAGNITUDE, high=MAX_MAGNITUDE)
 
 
 def _positive(name: str, value: Any) -> float:
-    out = _finite(name, value)
-    if out <= 0:
-        raise InputError(f"{name}: must be > 0, got {value!r}")
-    return out
+    return real(name, value, low=0.0, low_open=True, high=MAX_MAGNITUDE)
 
 
-def _positive_int(name: str, value: Any, minimum: int = 1) -> int:
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer, float)):
-        raise InputError(f"{name}: expected an integer, got {value!r}")
-    if isinstance(value, float) and (not math.isfinite(value) or value != int(value)):
-        raise InputError(f"{name}: expected an integer, got {value!r}")
-    out = int(value)
-    if out < minimum:
-        raise InputError(f"{name}: must be >= {minimum}, got {value!r}")
-    return out
+def _nonnegative(name: str, value: Any) -> float:
+    return real(name, value, low=0.0, high=MAX_MAGNITUDE)
 
 
-def _points(name: str, value: Any, count: int | None = None) -> tuple[tuple[float, float], ...]:
+def _positive_int(name: str, value: Any, minimum: int = 1, maximum: int = MAX_SLOTS) -> int:
+    return integer(name, value, minimum=minimum, maximum=maximum)
+
+
+def _points(name: str, value: Any, count: int | None = None, limit: int = MAX_UAVS) -> tuple[tuple[float, float], ...]:
     """Validate a list of 2-D points (metres) and freeze it as a tuple of pairs."""
-    try:
-        arr = np.asarray(value, dtype=float)
-    except (TypeError, ValueError):
-        raise InputError(f"{name}: expected a list of [x, y] points, got {value!r}") from None
+    if isinstance(value, (str, bytes, Mapping)):
+        raise InputError(f"{name}: expected a list of [x, y] points, got {show(value)}")
+    arr = real_array(name, value)
     if arr.ndim != 2 or arr.shape[1] != 2 or arr.shape[0] == 0:
-        raise InputError(f"{name}: expected a non-empty list of [x, y] points, got {value!r}")
+        raise InputError(f"{name}: expected a non-empty list of [x, y] points, got {show(value)}")
     if not np.all(np.isfinite(arr)):
-        raise InputError(f"{name}: must be finite, got {value!r}")
+        raise InputError(f"{name}: must be finite, got {show(value)}")
+    if np.any(np.abs(arr) > MAX_MAGNITUDE):
+        raise InputError(f"{name}: coordinates must be within +-{MAX_MAGNITUDE:g} m, got {show(value)}")
+    if arr.shape[0] > limit:
+        raise InputError(f"{name}: at most {limit} points (the size limit, docs/inputs.md), got {arr.shape[0]}")
     if count is not None and arr.shape[0] != count:
         raise InputError(f"{name}: expected {count} points, got {arr.shape[0]}")
     return tuple((float(x), float(y)) for x, y in arr)
 
 
 def _range(name: str, value: Any) -> tuple[float, float]:
-    if not isinstance(value, Sequence) or len(value) != 2:
-        raise InputError(f"{name}: expected [low, high], got {value!r}")
+    if isinstance(value, (str, bytes, Mapping)) or not isinstance(value, (Sequence, np.ndarray)) or len(value) != 2:
+        raise InputError(f"{name}: expected [low, high], got {show(value)}")
     lo, hi = _finite(f"{name}[0]", value[0]), _finite(f"{name}[1]", value[1])
     if hi <= lo:
         raise InputError(f"{name}: empty range [{lo}, {hi}] (need low < high)")
@@ -109,10 +121,16 @@ class ArrayConfig:
     spacing_m: float = 0.05
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "nx", _positive_int("array.nx", self.nx))
-        object.__setattr__(self, "ny", _positive_int("array.ny", self.ny))
+        object.__setattr__(self, "nx", _positive_int("array.nx", self.nx, maximum=MAX_ARRAY_SIDE))
+        object.__setattr__(self, "ny", _positive_int("array.ny", self.ny, maximum=MAX_ARRAY_SIDE))
         object.__setattr__(self, "wavelength_m", _positive("array.wavelength_m", self.wavelength_m))
         object.__setattr__(self, "spacing_m", _positive("array.spacing_m", self.spacing_m))
+        ratio = self.spacing_m / self.wavelength_m
+        if not ratio <= MAX_SPACING_WAVELENGTHS:
+            raise InputError(
+                f"array.spacing_m: spacing / wavelength = {ratio:g} (spacing_m={self.spacing_m!r}, "
+                f"wavelength_m={self.wavelength_m!r}) is above the limit of {MAX_SPACING_WAVELENGTHS:g}"
+            )
 
     @property
     def num_elements(self) -> int:
@@ -135,8 +153,12 @@ class CodebookConfig:
     azimuth_deg: tuple[float, float] = (-180.0, 180.0)
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "q", _positive_int("codebook.q", self.q))
-        object.__setattr__(self, "l", _positive_int("codebook.l", self.l))
+        object.__setattr__(self, "q", _positive_int("codebook.q", self.q, maximum=MAX_CODEBOOK_SIDE))
+        object.__setattr__(self, "l", _positive_int("codebook.l", self.l, maximum=MAX_CODEBOOK_SIDE))
+        if self.q * self.l > MAX_BEAMS:
+            raise InputError(
+                f"codebook.q: q * l = {self.q} * {self.l} = {self.q * self.l} beams is above the limit of {MAX_BEAMS}"
+            )
         object.__setattr__(self, "zenith_deg", _range("codebook.zenith_deg", self.zenith_deg))
         object.__setattr__(self, "azimuth_deg", _range("codebook.azimuth_deg", self.azimuth_deg))
 
@@ -201,31 +223,30 @@ class Scenario:
         def put(name: str, value: Any) -> None:
             object.__setattr__(self, name, value)
 
-        put("num_slots", _positive_int("num_slots", self.num_slots, minimum=2))
+        put("num_slots", _positive_int("num_slots", self.num_slots, minimum=2, maximum=MAX_SLOTS))
         put("duration_s", _positive("duration_s", self.duration_s))
         for name in ("v_max_mps", "beta0", "radar_ref_gain", "p_comm_max_w", "p_sense_max_w"):
             put(name, _positive(name, getattr(self, name)))
+        lo, hi = NOISE_DBM_RANGE
         for name in ("noise_uav_dbm", "noise_bs_dbm"):
-            put(name, _finite(name, getattr(self, name)))
+            put(name, real(name, getattr(self, name), low=lo, high=hi))
         for name in ("d_min_m", "mi_min_bits"):
-            value = _finite(name, getattr(self, name))
-            if value < 0:
-                raise InputError(f"{name}: must be >= 0, got {value!r}")
-            put(name, value)
+            put(name, _nonnegative(name, getattr(self, name)))
         put("array", _nested(ArrayConfig, "array", self.array))
         put("codebook", _nested(CodebookConfig, "codebook", self.codebook))
-        put("bs_positions_m", _points("bs_positions_m", self.bs_positions_m))
+        put("bs_positions_m", _points("bs_positions_m", self.bs_positions_m, limit=MAX_BS))
         put("start_m", _points("start_m", self.start_m))
         k = len(self.start_m)
         put("end_m", _points("end_m", self.end_m, count=k))
         alt = self.altitude_m
-        if isinstance(alt, (int, float, np.floating, np.integer)) and not isinstance(alt, bool):
+        if isinstance(alt, (int, float, np.floating, np.integer)) and not isinstance(alt, (bool, np.bool_)):
             alt = [alt] * k
-        if not isinstance(alt, Sequence) and not isinstance(alt, np.ndarray):
-            raise InputError(f"altitude_m: expected a number or a list of {k}, got {alt!r}")
+        if isinstance(alt, (str, bytes, Mapping)) or not isinstance(alt, (Sequence, np.ndarray)) or np.ndim(alt) != 1:
+            raise InputError(f"altitude_m: expected a number or a list of {k}, got {show(alt)}")
         if len(alt) != k:
             raise InputError(f"altitude_m: expected {k} altitudes (one per UAV), got {len(alt)}")
         put("altitude_m", tuple(_positive(f"altitude_m[{i}]", a) for i, a in enumerate(alt)))
+        check_sizes(self.num_slots, k, len(self.bs_positions_m), self.codebook.num_beams)
         self._check_geometry()
 
     def _check_geometry(self) -> None:
@@ -333,6 +354,7 @@ class Scenario:
         }
 
     @classmethod
+    @boundary("scenario")
     def from_dict(cls, data: Mapping[str, Any]) -> Scenario:
         """Build from MODEL.md's JSON form: unknown keys are ignored, missing keys take defaults.
 
@@ -347,6 +369,7 @@ class Scenario:
             kwargs["altitude_m"] = 80.0
         return cls(**kwargs)
 
+    @boundary("scenario")
     def with_overrides(self, **overrides: Any) -> Scenario:
         """A copy with some fields replaced.
 
@@ -366,18 +389,22 @@ class Scenario:
                 if sub not in data[head]:
                     raise InputError(f"unknown scenario field {key!r}")
                 data[head] = {**data[head], sub: value}
+            elif head in ("array", "codebook") and isinstance(value, (ArrayConfig, CodebookConfig)):
+                data[head] = dataclasses.asdict(value)
             elif head in ("array", "codebook") and isinstance(value, Mapping):
                 data[head] = {**data[head], **value}
             else:
                 data[head] = value
         if "start_m" in overrides and "altitude_m" not in overrides:
-            k = len(overrides["start_m"]) if isinstance(overrides["start_m"], Sequence) else None
+            new_start = overrides["start_m"]
+            k = len(new_start) if isinstance(new_start, (list, tuple, np.ndarray)) and np.ndim(new_start) else None
             if k is not None and k != len(self.altitude_m):
                 data["altitude_m"] = [self.altitude_m[0]] * k
         return Scenario.from_dict(data)
 
     def to_json(self, indent: int | None = 2) -> str:
-        return json.dumps(self.to_dict(), indent=indent)
+        """The scenario as strict JSON text (MODEL.md's form)."""
+        return json.dumps(self.to_dict(), indent=indent, allow_nan=False)
 
 
 def _readonly(value: Any) -> np.ndarray:
@@ -397,44 +424,61 @@ PRESETS: dict[str, Scenario] = {
 }
 
 
-def parse_override(text: str, flag: str = "--set") -> tuple[str, Any]:
-    """Parse a CLI ``key=value`` option; the value is JSON when it parses, else a string."""
-    key, sep, raw = text.partition("=")
+@boundary("--set")
+def parse_override(item: str, flag: str = "--set") -> tuple[str, Any]:
+    """Parse a CLI ``key=value`` option; the value is JSON when it parses, else a string.
+
+    The JSON is strict (:func:`coisac_env.validate.loads`): ``NaN``/``Infinity``, absurd
+    nesting, integers beyond a float's range and strings holding NUL or a lone surrogate are
+    refused, naming the key. A value that is not JSON stays a string; the field that receives
+    it decides whether a string is allowed (a scenario's numeric fields refuse it).
+    """
+    item = text(flag, item)
+    key, sep, raw = item.partition("=")
     key = key.strip()
     if not sep or not key:
-        raise InputError(f"{flag}: expected key=value, got {text!r}")
+        raise InputError(f"{flag}: expected key=value, got {item!r}")
     try:
-        value = json.loads(raw)
+        value = loads(f"{flag} {key}", raw)
     except json.JSONDecodeError:
         value = raw
     return key, value
 
 
+@boundary("options")
 def parse_pairs(items: Sequence[str] | None, flag: str) -> dict[str, Any]:
     """Parse repeated ``key=value`` CLI options (``--set``, ``--hp``, ``--env-opt``...) into a dict."""
-    return dict(parse_override(item, flag) for item in items or [])
+    if items is None:
+        return {}
+    if isinstance(items, (str, bytes)) or not isinstance(items, Sequence):
+        raise InputError(f"{flag}: expected a list of key=value strings, got {show(items)}")
+    return dict(parse_override(item, flag) for item in items)
 
 
+@boundary("scenario")
 def load_scenario(name_or_path: str | Path) -> Scenario:
     """A preset by name (``paper-1``, ``paper-2``) or a scenario JSON file.
 
     A plan file (``coisac-plan/1``) is accepted too: its embedded scenario is returned.
     """
-    key = str(name_or_path)
-    if key in PRESETS:
-        return PRESETS[key]
-    path = Path(key)
-    if not path.is_file():
+    if isinstance(name_or_path, str) and name_or_path in PRESETS:
+        return PRESETS[name_or_path]
+    file = _path("scenario", name_or_path)
+    key = str(file)
+    if not os.path.lexists(file):
         raise InputError(f"scenario: {key!r} is neither a preset ({', '.join(PRESETS)}) nor a file")
     try:
-        data = json.loads(path.read_text())
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        data = loads("scenario", read_text("scenario", file))
+    except FileNotFoundError:
+        raise InputError(f"scenario: {key!r} is neither a preset ({', '.join(PRESETS)}) nor a file") from None
+    except json.JSONDecodeError as exc:
         raise InputError(f"scenario: cannot read {key!r} as JSON ({exc})") from None
     if isinstance(data, Mapping) and data.get("format") == "coisac-plan/1":
         data = data.get("scenario")
     return Scenario.from_dict(data)
 
 
+@boundary("scenario")
 def get_scenario(name: str, **overrides: Any) -> Scenario:
     """A preset or file, with optional overrides (see :meth:`Scenario.with_overrides`)."""
     sc = load_scenario(name)

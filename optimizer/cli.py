@@ -21,10 +21,12 @@ EXIT_INFEASIBLE = 3
 def cmd_optimize(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
-    from coisac_env.plan import write_json_atomic
+    from coisac_env.plan import check_output_path, write_json_atomic
     from optimizer import solve
 
     sc = scenario_from_args(args)
+    if args.out:
+        check_output_path(args.out, force=args.force)  # before the solve: a bad --out fails at once
     if args.p_max is not None:
         if not args.p_max > 0:
             raise InputError(f"--p-max: must be > 0, got {args.p_max!r}")
@@ -56,7 +58,7 @@ def cmd_optimize(args: argparse.Namespace) -> int:
             status=EXIT_INFEASIBLE,
         )
     if args.out:
-        write_json_atomic(args.out, res.plan_dict)
+        write_json_atomic(args.out, res.plan_dict, force=args.force)
     m = res.plan.metrics
     times = ", ".join(f"{k} {v:.2f}s" for k, v in res.block_times().items())
     print(
@@ -95,5 +97,6 @@ def register(subparsers) -> None:
         help="an extra start: a plan file (e.g. a learned policy's); its powers and delta too if feasible",
     )
     p.add_argument("--out", metavar="PLAN.json", help="write the plan here (atomically)")
+    p.add_argument("--force", action="store_true", help="allow --out to be a symbolic link (its target is replaced)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_optimize)

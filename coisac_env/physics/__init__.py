@@ -18,6 +18,7 @@ from coisac_env.physics.comm import (
 )
 from coisac_env.physics.constraints import (
     CONSTRAINTS,
+    NON_FINITE,
     POS_TOL_M,
     REL_TOL,
     Violation,
@@ -69,6 +70,7 @@ from coisac_env.physics.sensing import (
 
 __all__ = [
     "CONSTRAINTS",
+    "NON_FINITE",
     "Codebook",
     "Evaluation",
     "FEJER_TAYLOR_BELOW",

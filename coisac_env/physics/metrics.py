@@ -6,6 +6,7 @@ through :func:`evaluate`, so a sum rate or an MI has exactly one definition.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -37,7 +38,7 @@ class Evaluation:
         rate_per_uav: (N, K) (1 - delta[n]) log2(1 + gamma_k[n]).
         comm_sinr: (N, K) gamma^c, linear.
         mi_per_slot: (N,) radar MI collected in each slot, bits.
-        violations: broken constraints of (P1).
+        violations: broken constraints of (P1), and ``non_finite`` for NaN or infinite rates.
     """
 
     sum_rate: float
@@ -50,20 +51,38 @@ class Evaluation:
 
     @property
     def feasible(self) -> bool:
-        return not self.violations
+        """No violation, and finite sum rate and MI (a NaN is never feasible, even unchecked)."""
+        return not self.violations and math.isfinite(self.sum_rate) and math.isfinite(self.radar_mi)
 
     def to_dict(self) -> dict:
-        """JSON-ready metrics (MODEL.md's field names)."""
+        """Strict-JSON-ready metrics (MODEL.md's field names); a non-finite number becomes ``None``.
+
+        A non-finite value is always accompanied by a violation (:func:`evaluate` checks), so
+        ``feasible`` is then False.
+        """
         return {
-            "sum_rate": float(self.sum_rate),
-            "radar_mi": float(self.radar_mi),
+            "sum_rate": _finite_or_none(self.sum_rate),
+            "radar_mi": _finite_or_none(self.radar_mi),
             "feasible": self.feasible,
-            "rate_per_slot": self.rate_per_slot.tolist(),
-            "rate_per_uav": self.rate_per_uav.tolist(),
-            "sum_rate_per_uav": self.rate_per_uav.sum(axis=0).tolist(),
-            "mi_per_slot": self.mi_per_slot.tolist(),
+            "rate_per_slot": _json_list(self.rate_per_slot),
+            "rate_per_uav": _json_list(self.rate_per_uav),
+            "sum_rate_per_uav": _json_list(self.rate_per_uav.sum(axis=0)),
+            "mi_per_slot": _json_list(self.mi_per_slot),
             "violations": [v.to_dict() for v in self.violations],
         }
+
+
+def _finite_or_none(value: float) -> float | None:
+    value = float(value)
+    return value if math.isfinite(value) else None
+
+
+def _json_list(arr: np.ndarray) -> list:
+    """``arr.tolist()`` with NaN and infinities as ``None``."""
+    arr = np.asarray(arr, dtype=float)
+    if np.all(np.isfinite(arr)):
+        return arr.tolist()
+    return np.where(np.isfinite(arr), arr, None).tolist()
 
 
 def evaluate(
@@ -91,17 +110,20 @@ def evaluate(
     delta = np.asarray(delta, dtype=float)
     comm_power = np.asarray(comm_power, dtype=float)
     sp = flat_beams(sensing_power, scenario)
-    sinr = comm_sinr(channel_gains(traj, scenario), comm_power, scenario.noise_uav_w)
-    per_uav = uav_rates(sinr, delta)
-    mi_slots = slot_mi(sensing_sinr(sensing_coefficients(traj, scenario), sp), delta)
-    mi = float(mi_slots.sum())
-    violations = check_constraints(scenario, traj, delta, comm_power, sp, mi) if check else []
-    return Evaluation(
-        sum_rate=float(per_uav.sum()),
-        radar_mi=mi,
-        rate_per_slot=per_uav.sum(axis=-1),
-        rate_per_uav=per_uav,
-        comm_sinr=sinr,
-        mi_per_slot=mi_slots,
-        violations=violations,
-    )
+    # Extreme (but finite) inputs may overflow: the result is then non-finite and reported as
+    # a violation, so numpy's warnings would only repeat it on stderr.
+    with np.errstate(over="ignore", invalid="ignore", divide="ignore", under="ignore"):
+        sinr = comm_sinr(channel_gains(traj, scenario), comm_power, scenario.noise_uav_w)
+        per_uav = uav_rates(sinr, delta)
+        mi_slots = slot_mi(sensing_sinr(sensing_coefficients(traj, scenario), sp), delta)
+        mi = float(mi_slots.sum())
+        violations = check_constraints(scenario, traj, delta, comm_power, sp, mi, per_uav) if check else []
+        return Evaluation(
+            sum_rate=float(per_uav.sum()),
+            radar_mi=mi,
+            rate_per_slot=per_uav.sum(axis=-1),
+            rate_per_uav=per_uav,
+            comm_sinr=sinr,
+            mi_per_slot=mi_slots,
+            violations=violations,
+        )
