@@ -239,7 +239,7 @@ def check_output_path(path: str | Path, force: bool = False, what: str = "--out"
     shown = show(safe_text(dest))
     try:
         st: os.stat_result | None = os.lstat(dest)
-    except FileNotFoundError:
+    except (FileNotFoundError, NotADirectoryError):  # the latter: an ancestor is a file (reported below)
         st = None
     except OSError as exc:
         raise InputError(f"{what}: cannot use {shown} ({exc.strerror})") from None

@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import json
+import os
+import stat
 import subprocess
 import sys
 from pathlib import Path
@@ -191,3 +193,169 @@ def test_installed_console_script(tmp_path, small_plan_dict):
     proc = subprocess.run([*cmd, "evaluate", bad], capture_output=True, text=True, timeout=120)
     assert proc.returncode == 2 and proc.stdout == ""
     assert proc.stderr.strip() == "coisac: error: plan.delta[0]: must be finite, got inf"
+
+
+# --- issue 10 reproducers (each one: a one-line error, exit 2, or a correct result) -----------
+def _strict_json(text):
+    def refuse(token):
+        raise AssertionError(f"non-JSON token {token} in the output")
+
+    return json.loads(text, parse_constant=refuse)
+
+
+def test_issue10_degenerate_array_is_refused_not_certified_feasible(tmp_path, capsys, small_plan_dict):
+    """Item 1: wavelength 1e-300 and spacing 1e300 gave sum_rate NaN and feasible true, exit 0."""
+    small_plan_dict["scenario"]["array"].update(wavelength_m=1e-300, spacing_m=1e300)
+    for extra in ([], ["--json"]):
+        assert_one_line_error(
+            *run(capsys, "evaluate", _write(tmp_path, small_plan_dict), *extra),
+            "plan.scenario.array.spacing_m: must be <= 1e+12, got 1e+300",
+        )
+
+
+def test_issue10_evaluate_json_is_strict_when_figures_overflow(tmp_path, capsys, small_plan_dict):
+    """Item 1: delta[0] = 1e308 made --json print -Infinity; now null figures and violations."""
+    small_plan_dict["delta"][0] = 1e308
+    status, out, err = run(capsys, "evaluate", _write(tmp_path, small_plan_dict), "--json")
+    assert status == 0 and err == ""
+    got = _strict_json(out)
+    assert got["feasible"] is False and got["sum_rate"] is None and got["rate_per_slot"][0] is None
+    assert {("delta", 0), ("sensing_energy", 0), ("non_finite", 0)} <= {
+        (v["constraint"], v["slot"]) for v in got["violations"]
+    }
+    status, out, err = run(capsys, "evaluate", _write(tmp_path, small_plan_dict))  # the table says so too
+    assert status == 0 and "feasible    NO" in out and "non_finite" in out
+
+
+@pytest.mark.parametrize(
+    "setting, match",
+    [
+        ("duration_s=1" + "0" * 400, "--set duration_s: integer too large, got 1000"),  # item 5
+        ("num_slots=1" + "0" * 400, "--set num_slots: integer too large"),
+        ("num_slots=3000000", "num_slots: must be <= 10000 (the size limit, docs/inputs.md), got 3000000"),
+        ("codebook.q=100000", "codebook.q: must be <= 1024 (the size limit, docs/inputs.md), got 100000"),
+        ("noise_uav_dbm=1e5", "noise_uav_dbm: must be <= 300, got 100000.0"),
+        ("start_m=" + "[" * 2000 + "]" * 2000, "--set start_m: nested too deeply"),
+        ('altitude_m="999"', "altitude_m: expected a number or a list of 3, got '999'"),  # item 6
+        ('codebook.zenith_deg="09"', "codebook.zenith_deg: expected [low, high], got '09'"),
+        ('duration_s="40"', "duration_s: expected a number, got '40'"),
+        ("duration_s=NaN", "--set duration_s: must be finite, got nan"),
+        ('scheme="\\ud800"', "--set scheme: a lone surrogate is not allowed"),
+    ],
+)
+def test_issue10_bad_set_values(tmp_path, capsys, setting, match):
+    out = tmp_path / "x.json"
+    assert_one_line_error(*run(capsys, "scenario", "show", "paper-1", "--set", setting), match)
+    assert_one_line_error(*run(capsys, "plan", "straight", "--set", setting, "--out", str(out)), match)
+    assert not out.exists()
+
+
+def _ragged(d):
+    d["sensing_power"][2][0].pop()
+
+
+MALFORMED_FILES = {
+    "string-in-array": (
+        lambda d: d["delta"].__setitem__(1, "0.5"),
+        "plan.delta: expected a numeric array of shape [5], got '0.5' at [1]",
+    ),
+    "bool-in-array": (lambda d: d["comm_power"][0][0].__setitem__(0, True), "got True at [0, 0, 0]"),
+    "string-duration": (
+        lambda d: d["scenario"].update(duration_s="40"),
+        "plan.scenario.duration_s: expected a number, got '40'",
+    ),
+    "ragged-sensing": (
+        _ragged,
+        "plan.sensing_power: expected a numeric array of shape [5, 3, 2, 2], got ragged nested lists",
+    ),
+    "huge-int": (
+        lambda d: d["delta"].__setitem__(0, 10**400),
+        "plan.delta: expected a numeric array of shape [5], got an integer too large",
+    ),
+    "surrogate-scheme": (
+        lambda d: d.update(scheme="\ud800"),
+        "plan.scheme: a lone surrogate is not allowed, got '\\ud800'",
+    ),
+    "nul-scheme": (lambda d: d.update(scheme="x\x00"), "plan.scheme: a NUL character is not allowed"),
+    "big-codebook": (
+        lambda d: d["scenario"].update(codebook={"q": 100000}),
+        "plan.scenario.codebook.q: must be <= 1024",
+    ),
+}
+
+
+@pytest.mark.parametrize("kind", sorted(MALFORMED_FILES))
+def test_issue10_malformed_plan_files(tmp_path, capsys, small_plan_dict, kind):
+    edit, match = MALFORMED_FILES[kind]
+    edit(small_plan_dict)
+    path = tmp_path / "plan.json"
+    path.write_text(json.dumps(small_plan_dict))  # ensure_ascii: a surrogate is written as its \\u escape
+    for extra in ([], ["--json"]):
+        assert_one_line_error(*run(capsys, "evaluate", str(path), *extra), match)
+
+
+def test_issue10_deep_and_binary_files_and_nul_paths(tmp_path, capsys):
+    """Item 5: JSON nested ~1,000 levels deep, a NUL byte in a path."""
+    deep = _write(tmp_path, "[" * 1000 + "]" * 1000, "deep.json")
+    assert_one_line_error(*run(capsys, "evaluate", deep), "plan: nested too deeply")
+    assert_one_line_error(*run(capsys, "scenario", "show", deep), "scenario: nested too deeply")
+    bad = tmp_path / "a\x00b.json"
+    assert_one_line_error(*run(capsys, "evaluate", str(bad)), "plan: a NUL character is not allowed in a path")
+    assert_one_line_error(*run(capsys, "scenario", "show", str(bad)), "a NUL character is not allowed in a path")
+    assert_one_line_error(
+        *run(capsys, "plan", "straight", "--out", str(bad)), "--out: a NUL character is not allowed in a path"
+    )
+    os.mkfifo(tmp_path / "fifo")
+    assert_one_line_error(*run(capsys, "evaluate", str(tmp_path / "fifo")), "(a FIFO, not a regular file)")
+
+
+def test_issue10_out_is_never_a_device_directory_or_unforced_symlink(tmp_path, capsys):
+    """Item 4: --out /dev/null replaced the device; symlinks were replaced; modes became 0600."""
+    assert_one_line_error(*run(capsys, "plan", "straight", "--out", os.devnull), "is a device")
+    assert stat.S_ISCHR(os.stat(os.devnull).st_mode)
+    (tmp_path / "dir").mkdir()
+    assert_one_line_error(*run(capsys, "plan", "straight", "--out", str(tmp_path / "dir")), "is a directory")
+    target = tmp_path / "target.json"
+    target.write_text("keep\n")
+    os.chmod(target, 0o640)
+    link = tmp_path / "link.json"
+    link.symlink_to(target)
+    assert_one_line_error(*run(capsys, "plan", "straight", "--out", str(link)), "is a symbolic link")
+    assert target.read_text() == "keep\n"
+    status, out, err = run(capsys, "plan", "straight", "--out", str(link), "--force")
+    assert status == 0 and err == ""
+    assert link.is_symlink() and read_plan(target).scheme == "straight"
+    assert stat.S_IMODE(os.stat(target).st_mode) == 0o640  # the existing file's mode is kept
+
+
+def test_issue10_optimize_out_fails_before_the_solve(tmp_path, capsys, monkeypatch):
+    """Item 4: `optimize --out DIR` crashed after the whole solve; now it fails at once."""
+    pytest.importorskip("cvxpy")
+    import optimizer
+
+    def no_solve(*args, **kwargs):
+        raise AssertionError("the solve ran although --out is unusable")
+
+    monkeypatch.setattr(optimizer, "solve", no_solve)
+    (tmp_path / "dir").mkdir()
+    for dest in (str(tmp_path / "dir"), os.devnull):
+        assert_one_line_error(*run(capsys, "optimize", "--quiet", "--out", dest), "--out: ")
+
+
+def test_usage_errors_are_one_line(capsys):
+    for argv in (["evaluate"], ["nosuch"], ["plan", "straight", "--mi-min", "abc"], ["scenario", "show", "-x"], []):
+        status, out, err = run(capsys, *argv)
+        assert status == 2 and out == "", argv
+        lines = err.strip().splitlines()
+        assert len(lines) == 1 and lines[0].startswith("coisac: error: "), (argv, err)
+    status, out, _ = run(capsys, "--help")
+    assert status == 0 and "usage: coisac" in out
+
+
+def test_plot_checks_its_out_before_drawing(tmp_path, capsys, small_plan_dict):
+    plan = _write(tmp_path, small_plan_dict)
+    assert_one_line_error(*run(capsys, "plot", plan, "--out", str(tmp_path / "fig.xyz")), "suffix must be one of png")
+    (tmp_path / "d.png").mkdir()
+    assert_one_line_error(*run(capsys, "plot", plan, "--out", str(tmp_path / "d.png")), "is a directory")
+    status, out, err = run(capsys, "plot", f"straight={plan}", "--out", str(tmp_path / "fig.png"))
+    assert status == 0 and err == "" and (tmp_path / "fig.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"

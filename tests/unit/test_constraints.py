@@ -2,13 +2,14 @@
 
 from __future__ import annotations
 
+import json
 import math
 
 import numpy as np
 import pytest
 from reference_model import reference_constraints, violation_keys
 
-from coisac_env.physics import CONSTRAINTS, Violation, check_constraints, evaluate
+from coisac_env.physics import CONSTRAINTS, NON_FINITE, Violation, check_constraints, evaluate
 from coisac_env.plan import straight_plan
 from coisac_env.scenario import get_scenario
 
@@ -153,3 +154,75 @@ def test_violation_is_frozen_and_serializable():
     with pytest.raises(AttributeError):
         v.amount = 1.0  # type: ignore[misc]
     assert math.isfinite(v.amount)
+
+
+# --- non-finite values are never feasible (issue 10, item 1) ----------------------------------
+@pytest.mark.parametrize(
+    "edit, constraint",
+    [
+        (lambda t, d, c, s: t.__setitem__((0, 1, 0), np.nan), "start"),
+        (lambda t, d, c, s: t.__setitem__((-1, 2, 1), np.inf), "end"),
+        (lambda t, d, c, s: t.__setitem__((2, 0, 0), np.nan), "speed"),
+        (lambda t, d, c, s: t.__setitem__((2, 0, 0), np.nan), "separation"),
+        (lambda t, d, c, s: c.__setitem__((1, 2, 0), np.nan), "comm_power"),
+        (lambda t, d, c, s: c.__setitem__((1, 2, 0), np.inf), "comm_power"),
+        (lambda t, d, c, s: s.__setitem__((3, 1, 0, 1), np.nan), "sensing_energy"),
+        (lambda t, d, c, s: d.__setitem__(2, np.nan), "delta"),
+        (lambda t, d, c, s: d.__setitem__(2, np.nan), "sensing_energy"),
+    ],
+)
+def test_a_nan_input_is_a_violation_of_its_constraint(sc, arrays, edit, constraint):
+    traj, delta, comm, sense = arrays
+    assert check_constraints(sc, traj, delta, comm, sense.reshape(5, 3, 4), 10.0) == []
+    edit(traj, delta, comm, sense)
+    got = check_constraints(sc, traj, delta, comm, sense.reshape(5, 3, 4), 10.0)
+    hits = [v for v in got if v.constraint == constraint]
+    assert hits, got
+    assert all(not math.isfinite(v.amount) for v in hits)
+    assert all(v.to_dict()["amount"] is None for v in hits)  # strict JSON: null
+
+
+@pytest.mark.parametrize("mi", [math.nan, math.inf, -math.inf])
+def test_a_non_finite_mi_is_a_radar_mi_violation(sc, arrays, mi):
+    traj, delta, comm, sense = arrays
+    got = check_constraints(sc, traj, delta, comm, sense.reshape(5, 3, 4), mi)
+    assert [(v.constraint, v.slot) for v in got] == [("radar_mi", None)]
+    assert got[0].to_dict()["amount"] is None
+
+
+def test_non_finite_rates_are_reported_per_slot_and_uav(sc, arrays):
+    traj, delta, comm, sense = arrays
+    rates = np.ones((5, 3))
+    rates[1, 2], rates[4, 0] = np.nan, -np.inf
+    got = check_constraints(sc, traj, delta, comm, sense.reshape(5, 3, 4), 10.0, rates)
+    assert [(v.constraint, v.slot, v.uav) for v in got] == [(NON_FINITE, 1, 2), (NON_FINITE, 4, 0)]
+    assert NON_FINITE not in CONSTRAINTS
+
+
+def test_evaluate_never_calls_a_nan_plan_feasible(sc, arrays):
+    """The evaluator itself, with NaN arrays that bypass Plan's validation (as a buggy caller could)."""
+    traj, delta, comm, sense = arrays
+    comm[2, 0, 1] = np.nan  # NaN power: NaN SINR, NaN rates, NaN sum rate
+    ev = evaluate(sc, traj, delta, comm, sense)
+    assert math.isnan(ev.sum_rate) and not ev.feasible
+    kinds = {v.constraint for v in ev.violations}
+    assert {"comm_power", NON_FINITE} <= kinds
+    doc = ev.to_dict()
+    assert doc["sum_rate"] is None and doc["feasible"] is False
+    json.dumps(doc, allow_nan=False)  # strict JSON
+    # Without the checks, `feasible` still refuses a non-finite figure.
+    assert not evaluate(sc, traj, delta, comm, sense, check=False).feasible
+
+
+def test_an_extreme_finite_delta_gives_null_figures_and_violations(sc, arrays):
+    """Issue 10: delta[0] = 1e308 made `--json` print -Infinity; now null, plus the violations."""
+    traj, delta, comm, sense = arrays
+    delta[0] = 1e308
+    ev = evaluate(sc, traj, delta, comm, sense)
+    doc = ev.to_dict()
+    text = json.dumps(doc, allow_nan=False)
+    assert doc["feasible"] is False
+    assert doc["sum_rate"] is None and doc["rate_per_slot"][0] is None  # (1 - 1e308) * rate = -inf
+    assert doc["rate_per_slot"][1:] == pytest.approx(ev.rate_per_slot[1:].tolist())  # the other slots stay
+    kinds = {(v["constraint"], v["slot"]) for v in json.loads(text)["violations"]}
+    assert {("delta", 0), ("sensing_energy", 0), (NON_FINITE, 0)} <= kinds

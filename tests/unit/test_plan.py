@@ -4,12 +4,25 @@ from __future__ import annotations
 
 import json
 import os
+import re
+import stat
+from pathlib import Path
 
 import numpy as np
 import pytest
 
 from coisac_env.errors import InputError
-from coisac_env.plan import FORMAT, Plan, read_plan, straight_line_trajectory, straight_plan, write_plan
+from coisac_env.plan import (
+    FORMAT,
+    Plan,
+    check_output_path,
+    read_plan,
+    straight_line_trajectory,
+    straight_plan,
+    write_json_atomic,
+    write_plan,
+    write_text_atomic,
+)
 from coisac_env.scenario import get_scenario
 
 
@@ -211,3 +224,145 @@ def test_straight_plan_meets_the_budget_with_the_smallest_delta():
     plan = straight_plan(sc)
     assert np.all(plan.delta == 1.0)
     assert [v.constraint for v in plan.evaluate().violations] == ["radar_mi"]
+
+
+# --- issue 10: strict plan arrays, absurd files, and --out safety -----------------------------
+@pytest.mark.parametrize(
+    "edit, match",
+    [
+        # item 6: no string or bool coercion inside the arrays
+        (
+            lambda d: d["delta"].__setitem__(2, "0.5"),
+            r"plan\.delta: expected a numeric array of shape \[6\], got '0\.5' at \[2\]",
+        ),
+        (lambda d: d["delta"].__setitem__(0, True), r"plan\.delta: expected a numeric array .*got True at \[0\]"),
+        (
+            lambda d: d["comm_power"][1][2].__setitem__(0, None),
+            r"plan\.comm_power: expected a numeric array of shape \[6, 3, 3\], got None at \[1, 2, 0\]",
+        ),
+        (lambda d: d["trajectory"][0].__setitem__(0, "0,0"), r"plan\.trajectory: expected a numeric array .*ragged"),
+        # item 5: a ragged sensing_power, huge integers, deep nesting, bad text
+        (
+            lambda d: d["sensing_power"][3][1].pop(),
+            r"plan\.sensing_power: expected a numeric array of shape \[6, 3, 2, 3\], got ragged",
+        ),
+        (lambda d: d["sensing_power"][3][1][0].append(1.0), r"plan\.sensing_power: .*ragged"),
+        (lambda d: d["delta"].__setitem__(1, 10**400), r"plan\.delta: expected a numeric array .*integer too large"),
+        (lambda d: d.update(scheme="\ud800"), r"plan\.scheme: a lone surrogate is not allowed"),
+        (lambda d: d.update(scheme="a\x00b"), r"plan\.scheme: a NUL character is not allowed"),
+        (lambda d: d.update(note={"x": "\udfff"}), r"plan\.note\.x: a lone surrogate is not allowed"),
+        (lambda d: d.update(metrics={"sum_rate": 10**400}), r"plan\.metrics\.sum_rate: integer too large"),
+        (
+            lambda d: d.update(extra=[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[]]]]]]]]]]]]]]]]]]]]]]]]]]]]]]]]]]]]]]),
+            r"plan\.extra(\[0\])+: nested too deeply",
+        ),
+        (lambda d: d.update(delta=[[[[[[[[[0.5]]]]]]]]]), r"plan\.delta: expected a numeric array .*nested too deeply"),
+        (lambda d: d["scenario"].update(duration_s="40"), r"plan\.scenario\.duration_s: expected a number, got '40'"),
+        (
+            lambda d: d["scenario"]["array"].update(wavelength_m=1e-300, spacing_m=1e300),
+            r"plan\.scenario\.array\.spacing_m",
+        ),
+    ],
+)
+def test_garbage_in_a_plan_is_refused_not_coerced(tmp_path, plan_dict, edit, match):
+    edit(plan_dict)
+    with pytest.raises(InputError, match=match):
+        Plan.from_dict(plan_dict)
+    with pytest.raises(InputError, match=match):
+        read_plan(_write(tmp_path, plan_dict))
+
+
+def test_numpy_arrays_of_the_wrong_kind_are_refused(small):
+    traj, n = straight_line_trajectory(small), small.num_slots
+    args = (np.full(n, 0.5), np.ones((n, 3, 3)), np.ones((n, 3, 2, 3)))
+    for bad, kind in ((np.full(n, True), "bool"), (np.full(n, 0.5 + 1j), "complex128"), (np.full(n, "0.5"), "<U3")):
+        with pytest.raises(
+            InputError, match=rf"plan\.delta: expected a numeric array of shape \[6\], got an array of dtype {kind}"
+        ):
+            Plan(small, traj, bad, *args[1:])
+    with pytest.raises(InputError, match=r"plan\.scenario: expected a Scenario, got \{\}"):
+        Plan({}, traj, *args)
+    plan = Plan(small, traj.astype(np.float32), np.full(n, 1, dtype=np.int8), *args[1:])  # any real dtype
+    assert plan.trajectory.dtype == float and plan.delta.tolist() == [1.0] * n
+
+
+def test_absurd_plan_files(tmp_path, plan_dict, monkeypatch):
+    deep = _write(tmp_path, "[" * 100_000 + "]" * 100_000, "deep.json")
+    with pytest.raises(InputError, match=r"plan: nested too deeply"):
+        read_plan(deep)
+    with pytest.raises(InputError, match=r"plan: Exceeds the limit \(4300 digits\)"):
+        read_plan(_write(tmp_path, "1" * 5000, "digits.json"))
+    with pytest.raises(InputError, match=r"plan: a NUL character is not allowed in a path"):
+        read_plan(str(tmp_path / "a\x00b.json"))
+    with pytest.raises(InputError, match=r"plan: the path is not valid text"):
+        read_plan("\ud800.json")
+    fifo = tmp_path / "fifo.json"
+    os.mkfifo(fifo)
+    with pytest.raises(InputError, match=r"plan: cannot read .*fifo\.json' \(a FIFO, not a regular file\)"):
+        read_plan(fifo)  # refused without opening (an open would block)
+    import coisac_env.validate as validate
+
+    monkeypatch.setattr(validate, "MAX_FILE_BYTES", 1000)
+    with pytest.raises(InputError, match=r"plan: .*big\.json' is \d+ bytes, above the 1000-byte limit"):
+        read_plan(_write(tmp_path, plan_dict, "big.json"))
+
+
+def _mode(path):
+    return stat.S_IMODE(os.lstat(path).st_mode)
+
+
+def test_out_refuses_what_is_not_a_regular_file(tmp_path):
+    text = "new\n"
+    (tmp_path / "dir").mkdir()
+    os.mkfifo(tmp_path / "fifo")
+    (tmp_path / "file").write_text("x")
+    cases = {
+        tmp_path / "dir": "is a directory",
+        tmp_path / "fifo": "is a FIFO",
+        Path(os.devnull): "is a device",
+        tmp_path / "file" / "below.json": "is not a folder",
+        str(tmp_path / "nul\x00.json"): "a NUL character is not allowed in a path",
+    }
+    for dest, match in cases.items():
+        with pytest.raises(InputError, match=re.escape(match)):
+            check_output_path(dest)
+        with pytest.raises(InputError, match=re.escape(match)):
+            write_text_atomic(dest, text)
+    assert stat.S_ISCHR(os.stat(os.devnull).st_mode)  # the device is still a device
+    assert stat.S_ISFIFO(os.lstat(tmp_path / "fifo").st_mode) and (tmp_path / "dir").is_dir()
+    assert sorted(os.listdir(tmp_path)) == ["dir", "fifo", "file"]  # nothing else written
+
+
+def test_out_symlink_needs_force_and_then_replaces_its_target(tmp_path):
+    target = tmp_path / "real.json"
+    target.write_text("old\n")
+    link = tmp_path / "link.json"
+    link.symlink_to(target)
+    with pytest.raises(InputError, match=r"--out: '.*link\.json' is a symbolic link; refusing to replace it"):
+        write_text_atomic(link, "new\n")
+    assert target.read_text() == "old\n"
+    assert check_output_path(link, force=True) == target.resolve()
+    write_text_atomic(link, "new\n", force=True)
+    assert link.is_symlink() and target.read_text() == "new\n"
+    # A link to a directory is still refused with --force.
+    (tmp_path / "d").mkdir()
+    (tmp_path / "dlink").symlink_to(tmp_path / "d")
+    with pytest.raises(InputError, match=r"is a directory"):
+        check_output_path(tmp_path / "dlink", force=True)
+
+
+def test_out_keeps_the_mode_of_an_existing_file_and_follows_the_umask(tmp_path):
+    old = tmp_path / "old.json"
+    old.write_text("{}\n")
+    os.chmod(old, 0o640)
+    write_json_atomic(old, {"a": 1})
+    assert _mode(old) == 0o640 and json.loads(old.read_text()) == {"a": 1}
+    mask = os.umask(0o027)
+    try:
+        write_json_atomic(tmp_path / "new.json", {"b": 2})
+        write_plan(tmp_path / "sub" / "plan.json", straight_plan(get_scenario("paper-1", num_slots=4)))
+    finally:
+        os.umask(mask)
+    assert _mode(tmp_path / "new.json") == 0o640  # 0o666 & ~0o027, as open() would give (not mkstemp's 0o600)
+    assert _mode(tmp_path / "sub" / "plan.json") == 0o640
+    assert sorted(os.listdir(tmp_path)) == ["new.json", "old.json", "sub"]

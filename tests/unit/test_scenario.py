@@ -7,10 +7,19 @@ import math
 import re
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from coisac_env.errors import InputError
-from coisac_env.scenario import PRESETS, ArrayConfig, Scenario, get_scenario, load_scenario, parse_override
+from coisac_env.scenario import (
+    PRESETS,
+    ArrayConfig,
+    Scenario,
+    get_scenario,
+    load_scenario,
+    parse_override,
+    parse_pairs,
+)
 
 MODEL_MD = Path(__file__).resolve().parents[2].parent / "shared" / "MODEL.md"
 
@@ -240,3 +249,135 @@ def test_load_scenario_from_files(tmp_path):
     lst.write_text("[1, 2]")
     with pytest.raises(InputError, match=r"scenario: expected a JSON object, got list"):
         load_scenario(lst)
+
+
+# --- issue 10: strict types, limits, absurd input (one InputError each, naming field and value) ---
+HUGE = 10**400  # a 401-digit integer
+
+
+@pytest.mark.parametrize(
+    "overrides, match",
+    [
+        # item 6: strings are not numbers, and not lists
+        ({"duration_s": "40"}, r"duration_s: expected a number, got '40'"),
+        ({"altitude_m": "999"}, r"altitude_m: expected a number or a list of 3, got '999'"),
+        ({"codebook.zenith_deg": "09"}, r"codebook\.zenith_deg: expected \[low, high\], got '09'"),
+        ({"altitude_m": [80, "80", 80]}, r"altitude_m\[1\]: expected a number, got '80'"),
+        ({"start_m": [[0, "0"], [0, 150], [0, -150]]}, r"start_m: expected a numeric array, got '0' at \[0, 1\]"),
+        ({"bs_positions_m": "[[1, 2]]"}, r"bs_positions_m: expected a list of \[x, y\] points, got '\[\[1, 2\]\]'"),
+        ({"array.nx": "8"}, r"array\.nx: expected an integer, got '8'"),
+        # bools are not numbers
+        ({"beta0": True}, r"beta0: expected a number, got True"),
+        ({"codebook.q": np.bool_(True)}, r"codebook\.q: expected an integer, got .*True"),
+        ({"end_m": [[500, 0], [500, True], [500, -200]]}, r"end_m: expected a numeric array, got True at \[1, 1\]"),
+        # item 5: size limits instead of running out of memory
+        ({"num_slots": 3_000_000}, r"num_slots: must be <= 10000 \(the size limit, docs/inputs\.md\), got 3000000"),
+        ({"codebook.q": 100_000}, r"codebook\.q: must be <= 1024 \(the size limit.*got 100000"),
+        ({"codebook": {"q": 100, "l": 100}}, r"codebook\.q: q \* l = 100 \* 100 = 10000 beams is above the limit"),
+        ({"array.ny": 5000}, r"array\.ny: must be <= 1024"),
+        ({"num_slots": 10_000, "codebook.q": 64, "codebook.l": 64}, r"num_slots: N \* M \* B = 122880000"),
+        ({"bs_positions_m": [[float(i), 0.0] for i in range(65)]}, r"bs_positions_m: at most 64 points"),
+        # item 5: a 400-digit integer anywhere
+        ({"duration_s": HUGE}, r"duration_s: must be finite, got 1000.*\(too large for a float\)"),
+        ({"num_slots": HUGE}, r"num_slots: must be <= 10000 .*got 1000000"),
+        ({"array.nx": -HUGE}, r"array\.nx: must be >= 1, got -1000"),
+        ({"altitude_m": HUGE}, r"altitude_m\[0\]: must be finite, got 1000"),
+        ({"start_m": [[HUGE, 0], [0, 150], [0, -150]]}, r"start_m: expected a numeric array, got an integer too large"),
+        # item 5: physically degenerate values that used to raise or give NaN
+        ({"noise_uav_dbm": 1e5}, r"noise_uav_dbm: must be <= 300, got 100000\.0"),
+        ({"noise_bs_dbm": -1e5}, r"noise_bs_dbm: must be >= -300, got -100000\.0"),
+        ({"array.wavelength_m": 1e-300, "array.spacing_m": 1e300}, r"array\.spacing_m: must be <= 1e\+12, got 1e\+300"),
+        (
+            {"array.wavelength_m": 1e-300},
+            r"array\.spacing_m: spacing / wavelength = 5e\+298 .* above the limit of 1e\+06",
+        ),
+        ({"v_max_mps": 1e300}, r"v_max_mps: must be <= 1e\+12, got 1e\+300"),
+    ],
+)
+def test_strict_types_and_limits(overrides, match):
+    with pytest.raises(InputError, match=match):
+        get_scenario("paper-1").with_overrides(**overrides)
+    # The same through the JSON form.
+    data = get_scenario("paper-1").to_dict()
+    for key, value in overrides.items():
+        head, _, sub = key.partition(".")
+        if sub:
+            data[head] = {**data[head], sub: value}
+        elif isinstance(value, dict):
+            data[head] = {**data[head], **value}
+        else:
+            data[head] = value
+    with pytest.raises(InputError, match=match):
+        Scenario.from_dict(data)
+
+
+def test_numbers_of_every_real_type_are_accepted_unchanged():
+
+    sc = get_scenario(
+        "paper-1", num_slots=np.int64(20), duration_s=np.float32(40.0), p_comm_max_w=12, **{"codebook.q": 4.0}
+    )
+    assert (sc.num_slots, sc.duration_s, sc.p_comm_max_w, sc.codebook.q) == (20, 40.0, 12.0, 4)
+    assert type(sc.num_slots) is int and type(sc.duration_s) is float and type(sc.codebook.q) is int
+    assert get_scenario("paper-1", start_m=np.array(get_scenario("paper-1").start_m)) == get_scenario("paper-1")
+    # The limits themselves are allowed (a 1024-beam codebook, the largest array side).
+    assert (
+        get_scenario("paper-1", num_slots=10, **{"codebook.q": 32, "codebook.l": 32, "array.nx": 1024}).num_beams
+        == 1024
+    )
+
+
+@pytest.mark.parametrize(
+    "text, match",
+    [
+        ("duration_s=NaN", r"--set duration_s: must be finite, got nan"),
+        ("duration_s=-Infinity", r"--set duration_s: must be finite, got -inf"),
+        ("start_m=" + "[" * 5000 + "]" * 5000, r"--set start_m: nested too deeply"),
+        ("start_m=" + "[" * 40 + "]" * 40, r"--set start_m(\[0\])+: nested too deeply"),
+        ('scheme="\\ud800"', r"--set scheme: a lone surrogate is not allowed"),
+        ('scheme="a\\u0000b"', r"--set scheme: a NUL character is not allowed"),
+        ("duration_s=1" + "0" * 5000, r"--set duration_s: Exceeds the limit \(4300 digits\)"),
+        ("duration_s=1" + "0" * 400, r"--set duration_s: integer too large"),
+        ("a\udc80=1", r"--set: a lone surrogate is not allowed"),
+    ],
+)
+def test_parse_override_refuses_what_json_cannot_mean(text, match):
+    with pytest.raises(InputError, match=match):
+        parse_override(text)
+    with pytest.raises(InputError, match=match.replace("--set", "--hp")):
+        parse_pairs([text], "--hp")
+
+
+def test_parse_pairs_keeps_plain_strings_and_refuses_non_lists():
+    assert parse_pairs(["policy=ppo", "lr=3e-4", "x=[1, 2]"], "--hp") == {"policy": "ppo", "lr": 3e-4, "x": [1, 2]}
+    assert parse_pairs(None, "--set") == {}
+    with pytest.raises(InputError, match=r"--set: expected a list of key=value strings, got 'a=1'"):
+        parse_pairs("a=1", "--set")
+    with pytest.raises(InputError, match=r"--set: expected a string, got 3"):
+        parse_pairs([3], "--set")
+
+
+def test_scenario_files_that_are_not_scenarios(tmp_path):
+    deep = tmp_path / "deep.json"
+    deep.write_text("[" * 100_000 + "]" * 100_000)
+    with pytest.raises(InputError, match=r"scenario: nested too deeply"):
+        load_scenario(deep)
+    nested = tmp_path / "nested.json"
+    nested.write_text(
+        json.dumps({"num_slots": 20, "future": [[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[1]]]]]]]]]]]]]]]]]]]]]]]]]]]]]]]]]]})
+    )
+    with pytest.raises(InputError, match=r"scenario\.future(\[0\])+: nested too deeply"):
+        load_scenario(nested)
+    surrogate = tmp_path / "sur.json"
+    surrogate.write_text('{"num_slots": 20, "note": "\\udc00"}')
+    with pytest.raises(InputError, match=r"scenario\.note: a lone surrogate is not allowed"):
+        load_scenario(surrogate)
+    huge = tmp_path / "huge.json"
+    huge.write_text('{"num_slots": 1' + "0" * 400 + "}")
+    with pytest.raises(InputError, match=r"scenario\.num_slots: integer too large"):
+        load_scenario(huge)
+    with pytest.raises(InputError, match=r"scenario: a NUL character is not allowed in a path"):
+        load_scenario(str(tmp_path / "a\x00b.json"))
+    with pytest.raises(InputError, match=r"scenario: cannot read .* \(a directory, not a regular file\)"):
+        load_scenario(tmp_path)
+    with pytest.raises(InputError, match=r"scenario: expected a path, got 3"):
+        get_scenario(3)
