@@ -39,6 +39,7 @@ from coisac_env.validate import (
     boundary,
     check_sizes,
     integer,
+    label,
     loads,
     read_text,
     real,
@@ -172,7 +173,7 @@ def _nested(cls: type, name: str, value: Any) -> Any:
     if isinstance(value, cls):
         return value
     if not isinstance(value, Mapping):
-        raise InputError(f"{name}: expected an object, got {value!r}")
+        raise InputError(f"{name}: expected an object, got {show(value)}")
     known = {f.name for f in dataclasses.fields(cls)}
     return cls(**{k: v for k, v in value.items() if k in known})
 
@@ -241,7 +242,7 @@ class Scenario:
         alt = self.altitude_m
         if isinstance(alt, (int, float, np.floating, np.integer)) and not isinstance(alt, (bool, np.bool_)):
             alt = [alt] * k
-        if isinstance(alt, (str, bytes, Mapping)) or not isinstance(alt, (Sequence, np.ndarray)) or np.ndim(alt) != 1:
+        if not isinstance(alt, (list, tuple, np.ndarray)) or (isinstance(alt, np.ndarray) and alt.ndim != 1):
             raise InputError(f"altitude_m: expected a number or a list of {k}, got {show(alt)}")
         if len(alt) != k:
             raise InputError(f"altitude_m: expected {k} altitudes (one per UAV), got {len(alt)}")
@@ -385,7 +386,9 @@ class Scenario:
                 raise InputError(f"unknown scenario field {key!r} (known: {', '.join(sorted(known))})")
             if sub:
                 if head not in ("array", "codebook"):
-                    raise InputError(f"{key}: {head} has no sub-fields")
+                    raise InputError(f"{label(key)}: {head} has no sub-fields")
+                if not isinstance(data[head], dict):
+                    raise InputError(f"{label(key)}: {head} is set to {show(data[head])}, not an object")
                 if sub not in data[head]:
                     raise InputError(f"unknown scenario field {key!r}")
                 data[head] = {**data[head], sub: value}
@@ -397,7 +400,8 @@ class Scenario:
                 data[head] = value
         if "start_m" in overrides and "altitude_m" not in overrides:
             new_start = overrides["start_m"]
-            k = len(new_start) if isinstance(new_start, (list, tuple, np.ndarray)) and np.ndim(new_start) else None
+            listed = isinstance(new_start, (list, tuple)) or (isinstance(new_start, np.ndarray) and new_start.ndim > 0)
+            k = len(new_start) if listed else None
             if k is not None and k != len(self.altitude_m):
                 data["altitude_m"] = [self.altitude_m[0]] * k
         return Scenario.from_dict(data)
@@ -439,7 +443,7 @@ def parse_override(item: str, flag: str = "--set") -> tuple[str, Any]:
     if not sep or not key:
         raise InputError(f"{flag}: expected key=value, got {item!r}")
     try:
-        value = loads(f"{flag} {key}", raw)
+        value = loads(f"{flag} {label(key)}", raw)
     except json.JSONDecodeError:
         value = raw
     return key, value

@@ -71,6 +71,7 @@ __all__ = [
     "check_sizes",
     "safe_text",
     "sequence",
+    "label",
 ]
 
 # --- limits (docs/inputs.md lists them) ------------------------------------------------------
@@ -123,6 +124,13 @@ def show(value: Any) -> str:
         return f"<{value.bit_length()}-bit integer>" if isinstance(value, int) else f"<{type(value).__name__}>"
     except Exception:  # noqa: BLE001 (a user's object whose __repr__ fails: still name its type)
         return f"<{type(value).__name__}>"
+
+
+def label(key: str) -> str:
+    """A user-chosen key as it should appear in a message: itself when plainly printable, else quoted."""
+    if isinstance(key, str) and key and len(key) <= 60 and key.isprintable() and not any(c.isspace() for c in key):
+        return key
+    return show(key)
 
 
 def boundary(what: str) -> Callable[[F], F]:
@@ -344,7 +352,7 @@ def json_value(name: str, value: Any) -> None:
                     bad = _bad_char(key)
                     if bad:
                         raise InputError(f"{where}: {bad} is not allowed in a key, got {show(key)}")
-                    children.append((f"{where}.{key}", child, depth + 1))
+                    children.append((f"{where}.{label(key)}", child, depth + 1))
             else:
                 children = [(f"{where}[{i}]", child, depth + 1) for i, child in enumerate(item)]
             stack.extend(reversed(children))
