@@ -216,7 +216,9 @@ def _umask() -> int:
     return mask
 
 
-def check_output_path(path: str | Path, force: bool = False, what: str = "--out") -> Path:
+def check_output_path(
+    path: str | Path, force: bool = False, what: str = "--out", within: str | Path | None = None
+) -> Path:
     """Check an output destination before any work; returns the file that will be replaced.
 
     Rules (``docs/inputs.md``): the destination is a regular file or does not exist yet (a
@@ -228,6 +230,8 @@ def check_output_path(path: str | Path, force: bool = False, what: str = "--out"
         path: the destination the user named.
         force: allow writing through a symbolic link.
         what: the option or field, for messages.
+        within: a folder the file must stay in, symlinks and ``..`` resolved (for names
+            derived from user labels, e.g. ``compare``'s per-policy files).
 
     Returns:
         The real file to write (``path`` itself, or a symlink's resolved target).
@@ -258,6 +262,11 @@ def check_output_path(path: str | Path, force: bool = False, what: str = "--out"
             raise InputError(f"{what}: cannot use {shown} ({exc.strerror})") from None
     if st is not None and not stat.S_ISREG(st.st_mode):
         raise InputError(f"{what}: {shown} is {_kind(st.st_mode)}; only a regular file can be written")
+    if within is not None:
+        root = os.path.realpath(_path(what, within))
+        real = os.path.realpath(target)
+        if os.path.commonpath([root, real]) != root or real == root:
+            raise InputError(f"{what}: {shown} is outside the output folder {show(safe_text(within))}")
     folder = target.parent
     while not os.path.lexists(folder) and folder != folder.parent:
         folder = folder.parent

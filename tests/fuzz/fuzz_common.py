@@ -57,6 +57,10 @@ def small_plan_dict() -> dict:
     return straight_plan(small_scenario()).to_dict()
 
 
+#: The small plan as a file's text.
+BASE_PLAN_TEXT = json.dumps(small_plan_dict())
+
+
 # --- hostile values ---------------------------------------------------------------------------
 NASTY_FLOATS = [math.nan, math.inf, -math.inf, 1e308, -1e308, 5e-324, -0.0, 1e300, 1e-300, 1e12, 1e13]
 NASTY_INTS = [10**400, -(10**400), 2**63, 2**1024, -1, 0, 1, 2, 3_000_000, 10**20, MAX_SLOTS, MAX_SLOTS + 1]

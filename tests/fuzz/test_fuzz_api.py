@@ -37,6 +37,7 @@ from hypothesis import strategies as st
 from coisac_env.errors import InputError
 from coisac_env.plan import Plan, read_plan, straight_plan
 from coisac_env.scenario import Scenario, get_scenario, parse_pairs
+from coisac_env.validate import show
 
 FUZZ = settings.get_profile("coisac-fuzz")
 BASE_PLAN = small_plan_dict()
@@ -113,7 +114,7 @@ def _dumps(value) -> str:
     try:
         return json.dumps(value, default=str)
     except (ValueError, RecursionError):
-        return str(value)
+        return show(value)
 
 
 pair_text = st.one_of(

@@ -366,3 +366,17 @@ def test_out_keeps_the_mode_of_an_existing_file_and_follows_the_umask(tmp_path):
     assert _mode(tmp_path / "new.json") == 0o640  # 0o666 & ~0o027, as open() would give (not mkstemp's 0o600)
     assert _mode(tmp_path / "sub" / "plan.json") == 0o640
     assert sorted(os.listdir(tmp_path)) == ["new.json", "old.json", "sub"]
+
+
+def test_out_within_a_folder_refuses_escapes(tmp_path):
+    out = tmp_path / "out"
+    out.mkdir()
+    assert check_output_path(out / "ppo.json", within=out) == out / "ppo.json"
+    (out / "sub").mkdir()
+    assert check_output_path(out / "sub" / "x.json", within=out) == out / "sub" / "x.json"
+    for name in ("../x.json", "../../../x.json", "/etc/x.json"):
+        with pytest.raises(InputError, match=r"is outside the output folder"):
+            check_output_path(out / name, within=out)
+    (out / "esc").symlink_to(tmp_path)
+    with pytest.raises(InputError, match=r"is outside the output folder"):
+        check_output_path(out / "esc" / "x.json", within=out)
