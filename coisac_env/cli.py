@@ -59,7 +59,6 @@ def add_scenario_args(parser: argparse.ArgumentParser, default: str | None = "pa
     parser.add_argument("--mi-min", type=float, default=None, metavar="BITS", help="radar-MI budget R^MI_min")
 
 
-
 def scenario_from_args(args: argparse.Namespace, name: str | None = None):
     """The scenario named by ``--scenario`` (or ``name``) with ``--set`` and ``--mi-min`` applied."""
     from coisac_env.scenario import load_scenario, parse_pairs
