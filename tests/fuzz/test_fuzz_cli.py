@@ -3,7 +3,8 @@ with a valid result (strict JSON, a readable plan file, never feasible with a no
 
 The commands: ``evaluate`` (with and without ``--json``) on malformed plan files, ``scenario
 show`` and ``plan straight`` with hostile ``--set`` values, ``plan straight --out`` on every
-kind of destination, and a list of hand-made malformed files (each a named case).
+kind of destination, and a list of hand-made malformed files (each a named case, also given
+to ``plot``).
 """
 
 from __future__ import annotations
@@ -382,3 +383,19 @@ def test_named_malformed_files(capsys, workdir, name, as_json):
         assert status == 2, (name, out)  # garbage is refused, never coerced
     if name in ("delta-1e308", "power-1e308", "sensing-1e308") and as_json:
         assert status == 0 and strict_loads(out)["feasible"] is False  # evaluated; non-finite -> violation
+
+
+@pytest.mark.parametrize("name", sorted(MALFORMED))
+def test_plot_on_named_malformed_files(capsys, workdir, name):
+    """``coisac plot`` reads plans through the same boundary: one-line error, or a figure."""
+    count("cli plot")
+    path = _new_path(workdir, name)
+    with open(path, "wb") as fh:
+        fh.write(MALFORMED[name])
+    fig = os.path.join(tempfile.mkdtemp(dir=workdir), "fig.svg")
+    status, out, err = run(capsys, ["plot", f"x={path}", "--out", fig])
+    if check_cli(status, out, err):
+        with open(fig, "rb") as fh:
+            assert b"<svg" in fh.read(4096)
+    else:
+        assert not os.path.exists(fig)
