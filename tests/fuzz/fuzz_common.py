@@ -12,14 +12,32 @@ from __future__ import annotations
 import collections
 import json
 import math
+import os
 
 import numpy as np
+from hypothesis import HealthCheck, settings
 from hypothesis import strategies as st
 
 from coisac_env.errors import InputError
 from coisac_env.plan import Plan, straight_plan
 from coisac_env.scenario import Scenario, get_scenario
 from coisac_env.validate import MAX_BEAMS, MAX_BS, MAX_PLAN_VALUES, MAX_SLOTS, MAX_UAVS
+
+#: ``COISAC_FUZZ_SCALE=10`` runs ten times the cases, with random (not fixed) seeds: a deeper
+#: local hunt. The default (1) is the CI suite: fixed seeds, the same cases on every run.
+SCALE = int(os.environ.get("COISAC_FUZZ_SCALE", "1"))
+
+
+def fuzz(max_examples: int) -> settings:
+    """Hypothesis settings for one fuzz test: ``max_examples`` cases (times :data:`SCALE`)."""
+    return settings(
+        max_examples=max_examples * SCALE,
+        deadline=None,
+        derandomize=SCALE == 1,
+        database=None,  # nothing written to .hypothesis/
+        suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow, HealthCheck.data_too_large],
+    )
+
 
 CASES: collections.Counter[str] = collections.Counter()
 #: Of those, the cases the library accepted (a valid result, checked): a fuzzer that only ever

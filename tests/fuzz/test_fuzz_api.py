@@ -21,6 +21,7 @@ from fuzz_common import (
     check_plan,
     check_scenario,
     count,
+    fuzz,
     keys,
     known_keys,
     outcome,
@@ -31,7 +32,7 @@ from fuzz_common import (
     small_scenario,
     values,
 )
-from hypothesis import given, settings
+from hypothesis import given
 from hypothesis import strategies as st
 
 from coisac_env.errors import InputError
@@ -39,12 +40,11 @@ from coisac_env.plan import Plan, read_plan, straight_plan
 from coisac_env.scenario import Scenario, get_scenario, parse_pairs
 from coisac_env.validate import show
 
-FUZZ = settings.get_profile("coisac-fuzz")
 BASE_PLAN = small_plan_dict()
 ARRAYS = ("trajectory", "delta", "comm_power", "sensing_power")
 
 
-@settings(FUZZ, max_examples=250)
+@fuzz(250)
 @given(edits=st.lists(st.tuples(known_keys, values), min_size=1, max_size=3))
 def test_scenario_from_dict(edits):
     count("Scenario.from_dict")
@@ -56,7 +56,7 @@ def test_scenario_from_dict(edits):
         check_scenario(sc)
 
 
-@settings(FUZZ, max_examples=150)
+@fuzz(150)
 @given(doc=values)
 def test_scenario_from_anything(doc):
     count("Scenario.from_dict")
@@ -65,7 +65,7 @@ def test_scenario_from_anything(doc):
         check_scenario(sc)
 
 
-@settings(FUZZ, max_examples=250)
+@fuzz(250)
 @given(edits=st.dictionaries(known_keys, values, min_size=1, max_size=3))
 def test_with_overrides(edits):
     count("with_overrides")
@@ -74,7 +74,7 @@ def test_with_overrides(edits):
         check_scenario(sc)
 
 
-@settings(FUZZ, max_examples=100)
+@fuzz(100)
 @given(edits=st.dictionaries(known_keys, plausible, min_size=1, max_size=2))
 def test_with_overrides_plausible(edits):
     """Plausible values: many pass, and each accepted scenario must then be sane."""
@@ -85,7 +85,7 @@ def test_with_overrides_plausible(edits):
         check_plan(straight_plan(sc))
 
 
-@settings(FUZZ, max_examples=80)
+@fuzz(80)
 @given(edits=st.dictionaries(keys, values, min_size=1, max_size=3))
 def test_with_overrides_any_key(edits):
     count("with_overrides")
@@ -94,7 +94,7 @@ def test_with_overrides_any_key(edits):
         check_scenario(sc)
 
 
-@settings(FUZZ, max_examples=100)
+@fuzz(100)
 @given(
     name=st.one_of(
         st.sampled_from(["paper-1", "paper-2", "paper-9", "", ".", "/", "/dev/null", "a\x00b", "\ud800"]),
@@ -126,7 +126,7 @@ pair_text = st.one_of(
 )
 
 
-@settings(FUZZ, max_examples=200)
+@fuzz(200)
 @given(items=st.lists(pair_text, max_size=4))
 def test_parse_pairs_then_overrides(items):
     """``--set`` text end to end: parse_pairs, then with_overrides."""
@@ -181,7 +181,7 @@ def plan_edits(draw):
     return doc
 
 
-@settings(FUZZ, max_examples=300)
+@fuzz(300)
 @given(doc=plan_edits())
 def test_plan_from_dict(doc):
     count("Plan.from_dict")
@@ -190,7 +190,7 @@ def test_plan_from_dict(doc):
         check_plan(plan)
 
 
-@settings(FUZZ, max_examples=100)
+@fuzz(100)
 @given(
     name=st.sampled_from(ARRAYS),
     factor=st.sampled_from([1e300, 1e200, 1e154, 1e100, -1e300, 1e-300]),
@@ -239,7 +239,7 @@ def plan_texts(draw):
     return (text[:pos] + draw(st.sampled_from(SNIPPETS)) + text[pos:]).encode("utf-8", "surrogatepass")
 
 
-@settings(FUZZ, max_examples=200)
+@fuzz(200)
 @given(data=plan_texts())
 def test_read_plan_on_malformed_files(tmp_path, data):
     count("read_plan")

@@ -22,6 +22,7 @@ from fuzz_common import (
     check_plan,
     check_scenario,
     count,
+    fuzz,
     keys,
     known_keys,
     plausible,
@@ -30,15 +31,13 @@ from fuzz_common import (
     strict_loads,
     values,
 )
-from hypothesis import given, settings
+from hypothesis import given
 from hypothesis import strategies as st
 
 from coisac_env.cli import main
 from coisac_env.plan import read_plan
 from coisac_env.scenario import Scenario
 from coisac_env.validate import show
-
-FUZZ = settings.get_profile("coisac-fuzz")
 
 
 def run(capsys, argv):
@@ -102,7 +101,7 @@ def plan_files(draw):
     return text.encode("utf-8", "surrogatepass")
 
 
-@settings(FUZZ, max_examples=150)
+@fuzz(150)
 @given(data=plan_files(), as_json=st.booleans())
 def test_evaluate_on_generated_files(capsys, workdir, data, as_json):
     count("cli evaluate")
@@ -144,7 +143,7 @@ def _dumps(doc) -> bytes:
         return b"{}"
 
 
-@settings(FUZZ, max_examples=150)
+@fuzz(150)
 @given(doc=plan_docs(), as_json=st.booleans())
 def test_evaluate_on_hostile_values(capsys, workdir, doc, as_json):
     count("cli evaluate")
@@ -181,7 +180,7 @@ def small_file(workdir):
     return path
 
 
-@settings(FUZZ, max_examples=150)
+@fuzz(150)
 @given(items=st.lists(set_items, min_size=1, max_size=3))
 def test_scenario_show_with_set(capsys, small_file, items):
     count("cli scenario show")
@@ -193,7 +192,7 @@ def test_scenario_show_with_set(capsys, small_file, items):
         check_scenario(Scenario.from_dict(strict_loads(out)))
 
 
-@settings(FUZZ, max_examples=60)
+@fuzz(60)
 @given(items=st.lists(st.builds(_set_text, known_keys, plausible), min_size=1, max_size=2))
 def test_plan_straight_with_plausible_set(capsys, workdir, small_file, items):
     """Plausible values: many pass; each written plan must then be valid and honestly evaluated."""
@@ -212,7 +211,7 @@ def test_plan_straight_with_plausible_set(capsys, workdir, small_file, items):
         assert not os.path.exists(out_path)
 
 
-@settings(FUZZ, max_examples=120)
+@fuzz(120)
 @given(
     items=st.lists(set_items, min_size=1, max_size=2),
     mi=st.one_of(st.none(), st.sampled_from(["0", "1e999", "nan", "-1", "0.1", "x"])),
@@ -289,7 +288,7 @@ def _destination(root: str, kind: str) -> str:
     return base
 
 
-@settings(FUZZ, max_examples=60)
+@fuzz(60)
 @given(kind=st.sampled_from(DESTINATIONS), force=st.booleans())
 def test_plan_straight_out_destinations(capsys, workdir, kind, force):
     count("cli --out")
