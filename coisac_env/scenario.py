@@ -97,7 +97,8 @@ def _points(name: str, value: Any, count: int | None = None, limit: int = MAX_UA
 
 
 def _range(name: str, value: Any) -> tuple[float, float]:
-    if isinstance(value, (str, bytes, Mapping)) or not isinstance(value, (Sequence, np.ndarray)) or len(value) != 2:
+    listed = isinstance(value, (list, tuple)) or (isinstance(value, np.ndarray) and value.ndim == 1)
+    if not listed or len(value) != 2:
         raise InputError(f"{name}: expected [low, high], got {show(value)}")
     lo, hi = _finite(f"{name}[0]", value[0]), _finite(f"{name}[1]", value[1])
     if hi <= lo:

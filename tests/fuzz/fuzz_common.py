@@ -17,6 +17,7 @@ import os
 import numpy as np
 from hypothesis import HealthCheck, settings
 from hypothesis import strategies as st
+from hypothesis.extra import numpy as hnp
 
 from coisac_env.errors import InputError
 from coisac_env.plan import Plan, straight_plan
@@ -114,9 +115,18 @@ plausible = st.one_of(
     st.fixed_dictionaries({"nx": st.integers(1, 6), "ny": st.integers(1, 6)}),
     st.fixed_dictionaries({"q": st.integers(1, 5), "l": st.integers(1, 5)}),
 )
+#: numpy arrays (the library's callers pass them): any dtype, 0-d to 3-d.
+arrays = hnp.arrays(
+    dtype=st.sampled_from(
+        [np.float64, np.float32, np.int64, np.bool_, np.complex128, np.dtype("U3"), np.dtype(object)]
+    ),
+    shape=hnp.array_shapes(min_dims=0, max_dims=3, max_side=4),
+    elements=None,
+)
 values = st.one_of(
     plausible,
     scalars,
+    arrays,
     st.recursive(
         scalars,
         lambda inner: st.lists(inner, max_size=4) | st.dictionaries(st.text(max_size=6), inner, max_size=4),
