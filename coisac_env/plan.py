@@ -47,13 +47,8 @@ FORMAT = "coisac-plan/1"
 _ARRAYS = ("trajectory", "delta", "comm_power", "sensing_power")
 
 
-def _array(data: Mapping[str, Any], name: str, shape: tuple[int, ...], nonnegative: bool = False) -> np.ndarray:
-    """``data[name]`` as a finite float64 array of ``shape`` (strict: no strings, bools or ragged lists)."""
-    if name not in data:
-        raise InputError(f"plan.{name}: missing")
-    arr = data[name] if isinstance(data[name], np.ndarray) and data[name].dtype == float else None
-    if arr is None:
-        arr = real_array(f"plan.{name}", data[name], shape)
+def _checked(name: str, arr: np.ndarray, shape: tuple[int, ...], nonnegative: bool = False) -> np.ndarray:
+    """``arr`` (float64, from :func:`~coisac_env.validate.real_array`) of ``shape``, finite, >= 0 if asked."""
     if arr.shape != shape:
         raise InputError(f"plan.{name}: expected shape {list(shape)}, got {list(arr.shape)}")
     bad = ~np.isfinite(arr)
@@ -63,7 +58,7 @@ def _array(data: Mapping[str, Any], name: str, shape: tuple[int, ...], nonnegati
     if nonnegative and (arr < 0).any():
         where = tuple(int(i) for i in np.argwhere(arr < 0)[0])
         raise InputError(f"plan.{name}{list(where)}: powers must be >= 0, got {float(arr[where])}")
-    return np.array(arr, dtype=float)
+    return arr
 
 
 @dataclass(frozen=True)
@@ -97,25 +92,12 @@ class Plan:
         object.__setattr__(self, "scheme", text("plan.scheme", self.scheme))
         n, k, m = sc.num_slots, sc.num_uavs, sc.num_bs
         grid = (n, m, sc.codebook.q, sc.codebook.l)
-        sensing = self.sensing_power
-        if not (isinstance(sensing, np.ndarray) and sensing.dtype == float):
-            sensing = real_array("plan.sensing_power", sensing, grid)
-        if sensing.shape == (n, m, sc.num_beams):  # accept (N, M, B) too
-            sensing = sensing.reshape(grid)
-        data = {
-            "trajectory": self.trajectory,
-            "delta": self.delta,
-            "comm_power": self.comm_power,
-            "sensing_power": sensing,
-        }
-        object.__setattr__(self, "trajectory", _array(data, "trajectory", (n, k, 2)))
-        object.__setattr__(self, "delta", _array(data, "delta", (n,)))
-        object.__setattr__(self, "comm_power", _array(data, "comm_power", (n, m, k), nonnegative=True))
-        object.__setattr__(
-            self,
-            "sensing_power",
-            _array(data, "sensing_power", grid, nonnegative=True),
-        )
+        shapes = {"trajectory": (n, k, 2), "delta": (n,), "comm_power": (n, m, k), "sensing_power": grid}
+        for name, shape in shapes.items():
+            arr = real_array(f"plan.{name}", getattr(self, name), shape)  # a fresh float64 array
+            if name == "sensing_power" and arr.shape == (n, m, sc.num_beams):  # accept (N, M, B) too
+                arr = arr.reshape(grid)
+            object.__setattr__(self, name, _checked(name, arr, shape, nonnegative=name.endswith("power")))
 
     def evaluate(self) -> Evaluation:
         """Metrics and violations of this plan (the physics' :func:`evaluate`)."""
