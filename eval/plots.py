@@ -6,8 +6,7 @@ plans of the environments, users' own files), so learned and optimized plans are
 
 from __future__ import annotations
 
-import os
-import tempfile
+import io
 from collections.abc import Mapping
 from pathlib import Path
 
@@ -85,16 +84,16 @@ def plot_plans(plans: Mapping[str, Plan]) -> plt.Figure:
 
 
 def save_figure(fig: plt.Figure, path: str | Path, dpi: int = 120) -> Path:
-    """Save atomically (temporary file, then rename) and close the figure."""
+    """Save and close the figure, through :func:`coisac_env.plan.write_bytes_atomic` (regular
+    files only, atomic, the existing file's mode kept); the format follows the suffix."""
+    from coisac_env.plan import write_bytes_atomic
+
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=path.suffix, dir=path.parent)
-    os.close(fd)
+    buf = io.BytesIO()
     try:
-        fig.savefig(tmp, dpi=dpi)
-        os.replace(tmp, path)
+        fig.savefig(buf, dpi=dpi, format=path.suffix.lstrip(".") or "png")
     finally:
         plt.close(fig)
-        if os.path.exists(tmp):
-            os.unlink(tmp)
+    write_bytes_atomic(path, buf.getvalue())
     return path
