@@ -451,7 +451,7 @@ def test_weights_that_contradict_the_config_are_refused(trained, tmp_path, capsy
         (["--max-minutes", "inf"], "--max-minutes"),
         (["--env-opt", "power=foo"], "--env-opt: power: expected one of optimized, uniform, got 'foo'"),
         (["--env-opt", "bogus=1"], "--env-opt: env option 'bogus'=1: unknown"),
-        (["--env-opt", "mi_penalty=NaN"], "--env-opt: mi_penalty: expected a finite number >= 0, got nan"),
+        (["--env-opt", "mi_penalty=NaN"], "--env-opt mi_penalty: must be finite, got nan"),  # refused when parsed
         (["--env-opt", "mi_min_bits=Infinity"], "mi_min_bits"),
         (["--env-opt", "rate_scale=NaN"], "rate_scale"),
         (["--env-opt", "vec=threads"], "vec: expected batched or dummy"),
