@@ -19,7 +19,7 @@ from coisac_env.errors import InputError
 __all__ = ["main", "build_parser", "scenario_from_args", "add_scenario_args", "fail"]
 
 #: Modules that contribute subcommands, each with ``register(subparsers)``.
-EXTENSIONS = ("optimizer.cli", "train.cli", "eval.cli")
+EXTENSIONS = ("optimizer.cli", "train.cli", "eval.cli", "optimizer.bound_cli")
 
 EXIT_BAD_INPUT = 2
 

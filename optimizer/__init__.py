@@ -21,9 +21,11 @@ from coisac_env.plan import Plan
 from coisac_env.scenario import Scenario
 from optimizer.ao import AOOptions, IterationRecord, Result, run_ao
 from optimizer.blocks.trajectory import TrajectoryOptions
+from optimizer.bound import upper_bound
 from optimizer.schemes import SCHEMES, SchemeConfig
 
 __all__ = ["solve", "Result", "SCHEMES", "SchemeConfig", "AOOptions", "TrajectoryOptions", "IterationRecord"]
+__all__ += ["upper_bound"]
 
 
 def solve(
