@@ -81,7 +81,7 @@ __all__ = ["BoundOptions", "UpperBound", "upper_bound", "certified_gap", "fejer_
 #: Relative safety factor on the final value (covers floating-point rounding).
 ROUNDING_MARGIN = 1e-9
 #: First mu step, in units of 1 / (P^c_max ln 2) (about the marginal rate per watt at full power).
-MU_STEP = 0.15
+MU_STEP = 0.3
 #: First lam step, relative to the lam of the first (mu = 0) search.
 LAM_STEP = 0.1
 _LN2 = math.log(2.0)

@@ -290,11 +290,21 @@ def _feasible_plans(rng: np.random.Generator, sc: Scenario):
 
 
 @SETTINGS
-@given(seed=st.integers(0, 2**32 - 1), k=st.integers(1, 2), m=st.integers(1, 2), n=st.integers(3, 6))
-def test_bound_is_above_every_feasible_plan(seed, k, m, n):
+@given(
+    seed=st.integers(0, 2**32 - 1),
+    k=st.integers(1, 2),
+    m=st.integers(1, 2),
+    n=st.integers(3, 6),
+    frac=st.floats(0.0, 0.9),
+)
+def test_bound_is_above_every_feasible_plan(seed, k, m, n, frac):
     rng = np.random.default_rng(seed)
     sc = make_random_scenario(rng, num_uavs=k, num_bs=m, num_slots=n)
     sc = sc.with_overrides(codebook={"q": 2, "l": 3, "zenith_deg": [0, 90], "azimuth_deg": [-180, 180]})
+    # an MI budget that the straight trajectory meets at delta = 1 (so that feasible plans exist)
+    straight = straight_line_trajectory(sc)
+    _, full = optimize_sensing_power(sensing_coefficients(straight, sc), np.ones(n), sc)
+    sc = sc.with_overrides(mi_min_bits=frac * float(full.sum()) / sc.num_beams)
     cell = float(rng.choice([2.0, 5.0, 12.0]))
     b = upper_bound(sc, cell_m=cell, mu_iters=8)
     assert b.value <= b.rate_part * (1 + 1e-12)
@@ -304,7 +314,7 @@ def test_bound_is_above_every_feasible_plan(seed, k, m, n):
         assert {v.constraint for v in ev.violations} <= {"separation"}, name
         assert ev.sum_rate <= b.value, (name, ev.sum_rate, b.value)
         checked += 1
-    assert checked > 0 or sc.mi_min_bits > 0
+    assert checked >= 2  # the straight trajectory with both power choices, at least
 
 
 # --- (c) paper size ------------------------------------------------------------------------
