@@ -99,6 +99,8 @@ class BoundOptions:
         mu_iters: projected subgradient steps on (lam, mu), mu the per-slot, per-BS comm
             multipliers (0: mu = 0, i.e. every BS at full power to every UAV).
         chunk_cells: cells processed at once in the sensing precomputation (memory).
+        max_cells: the most cells of one UAV's grid: larger missions get larger cells (the
+            side used is reported in :attr:`UpperBound.cell_m`).
     """
 
     cell_m: float = 5.0
@@ -107,6 +109,7 @@ class BoundOptions:
     lam_evals: int = 12
     mu_iters: int = 40
     chunk_cells: int = 2048
+    max_cells: int = 250_000
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.cell_m) and self.cell_m > 0):
@@ -115,7 +118,7 @@ class BoundOptions:
             raise InputError(f"num_tangents: must be an integer >= 2, got {self.num_tangents!r}")
         if not (math.isfinite(self.delta_min) and 0 < self.delta_min < 1):
             raise InputError(f"delta_min: must be in (0, 1), got {self.delta_min!r}")
-        for name in ("lam_evals", "chunk_cells"):
+        for name in ("lam_evals", "chunk_cells", "max_cells"):
             if not (isinstance(getattr(self, name), int) and getattr(self, name) >= 1):
                 raise InputError(f"{name}: must be an integer >= 1, got {getattr(self, name)!r}")
         if not (isinstance(self.mu_iters, int) and self.mu_iters >= 0):
@@ -128,9 +131,10 @@ class UpperBound:
 
     Attributes:
         value: the bound, bits/s/Hz summed over slots (>= every feasible plan's sum rate).
-        rate_part: the bound without the MI budget (R_min = 0, lam = 0, mu searched):
-            the most any plan could get with no sensing at all.
-        sensing_part: rate_part - value >= 0, the rate the MI budget provably costs, at least.
+        rate_part: the bound without the MI budget (lam = 0 at the returned mu): an upper
+            bound on the sum rate of any plan, MI budget or not (it is also >= ``value``).
+        sensing_part: rate_part - value >= 0: how much the MI budget lowers the bound (a
+            property of the relaxation, not a proven lower bound on the true cost of sensing).
         lam: the MI multiplier of the returned bound, bits/s/Hz per bit.
         mu: (N, M) the comm-budget multipliers of the returned bound, bits/s/Hz per W.
         per_uav: (K,) each UAV's DP value at (lam, mu).
@@ -291,6 +295,10 @@ class _Grid:
     nx: int
     ny: int
     h: float
+
+    @property
+    def size(self) -> int:
+        return self.nx * self.ny
 
     def bounds(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         i, j = np.meshgrid(np.arange(self.nx), np.arange(self.ny), indexing="ij")
@@ -640,17 +648,25 @@ class _Uav:
     reach: np.ndarray  # (N, C) bool
 
 
-def _prepare(scenario: Scenario, opts: BoundOptions) -> tuple[list[_Uav], list[tuple[int, int]], float]:
+def _prepare(scenario: Scenario, opts: BoundOptions) -> tuple[list[_Uav], list[tuple[int, int]], float, float]:
+    """Every UAV's grid and reward tables: (uavs, move stencil, P~, the cell side used)."""
     sc = scenario
     n_slots = sc.num_slots
     step = sc.max_step_m * (1.0 + REL_TOL) + POS_TOL_M
-    rows = _stencil(opts.cell_m, step)
+    reach_m = (n_slots - 1) * step + 2 * POS_TOL_M
+    h = opts.cell_m
+    for _ in range(60):  # grow the cells until every grid fits in max_cells
+        size = max(_make_grid(sc.start_xy[k], sc.end_xy[k], reach_m, h).size for k in range(sc.num_uavs))
+        if size <= opts.max_cells:
+            break
+        h *= max(math.sqrt(size / opts.max_cells), 1.01)
+    rows = _stencil(h, step)
     points = np.geomspace(opts.delta_min, 1.0 + REL_TOL, opts.num_tangents)
     p_cap = sc.p_comm_max_w * (1.0 + REL_TOL)
     uavs = []
     for k in range(sc.num_uavs):
         qi, qf = sc.start_xy[k], sc.end_xy[k]
-        grid = _make_grid(qi, qf, (n_slots - 1) * step + 2 * POS_TOL_M, opts.cell_m)
+        grid = _make_grid(qi, qf, reach_m, h)
         bounds = grid.bounds()
         x0, x1, y0, y1 = bounds
         alt = float(sc.altitudes[k])
@@ -665,7 +681,7 @@ def _prepare(scenario: Scenario, opts: BoundOptions) -> tuple[list[_Uav], list[t
         mival = np.zeros_like(coef)
         coef[live], mival[live] = _sensing_table(sc, k, tuple(b[live] for b in bounds), opts, points)
         uavs.append(_Uav(grid, xbar, coef, mival, d_start <= POS_TOL_M, d_end <= POS_TOL_M, reach))
-    return uavs, rows, p_cap
+    return uavs, rows, p_cap, h
 
 
 def _evaluate(uavs, rows, p_cap: float, lam: float, mu: np.ndarray):
@@ -736,7 +752,7 @@ def upper_bound(scenario: Scenario, **options) -> UpperBound:
         raise InputError(f"unknown bound option(s): {', '.join(sorted(unknown))}")
     opts = BoundOptions(**options)
     sc = scenario
-    uavs, rows, p_cap = _prepare(sc, opts)
+    uavs, rows, p_cap, cell_m = _prepare(sc, opts)
     r_min = sc.mi_min_bits * (1.0 - REL_TOL)
     n_slots, m = sc.num_slots, sc.num_bs
     evals = 0
@@ -788,7 +804,7 @@ def upper_bound(scenario: Scenario, **options) -> UpperBound:
         lam=float(best["lam"]),
         mu=best["mu"],
         per_uav=best["per_uav"],
-        cell_m=opts.cell_m,
+        cell_m=cell_m,
         grid_cells=cells,
         evaluations=evals,
         time_s=time.perf_counter() - t0,

@@ -24,7 +24,7 @@ def _format(name: str, sc, b) -> str:
             f"upper bound  {b.value:10.2f}  bits/s/Hz summed over slots ({name}, R_min {sc.mi_min_bits:g} bits, "
             f"P^c {sc.p_comm_max_w:g} W, P^s {sc.p_sense_max_w:g} W)",
             f"rate part    {b.rate_part:10.2f}  (the bound with no MI budget, at the same multipliers)",
-            f"sensing part {b.sensing_part:10.2f}  (rate the MI budget costs at least, relative to the rate part)",
+            f"sensing part {b.sensing_part:10.2f}  (how much the MI budget lowers the bound)",
             "per UAV      " + "  ".join(f"uav{k}={v:.2f}" for k, v in enumerate(b.per_uav)),
             f"lam {b.lam:.4g} bits/s/Hz per bit; grid {b.grid_cells} cells of {b.cell_m:g} m; "
             f"{b.evaluations} dual evaluations; {b.time_s:.1f} s",

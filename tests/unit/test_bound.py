@@ -211,18 +211,23 @@ def test_closed_form_one_bs_one_uav_hovering():
 
 
 def test_larger_mi_budget_costs_rate_and_the_hover_plan_stays_below():
-    sc = _hover_scenario(8.0)
-    b = upper_bound(sc, mu_iters=5)
-    assert b.sensing_part > 0 and b.lam > 0
+    sc = _hover_scenario(0.0)
     n = sc.num_slots
     traj = np.broadcast_to(sc.start_xy, (n, 1, 2)).copy()
-    comm = np.full((n, 1, 1), sc.p_comm_max_w)
     coef = sensing_coefficients(traj, sc)
+    _, full = optimize_sensing_power(coef, np.ones(n), sc)
+    sc = sc.with_overrides(mi_min_bits=0.6 * float(full.sum()) / sc.num_beams)  # needs delta ~ 0.6
+    b = upper_bound(sc, mu_iters=5)
+    assert b.sensing_part > 0 and b.lam > 0
+    comm = np.full((n, 1, 1), sc.p_comm_max_w)
+    checked = 0
     for d in np.linspace(0.05, 1.0, 20):
-        sense, val = optimize_sensing_power(coef, np.full(n, d), sc)
+        sense, _ = optimize_sensing_power(coef, np.full(n, d), sc)
         ev = evaluate(sc, traj, np.full(n, d), comm, sense)
         if ev.feasible:
             assert ev.sum_rate <= b.value
+            checked += 1
+    assert checked >= 5
 
 
 # --- (b) the bound against feasible plans --------------------------------------------------
@@ -339,3 +344,17 @@ def test_cli_prints_the_bound_and_writes_json(tmp_path, capsys):
     assert data["value"] <= data["rate_part"] and data["mi_min_bits"] == 5.0
     assert main(["bound", *small, "--cell-m", "0"]) == 2
     assert "--cell-m" in capsys.readouterr().err
+
+
+def test_large_missions_get_larger_cells_and_stay_valid():
+    sc = _hover_scenario(0.1)
+    fine = upper_bound(sc, mu_iters=2)
+    coarse = upper_bound(sc, mu_iters=2, max_cells=60)
+    assert coarse.cell_m > fine.cell_m == 5.0
+    assert fine.grid_cells > 60 >= coarse.grid_cells
+    n = sc.num_slots
+    traj = np.broadcast_to(sc.start_xy, (n, 1, 2)).copy()
+    comm = np.full((n, 1, 1), sc.p_comm_max_w)
+    sense = np.full((n, 1, sc.num_beams), sc.p_sense_max_w)
+    ev = evaluate(sc, traj, np.full(n, 0.5), comm, sense)
+    assert ev.feasible and ev.sum_rate <= min(fine.value, coarse.value)
