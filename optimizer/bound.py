@@ -43,10 +43,13 @@ below is inflated (P~ = P^c_max (1 + tol), E = B P^s_max (1 + tol), step s = V_m
    nearest point to BS m; S_mkb = F_Nx(Phi - Phi_b) F_Ny(Omega - Omega_b) / Np uses the
    largest Fejer value over the interval of direction cosines the cell spans (the interval
    ends are found among six points of the cell's edges: Phi is increasing in x and monotone
-   in |y - v_y|), bounded by the main lobe (monotone up to the first null) and the
-   1 / sin^2 envelope beyond it. A move between two cells is allowed when some pair of their
-   points is within s; the start (end) cells are those within 1e-6 m of q^I (q^F). Every
-   feasible trajectory's cell sequence is then a path of the per-UAV dynamic program (DP).
+   in |y - v_y|), bounded by the smaller of two bounds (:func:`fejer_interval_max`): the main
+   lobe (monotone up to the first null) and the 1 / sin^2 envelope beyond it; and the largest
+   sin^2(n h) over the interval over sin^2 of its distance to the nearest peak. A move between
+   two cells is allowed when some pair of their points is within s; the start (end) cells are
+   those within 1e-6 m of q^I (q^F), and a cell is usable at slot n only within n s of q^I and
+   (N - 1 - n) s of q^F. Every feasible trajectory's cell sequence is then a path of the
+   per-UAV dynamic program (DP).
 7. The bound L(lam, mu) = (1 + tol) P~ sum_{n,m} mu_m[n] + sum_k DP_k(lam, mu) - lam R~ is valid
    for every lam >= 0, mu >= 0; it is convex in (lam, mu) and is minimized numerically
    (golden section in lam at mu = 0, then projected subgradient steps in (lam, mu)); the
@@ -730,6 +733,18 @@ def _golden(fun, lo: float, hi: float, evals: int) -> tuple[float, float]:
     return (math.exp(t) if log else t), cache[t]
 
 
+def _channel_model(scenario: Scenario) -> str:
+    """The scenario's channel model name ("paper" when it carries none)."""
+    channel = getattr(scenario, "channel", None)
+    if channel is None:
+        return "paper"
+    if isinstance(channel, str):
+        return channel
+    if isinstance(channel, dict):
+        return str(channel.get("model", "paper"))
+    return str(getattr(channel, "model", "paper"))
+
+
 def upper_bound(scenario: Scenario, **options) -> UpperBound:
     """A rigorous upper bound on the sum rate of every feasible plan of ``scenario``.
 
@@ -752,6 +767,9 @@ def upper_bound(scenario: Scenario, **options) -> UpperBound:
         raise InputError(f"unknown bound option(s): {', '.join(sorted(unknown))}")
     opts = BoundOptions(**options)
     sc = scenario
+    model = _channel_model(sc)
+    if model != "paper":
+        raise InputError(f"channel.model: the bound covers the paper's channel model only, got {model!r}")
     uavs, rows, p_cap, cell_m = _prepare(sc, opts)
     r_min = sc.mi_min_bits * (1.0 - REL_TOL)
     n_slots, m = sc.num_slots, sc.num_bs

@@ -168,6 +168,11 @@ def test_certified_gap_and_bad_input():
         upper_bound(sc, cell=3)
     with pytest.raises(InputError, match="cell_m"):
         upper_bound(sc, cell_m=-1.0)
+    # another channel model (a future scenario field): the bound's gains would not hold
+    other = sc.with_overrides(mi_min_bits=1.0)
+    object.__setattr__(other, "channel", {"model": "rician", "k_factor_db": 5.0})
+    with pytest.raises(InputError, match="channel.model"):
+        upper_bound(other)
 
 
 # --- (a) closed form -----------------------------------------------------------------------
