@@ -235,6 +235,45 @@ def test_larger_mi_budget_costs_rate_and_the_hover_plan_stays_below():
     assert checked >= 5
 
 
+def test_bound_against_brute_force_on_a_three_slot_instance():
+    """K = M = 1, N = 3: only q[1] is free. The optimum over a 0.5 m grid of q[1] and a grid of
+    (delta_0, delta_1, delta_2) (full comm power, exact single-BS water-filling sensing powers)
+    is below the bound, and the bound is close to it (no interference and no split here)."""
+    sc = get_scenario(
+        "paper-1", num_slots=3, duration_s=3.0, bs_positions_m=[[30.0, 10.0]], start_m=[[0.0, 0.0]],
+        end_m=[[40.0, 0.0]], altitude_m=[60.0], mi_min_bits=0.0,
+        codebook={"q": 3, "l": 4, "zenith_deg": [0, 90], "azimuth_deg": [-180, 180]},
+    )  # fmt: skip
+    x, y = np.meshgrid(np.linspace(-5, 45, 101), np.linspace(-30, 30, 121), indexing="ij")
+    q1 = np.column_stack([x.ravel(), y.ravel()])
+    step = sc.max_step_m
+    q1 = q1[(np.linalg.norm(q1 - sc.start_xy[0], axis=1) <= step) & (np.linalg.norm(q1 - sc.end_xy[0], axis=1) <= step)]
+    traj = np.empty((len(q1), 3, 1, 2))
+    traj[:, 0, 0], traj[:, 1, 0], traj[:, 2, 0] = sc.start_xy[0], q1, sc.end_xy[0]
+    rate = np.log2(1 + sc.p_comm_max_w * channel_gains(traj, sc)[..., 0, 0, 0] / sc.noise_uav_w)  # (P, 3)
+    coef = sensing_coefficients(traj, sc)
+    deltas = np.linspace(0.0, 1.0, 51)
+    mi = np.stack(
+        [d * optimize_sensing_power(coef, np.full((len(q1), 3), max(d, 1e-9)), sc)[1] / sc.num_beams for d in deltas],
+        axis=-1,
+    )  # (P, 3, D): slot MI at each delta
+    rows = np.arange(len(q1))
+    full = float(mi[..., -1].sum(axis=1).max())
+    for frac, slack in ((0.0, 1.005), (0.3, 1.06), (0.7, 1.25)):
+        target = frac * full
+        best = 0.0
+        for a in range(len(deltas)):
+            for b in range(len(deltas)):
+                need = (target - mi[:, 0, a] - mi[:, 1, b]) * (1 + 1e-9)
+                c = np.argmax(mi[:, 2, :] >= need[:, None], axis=1)
+                ok = mi[rows, 2, c] >= need
+                if ok.any():
+                    v = (1 - deltas[a]) * rate[:, 0] + (1 - deltas[b]) * rate[:, 1] + (1 - deltas[c]) * rate[:, 2]
+                    best = max(best, float(v[ok].max()))
+        bound = upper_bound(sc.with_overrides(mi_min_bits=target), cell_m=2.0, mu_iters=5).value
+        assert best <= bound <= slack * best, (frac, best, bound)
+
+
 # --- (b) the bound against feasible plans --------------------------------------------------
 
 
