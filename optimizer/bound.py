@@ -55,7 +55,8 @@ below is inflated (P~ = P^c_max (1 + tol), E = B P^s_max (1 + tol), step s = V_m
    (golden section in lam at mu = 0, then projected subgradient steps in (lam, mu)); the
    returned value is the smallest bound evaluated, so the search only affects tightness.
 
-Floating-point rounding (about 1e-12 relative) is covered by a final factor 1 + 1e-9.
+Floating-point rounding (about 1e-12 relative) is covered by a final factor 1 + 1e-9, and the
+grid's geometric tests (moves, reach, start and end cells) allow 1e-9 relative slack.
 
 What the bound ignores (its slack): interference (the largest term), the separation
 constraint, the per-UAV split of delta, of the sensing energy and of the MI, and the grid.
@@ -83,6 +84,9 @@ __all__ = ["BoundOptions", "UpperBound", "upper_bound", "certified_gap", "fejer_
 
 #: Relative safety factor on the final value (covers floating-point rounding).
 ROUNDING_MARGIN = 1e-9
+#: Relative slack on the grid's geometric tests (moves, reach, start and end cells), so that
+#: floating-point cell edges never exclude a feasible position or move.
+GEOMETRY_SLACK = 1e-9
 #: First mu step, in units of 1 / (P^c_max ln 2) (about the marginal rate per watt at full power).
 MU_STEP = 0.3
 #: First lam step, relative to the lam of the first (mu = 0) search.
@@ -331,16 +335,17 @@ def _stencil(h: float, step: float) -> list[tuple[int, int]]:
     Cells at offset (di, dj) have points within ``step`` iff
     h * hypot(max(|di| - 1, 0), max(|dj| - 1, 0)) <= step.
     """
+    step = step * (1.0 + GEOMETRY_SLACK)
     r = int(math.floor(step / h)) + 1
     rows = []
     for dj in range(-r, r + 1):
-        gy = max(abs(dj) - 1, 0) * h
-        if gy > step:
+        gy = max(abs(dj) - 1, 0)
+        if gy * h > step:
             continue
-        w = 0
-        while h * math.hypot(max(w, 0), max(abs(dj) - 1, 0)) <= step:  # max(|di|-1,0) = w
+        w = 0  # the largest |di| allowed in this row
+        while h * math.hypot(w, gy) <= step:  # does |di| = w + 1 qualify?
             w += 1
-        rows.append((dj, w))  # |di| - 1 <= w - 1 ok, i.e. |di| <= w
+        rows.append((dj, w))
     return rows
 
 
@@ -675,15 +680,17 @@ def _prepare(scenario: Scenario, opts: BoundOptions) -> tuple[list[_Uav], list[t
         alt = float(sc.altitudes[k])
         dmin = np.sqrt(_nearest_sq(x0, x1, y0, y1, sc.bs_xy) + alt * alt)  # (C, M)
         xbar = path_gain(dmin, sc.beta0) * sc.array.num_elements / sc.noise_uav_w
-        d_start = np.sqrt(_nearest_sq(x0, x1, y0, y1, qi[None]))[:, 0]
-        d_end = np.sqrt(_nearest_sq(x0, x1, y0, y1, qf[None]))[:, 0]
+        # distances shrunk by the slack: cell edges are computed in floating point
+        d_start = np.sqrt(_nearest_sq(x0, x1, y0, y1, qi[None]))[:, 0] * (1.0 - GEOMETRY_SLACK)
+        d_end = np.sqrt(_nearest_sq(x0, x1, y0, y1, qf[None]))[:, 0] * (1.0 - GEOMETRY_SLACK)
         slots = np.arange(n_slots)[:, None]
-        reach = (d_start <= slots * step + POS_TOL_M) & (d_end <= (n_slots - 1 - slots) * step + POS_TOL_M)
+        tol = POS_TOL_M * (1.0 + GEOMETRY_SLACK) + GEOMETRY_SLACK * h
+        reach = (d_start <= slots * step + tol) & (d_end <= (n_slots - 1 - slots) * step + tol)
         live = reach.any(axis=0)
         coef = np.zeros((len(x0), opts.num_tangents + 2))
         mival = np.zeros_like(coef)
         coef[live], mival[live] = _sensing_table(sc, k, tuple(b[live] for b in bounds), opts, points)
-        uavs.append(_Uav(grid, xbar, coef, mival, d_start <= POS_TOL_M, d_end <= POS_TOL_M, reach))
+        uavs.append(_Uav(grid, xbar, coef, mival, d_start <= tol, d_end <= tol, reach))
     return uavs, rows, p_cap, h
 
 
