@@ -390,7 +390,7 @@ def _water_fill_rows(
             fy[i] = _fejer_bound(half_u * (lo_hi[r, 2] - beam_y[i]), half_u * (lo_hi[r, 3] - beam_y[i]), ny)
         for b in range(n_b):
             g = fx[map_x[b]] * fy[map_y[b]] * inv_np
-            inv[b] = 1.0 / (mono[r] * g * g)
+            inv[b] = 1.0 / max(mono[r] * g * g, 1e-300)  # never 1 / 0 (a larger gain stays a bound)
         inv.sort()
         j = 1  # active beams; beam j+1 joins when P > (j+1) inv_{j+1} - sum_{i<=j+1} inv_i
         csum = inv[0]
