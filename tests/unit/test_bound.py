@@ -28,7 +28,7 @@ from coisac_env.physics.geometry import codebook_cosines
 from coisac_env.plan import straight_line_trajectory
 from coisac_env.scenario import Scenario, get_scenario
 from coisac_env.trajectories import greedy_trajectory
-from optimizer import upper_bound
+from optimizer import solve, upper_bound
 from optimizer.bound import (
     _cosine_range,
     _nearest_sq,
@@ -364,6 +364,20 @@ def test_bound_is_above_every_feasible_plan(seed, k, m, n, frac):
         assert ev.sum_rate <= b.value, (name, ev.sum_rate, b.value)
         checked += 1
     assert checked >= 2  # the straight trajectory with both power choices, at least
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_bound_is_above_the_optimizer_plans(seed):
+    """The AO-SCA oracle's plans (proposed and best-server schemes) on small random scenarios."""
+    rng = np.random.default_rng(100 + seed)
+    sc = make_random_scenario(rng, num_uavs=1 + seed % 2, num_bs=1 + (seed // 2) % 2, num_slots=3 + seed % 3)
+    sc = sc.with_overrides(codebook={"q": 2, "l": 3, "zenith_deg": [0, 90], "azimuth_deg": [-180, 180]})
+    b = upper_bound(sc, mu_iters=10)
+    for scheme in ("proposed", "best-server"):
+        res = solve(sc, scheme, max_iter=2)
+        assert res.plan is not None and res.plan.metrics["feasible"]
+        assert res.plan.metrics["sum_rate"] <= b.value
+        assert 0 <= certified_gap(res.plan.metrics["sum_rate"], b) < 1
 
 
 # --- (c) paper size ------------------------------------------------------------------------
