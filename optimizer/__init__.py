@@ -22,6 +22,7 @@ from coisac_env.plan import Plan
 from coisac_env.scenario import Scenario
 from optimizer.ao import AOOptions, IterationRecord, Result, load_init_plan, run_ao, start_names
 from optimizer.blocks.trajectory import TrajectoryOptions
+from optimizer.bound import certified_gap, upper_bound
 from optimizer.schemes import SCHEMES, SchemeConfig
 
 __all__ = [
@@ -33,6 +34,8 @@ __all__ = [
     "TrajectoryOptions",
     "IterationRecord",
     "SEARCH_LEVELS",
+    "upper_bound",
+    "certified_gap",
 ]
 
 #: ``search`` levels of :func:`solve`: the paper's AO-SCA alone, or a global search first
