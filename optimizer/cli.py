@@ -17,12 +17,16 @@ from coisac_env.errors import InputError
 __all__ = ["register", "cmd_optimize", "EXIT_INFEASIBLE"]
 
 EXIT_INFEASIBLE = 3
+#: the bound's quick setting for the gap ``coisac optimize`` prints (about 2 s at paper size,
+#: about 1 % above the default setting's value)
+QUICK_BOUND = {"cell_m": 10.0, "mu_iters": 20}
 
 
 def cmd_optimize(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
     from coisac_env.plan import check_output_path, write_json_atomic
+    from coisac_env.validate import safe_text
     from optimizer import solve
 
     sc = scenario_from_args(args)
@@ -64,6 +68,15 @@ def cmd_optimize(args: argparse.Namespace) -> int:
             f"(largest MI found {res.best_mi:.4f} bits); no plan written",
             status=EXIT_INFEASIBLE,
         )
+    bound_line = ""
+    if not args.no_bound:
+        from optimizer import certified_gap, upper_bound
+
+        bound = upper_bound(sc, **QUICK_BOUND)
+        gap = certified_gap(res.plan.metrics["sum_rate"], bound)
+        res.plan.extra.setdefault("optimizer", {}).update({"upper_bound": bound.value, "certified_gap": gap})
+        bound_line = (f"  upper bound {bound.value:.2f} ({bound.time_s:.1f} s; `coisac bound` gives the tighter "
+                      f"one): certified within {100 * gap:.1f} % of the optimum")  # fmt: skip
     if args.out:
         write_json_atomic(args.out, res.plan_dict, force=args.force)
     m = res.plan.metrics
@@ -71,8 +84,11 @@ def cmd_optimize(args: argparse.Namespace) -> int:
     print(
         f"{args.scheme}: sum rate {m['sum_rate']:.4f} bits/s/Hz, radar MI {m['radar_mi']:.4f} bits "
         f"(budget {sc.mi_min_bits:g}), feasible {m['feasible']}, status {res.status}, "
-        f"{len(res.history) - 1} iterations, {res.time_s:.1f} s ({times})" + (f"; wrote {args.out}" if args.out else "")
+        f"{len(res.history) - 1} iterations, {res.time_s:.1f} s ({times})"
+        + (f"; wrote {safe_text(args.out)}" if args.out else "")
     )
+    if bound_line:
+        print(bound_line)
     if res.search:
         stages = ", ".join(
             f"{st['stage']} {st['sum_rate']:.2f}" for st in res.search["stages"] if st["sum_rate"] is not None
@@ -114,6 +130,7 @@ def register(subparsers) -> None:
         default="fast",
         help="global trajectory search before AO-SCA: none (the paper's algorithm alone), fast (default), full",
     )
+    p.add_argument("--no-bound", action="store_true", help="do not compute the upper bound and the certified gap")
     p.add_argument("--out", metavar="PLAN.json", help="write the plan here (atomically)")
     p.add_argument("--force", action="store_true", help="allow --out to be a symbolic link (its target is replaced)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")

@@ -161,3 +161,23 @@ def test_paper_fast_search_targets(preset, floor):
     sc = get_scenario(preset, mi_min_bits=60)
     res = solve(sc, "proposed", search="fast")
     assert res.plan.evaluate().feasible and res.plan.metrics["sum_rate"] >= floor
+
+
+def test_cli_optimize_search_and_certified_gap(tmp_path, capsys):
+    import json
+
+    from coisac_env.cli import main
+
+    out = tmp_path / "p.json"
+    base = ["optimize", "--scenario", "paper-1", "--set", "num_slots=8", "--set", "codebook.q=3", "--set",
+            "codebook.l=4", "--mi-min", "5", "--max-iter", "1", "--quiet", "--out", str(out)]  # fmt: skip
+    assert main(base) == 0
+    text = capsys.readouterr().out
+    assert "search fast" in text and "certified within" in text
+    info = json.loads(out.read_text())["optimizer"]
+    assert info["search"] == "fast" and 0 <= info["certified_gap"] < 1
+    assert info["upper_bound"] >= json.loads(out.read_text())["metrics"]["sum_rate"]
+    assert main([*base, "--search", "none", "--no-bound"]) == 0
+    text = capsys.readouterr().out
+    assert "search fast" not in text and "certified" not in text
+    assert main([*base, "--search", "deep"]) == 2
