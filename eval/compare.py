@@ -12,7 +12,10 @@ Per episode (:func:`episode_row`):
   separation, powers, delta), so that a plan can meet the budget and still be infeasible.
 * ``decision_ms_per_slot``: wall time the policy spent deciding, per slot, milliseconds
   (a network's forward passes; a plan policy's solve, spread over the slots).
-* ``ratio``: sum rate over the reference's (AO-SCA's) on the same scenario.
+* ``ratio``: sum rate over the reference's (AO-SCA's, with its global search unless told
+  otherwise: the strongest plan the toolkit finds) on the same scenario.
+* ``bound_ratio``: sum rate over the scenario's upper bound (:func:`optimizer.upper_bound`,
+  its quick setting): no feasible plan can exceed 100 %.
 
 Per policy (:func:`summarize`): means over episodes (sum rate also its standard deviation),
 the share of episodes meeting the budget and the share with no violation at all.
@@ -47,11 +50,11 @@ __all__ = [
 
 EPISODE_FIELDS = (
     "policy", "scenario", "episode", "sum_rate", "radar_mi", "mi_min", "budget_met", "violations",
-    "feasible", "decision_ms_per_slot", "ratio", "plan",
+    "feasible", "decision_ms_per_slot", "ratio", "bound", "bound_ratio", "plan",
 )  # fmt: skip
 SUMMARY_FIELDS = (
     "policy", "episodes", "sum_rate", "sum_rate_std", "radar_mi", "budget_met_share", "violations",
-    "feasible_share", "decision_ms_per_slot", "ratio",
+    "feasible_share", "decision_ms_per_slot", "ratio", "bound_ratio",
 )  # fmt: skip
 
 
@@ -74,8 +77,11 @@ class Episode:
     decision_time_s: float
 
 
-def episode_row(ep: Episode, reference: Plan | None = None, plan_path: str | None = None) -> dict[str, Any]:
-    """The table's figures for one episode (see the module docstring)."""
+def episode_row(
+    ep: Episode, reference: Plan | None = None, plan_path: str | None = None, bound: float | None = None
+) -> dict[str, Any]:
+    """The table's figures for one episode (see the module docstring); ``bound``: the
+    scenario's upper bound on the sum rate, if known."""
     ev = ep.plan.evaluate()
     sc = ep.plan.scenario
     budget_met = not any(v.constraint == "radar_mi" for v in ev.violations)
@@ -95,6 +101,8 @@ def episode_row(ep: Episode, reference: Plan | None = None, plan_path: str | Non
         "feasible": ev.feasible,
         "decision_ms_per_slot": 1e3 * ep.decision_time_s / sc.num_slots,
         "ratio": ratio,
+        "bound": bound,
+        "bound_ratio": ev.sum_rate / bound if bound else None,
         "plan": plan_path,
     }
 
@@ -124,6 +132,7 @@ def summarize(rows: Iterable[Mapping[str, Any]]) -> list[dict[str, Any]]:
                 "feasible_share": float(np.mean([bool(r["feasible"]) for r in group])),
                 "decision_ms_per_slot": float(np.mean([r["decision_ms_per_slot"] for r in group])),
                 "ratio": _mean([r["ratio"] for r in group]),
+                "bound_ratio": _mean([r.get("bound_ratio") for r in group]),
             }
         )
     return out
@@ -134,15 +143,16 @@ def format_table(summary: Sequence[Mapping[str, Any]], reference: str | None = "
     ratio_head = f"/{reference}" if reference else "ratio"
     head = (
         f"{'policy':<14s} {'eps':>4s} {'sum rate':>10s} {'± std':>8s} {'radar MI':>9s} {'budget':>7s} "
-        f"{'viol.':>6s} {'feasible':>8s} {'ms/slot':>9s} {ratio_head:>8s}"
+        f"{'viol.':>6s} {'feasible':>8s} {'ms/slot':>9s} {ratio_head:>8s} {'/bound':>7s}"
     )
     lines = [head, "-" * len(head)]
     for r in summary:
         ratio = "-" if r["ratio"] is None else f"{100 * r['ratio']:7.1f}%"
+        to_bound = "-" if r.get("bound_ratio") is None else f"{100 * r['bound_ratio']:6.1f}%"
         lines.append(
             f"{r['policy']:<14s} {r['episodes']:>4d} {r['sum_rate']:>10.2f} {r['sum_rate_std']:>8.2f} "
             f"{r['radar_mi']:>9.2f} {100 * r['budget_met_share']:>6.0f}% {r['violations']:>6.2f} "
-            f"{100 * r['feasible_share']:>7.0f}% {r['decision_ms_per_slot']:>9.3f} {ratio:>8s}"
+            f"{100 * r['feasible_share']:>7.0f}% {r['decision_ms_per_slot']:>9.3f} {ratio:>8s} {to_bound:>7s}"
         )
     return "\n".join(lines)
 
@@ -218,6 +228,7 @@ def run_comparison(
     config: Mapping[str, Any] | None = None,
     figures: bool = True,
     progress: Callable[[str], None] | None = None,
+    bound: Callable[[Scenario], float | None] | None = None,
 ) -> tuple[list[dict[str, Any]], list[dict[str, Any]]]:
     """Run every policy on every scenario, score the episode plans, write the results.
 
@@ -233,6 +244,7 @@ def run_comparison(
         config: recorded in ``results.json``.
         figures: draw ``compare_<scenario>.png``.
         progress: called with a short message after each episode.
+        bound: scenario -> its upper bound on the sum rate (None: no ``bound_ratio``).
 
     Returns:
         (summary rows, episode rows).
@@ -264,6 +276,7 @@ def run_comparison(
                 if progress:
                     progress(f"{sc_name} {pol_name} episode {e}")
     refs = {ep.scenario: ep.plan for ep in eps if reference is not None and ep.policy == reference and ep.episode == 0}
+    bounds = {name: (bound(sc) if bound is not None else None) for name, sc in scenarios.items()}
     rows = []
     for ep in eps:
         path = None
@@ -271,7 +284,7 @@ def run_comparison(
             rel = Path("plans") / ep.scenario / f"{ep.policy}-{ep.episode}.json"
             write_plan(Path(out) / rel, ep.plan)
             path = str(rel)
-        rows.append(episode_row(ep, refs.get(ep.scenario), path))
+        rows.append(episode_row(ep, refs.get(ep.scenario), path, bounds.get(ep.scenario)))
     summary = summarize(rows)
     if out is not None:
         write_results(out, rows, summary, config)

@@ -34,6 +34,7 @@ def _add_common(p: argparse.ArgumentParser) -> None:
                    help="option of optimizer.solve for the AO-SCA policies (JSON value); repeatable")  # fmt: skip
     p.add_argument("--cache", default=None, metavar="DIR", help="AO-SCA plan cache (default results/cache/aosca)")
     p.add_argument("--no-figures", action="store_true", help="skip the figures")
+    p.add_argument("--no-bound", action="store_true", help="skip the upper bound (the /bound column)")
 
 
 def add_compare_args(p: argparse.ArgumentParser) -> None:
@@ -93,20 +94,38 @@ def compare_main(args: argparse.Namespace | Sequence[str]) -> tuple[list[dict], 
         "seeds": args.seeds if args.randomize else None, "aosca_options": parse_pairs(args.aosca_opt, "--aosca-opt"),
         "base_scenario": base.to_dict(),
     }  # fmt: skip
+    aosca_search = None
+    if reference is not None:
+        aosca_search = parse_pairs(args.aosca_opt, "--aosca-opt").get("search", "fast")
+        config["aosca_search"] = aosca_search
     start = time.time()
     summary, rows = run_comparison(
         scenarios, policies, args.episodes, args.out, run_episode, reference=reference, config=config,
-        figures=not args.no_figures,
+        figures=not args.no_figures, bound=None if getattr(args, "no_bound", False) else quick_bound,
     )  # fmt: skip
     label = f"{len(scenarios)} random scenarios (seeds {args.seeds})" if args.randomize else args.scenario
     print(f"comparison on {label}, R_min = {base.mi_min_bits:g} bits, {args.episodes} episode(s) per policy "
           f"({time.time() - start:.0f} s)")  # fmt: skip
     print(format_table(summary, reference=reference))
+    if aosca_search is not None:
+        print(f"reference: aosca = optimizer.solve(scheme=proposed, search={aosca_search}); /bound: share of "
+              "optimizer.upper_bound (no feasible plan exceeds 100 %)")  # fmt: skip
     print(
         f"wrote {args.out}/summary.csv, episodes.csv, results.json, plans/"
         + ("" if args.no_figures else ", compare_*.png")
     )
     return summary, rows
+
+
+def quick_bound(scenario) -> float | None:
+    """The scenario's upper bound on the sum rate (the quick setting of ``coisac optimize``)."""
+    from optimizer import upper_bound
+    from optimizer.cli import QUICK_BOUND
+
+    try:
+        return float(upper_bound(scenario, **QUICK_BOUND).value)
+    except InputError:  # a model the bound does not cover
+        return None
 
 
 def check_out_dir(out: str | Path, flag: str = "--out") -> Path:
@@ -181,7 +200,7 @@ def demo_main(args: argparse.Namespace | Sequence[str] | None = None) -> tuple[l
     cache = args.cache
     ns = argparse.Namespace(
         scenario=args.scenario, set=args.set, mi_min=args.mi_min, aosca_opt=[f"{k}={json.dumps(v)}" for k, v in
-        options.items()], cache=cache, no_figures=args.no_figures,
+        options.items()], cache=cache, no_figures=args.no_figures, no_bound=args.no_bound,
         policies=f"ppo={args.run}/model.zip,aosca,greedy,straight", episodes=args.episodes, out=str(out),
         randomize=False, seeds="", spread=50.0, randomize_bs=False,
     )  # fmt: skip

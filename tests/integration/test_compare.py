@@ -166,6 +166,9 @@ def test_compare_with_aosca_reference(aosca_small, tmp_path, capsys):
     data = json.loads((out / "results.json").read_text())
     aosca = [r for r in data["summary"] if r["policy"] == "aosca"][0]
     assert aosca["ratio"] == pytest.approx(1.0) and aosca["sum_rate"] == pytest.approx(result.plan.evaluate().sum_rate)
+    # every plan is below the scenario's upper bound; the table says which search made the reference
+    assert all(0 < row["bound_ratio"] <= 1 for row in data["summary"]) and data["config"]["aosca_search"] == "fast"
+    assert "search=fast" in text and "/bound" in text
     for row in data["episodes"]:
         capsys.readouterr()
         assert coisac(["evaluate", str(out / row["plan"]), "--json"]) == 0
