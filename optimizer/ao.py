@@ -26,12 +26,13 @@ from coisac_env.physics.sensing import sensing_coefficients, sensing_sinr, slot_
 from coisac_env.plan import Plan, read_plan
 from coisac_env.scenario import Scenario
 from coisac_env.trajectories import greedy_trajectory, straight_line_trajectory
-from optimizer._solve import BlockResult
+from optimizer._solve import BlockResult, usable
 from optimizer.blocks.comm_power import CommPowerBlock
 from optimizer.blocks.sensing_power import solve_sensing_power
-from optimizer.blocks.sensing_time import solve_sensing_time
+from optimizer.blocks.sensing_time import SlotMI, rate_coefficients, solve_sensing_time
 from optimizer.blocks.time_division import solve_delta
-from optimizer.blocks.trajectory import TrajectoryOptions, mi_max_step, trajectory_block
+from optimizer.blocks.trajectory import MIPrice, Reschedule, TrajectoryOptions, mi_max_step, trajectory_block
+from optimizer.reallocate import FAST_SCHEDULE, FULL_SCHEDULE, allocator_comm_power, reallocate
 from optimizer.schemes import SchemeConfig
 
 __all__ = ["AOOptions", "IterationRecord", "Result", "run_ao", "INIT_TRAJECTORIES", "start_names"]
@@ -105,7 +106,9 @@ class Result:
     Attributes:
         plan: the optimized :class:`coisac_env.plan.Plan` with metrics, or None when the MI
             budget could not be met (status ``infeasible``).
-        status: ``converged``, ``max_iter`` or ``infeasible``.
+        status: ``converged``, ``max_iter``, ``no_progress`` (every solver call of the run
+            failed: the plan is the start, refined at most by the closed-form blocks) or
+            ``infeasible``.
         history: one :class:`IterationRecord` per AO iteration (iteration 0 is the start).
         scheme: the scheme's name.
         time_s: wall time, seconds.
@@ -288,6 +291,107 @@ def _sensing_allocator_candidate(sc: Scenario, state: _State) -> np.ndarray:
     return np.where((mi_a > mi_cur)[:, None, None], eta_a, state.eta_s)
 
 
+def _uniform_power_delta(sc: Scenario, traj: np.ndarray, delta: np.ndarray, target: float, steps: int) -> np.ndarray:
+    """The uniform-power scheme's schedule for a new trajectory: delta scaled by one factor c >= 0.
+
+    delta' = min(1, c delta) with the smallest c whose MI (uniform sensing powers P^s / delta')
+    meets ``target`` (the slot MI d/(QL) sum log2(1 + gamma(P^s / d)) grows with d, so the MI
+    grows with c); bisection in ``steps`` steps. Where the budget cannot be met, every slot with
+    a positive delta goes to 1 (the caller's feasibility check then rejects the candidate).
+    """
+    base = np.asarray(delta, dtype=float) if np.max(delta) > 0 else np.ones(sc.num_slots)
+    coef = sensing_coefficients(traj, sc)
+
+    def mi_of(c: float) -> float:
+        d = np.minimum(1.0, c * base)
+        return float(slot_mi(sensing_sinr(coef, _uniform_sensing(sc, d)), d).sum())
+
+    c_hi = 1.0 / float(base[base > 0].min())
+    if mi_of(c_hi) < target:
+        return np.minimum(1.0, c_hi * base)
+    lo = 0.0
+    for _ in range(steps):
+        mid = 0.5 * (lo + c_hi)
+        lo, c_hi = (lo, mid) if mi_of(mid) >= target else (mid, c_hi)
+    return np.minimum(1.0, c_hi * base)
+
+
+def _rescheduler(sc: Scenario, cfg: SchemeConfig, opts: AOOptions) -> Reschedule:
+    """The scheme's re-allocation of a trajectory candidate (Algorithm 1's acceptance, docs departure 12).
+
+    Comm powers: per slot the better of the env allocator's and the current ones (schemes that
+    optimize them cooperatively), the re-association projection (best-server), unchanged
+    (uniform-power). Delta and sensing powers: the sensing-time block (one delta for
+    uniform-time; the delta LP when ``sensing_time`` is off), or the uniform-power schedule
+    (:func:`_uniform_power_delta`, powers re-set to P^s / delta). Every schedule aims at
+    R_min (1 + mi_margin), so it restores the MI the q-step spent.
+    """
+    target = sc.mi_min_bits * (1 + opts.mi_margin)
+    cooperative = cfg.optimize_comm and not cfg.best_server
+
+    def run(q, eta_c, delta, eta_s, fast):
+        if cooperative and cfg.optimize_sensing and opts.sensing_time:
+            a = reallocate(sc, q, eta_c, eta_s, target_bits=target, uniform_delta=cfg.uniform_delta, fast=fast)
+            return a.delta, a.comm_power, a.sensing_power
+        if cfg.best_server:
+            eta_c = _best_server_powers(sc, q, eta_c)
+        elif cooperative:
+            eta_c = allocator_comm_power(sc, q, eta_c)
+        if not cfg.optimize_sensing:
+            d = _uniform_power_delta(sc, q, delta, target, 20 if fast else 45)
+            return d, eta_c, _uniform_sensing(sc, d)
+        if opts.sensing_time:
+            grid, refine, bisect = FAST_SCHEDULE if fast else FULL_SCHEDULE
+            d, es, _ = solve_sensing_time(sc, q, eta_c, eta_s, target, cfg.uniform_delta, grid, refine, bisect)
+            return d, eta_c, es
+        d, _ = solve_delta(sc, q, eta_c, eta_s, target, uniform=cfg.uniform_delta)
+        return d, eta_c, eta_s
+
+    return run
+
+
+def _mi_pricer(sc: Scenario, cfg: SchemeConfig) -> MIPrice:
+    """The schedule's multiplier of the MI budget at a plan, from its slots' optimality conditions.
+
+    At the sensing-time block's optimum every slot with 0 < delta[n] < 1 satisfies
+    r_n = lam MI_n'(delta[n]) (r_n the slot's rate coefficient, MI_n(d) the slot's MI with its
+    sensing powers re-chosen for d: :class:`optimizer.blocks.sensing_time.SlotMI`; for
+    uniform-power the uniform powers P^s / d). So lam = sum r_n / sum MI_n'(delta[n]) over
+    those slots (one delta for all slots: all of them), MI_n' by central differences (one
+    batched call). 0 when no slot is interior.
+    """
+    h = 1e-3
+
+    def price(q, eta_c, delta, eta_s) -> float:
+        delta = np.asarray(delta, dtype=float)
+        inner = (delta > h) & (delta < 1.0 - h)
+        if not inner.any():
+            return 0.0
+        both = np.stack([delta + h, delta - h])
+        if cfg.optimize_sensing:
+            mi, _ = SlotMI(sc, q, eta_s)(both)
+        else:
+            coef = sensing_coefficients(q, sc)
+            mi = np.stack([slot_mi(sensing_sinr(coef, _uniform_sensing(sc, d)), d) for d in both])
+        slope = (mi[0] - mi[1]) / (2 * h)
+        r = rate_coefficients(sc, q, eta_c)
+        den = float(slope[inner].sum())
+        return float(r[inner].sum()) / den if den > 0 else 0.0
+
+    return price
+
+
+#: blocks that call a conic solver (a run where none of them ever succeeds ends ``no_progress``)
+SOLVER_BLOCKS = ("comm_power", "sensing_power", "trajectory")
+
+
+def _solver_succeeded(name: str, res: BlockResult) -> bool:
+    """True when a solver-backed block's call produced at least one usable solver point."""
+    if name == "trajectory":
+        return res.ok  # the trajectory block's ok: some q-step solve was usable
+    return usable(res.status) or res.iterations > 1
+
+
 def run_ao(
     scenario: Scenario,
     cfg: SchemeConfig,
@@ -389,10 +493,13 @@ def _run_start(
 
     comm_block = CommPowerBlock(sc, allocator_start=opts.allocator_start) if cfg.optimize_comm else None
     psi = opts.trajectory.psi0_m or sc.max_step_m
-    project = (lambda q, e: _best_server_powers(sc, q, e)) if cfg.best_server else None
+    reschedule = _rescheduler(sc, cfg, opts)
+    mi_price = _mi_pricer(sc, cfg) if opts.trajectory.mi_price else None
     status = "max_iter"
+    solver_calls = solver_successes = 0
 
     def consider(name: str, cand: _State, res: BlockResult, blocks: dict) -> None:
+        nonlocal solver_calls, solver_successes
         ev = evaluate(sc, cand.traj, cand.delta, cand.eta_c, cand.eta_s)
         accepted = res.ok and ev.feasible and ev.radar_mi >= sc.mi_min_bits and ev.sum_rate >= state.ev.sum_rate
         if accepted:
@@ -400,6 +507,9 @@ def _run_start(
                 cand.traj, cand.delta, cand.eta_c, cand.eta_s, ev,
             )  # fmt: skip
         blocks[name] = _info(res, accepted)
+        if name in SOLVER_BLOCKS:
+            solver_calls += 1
+            solver_successes += _solver_succeeded(name, res)
 
     for it in range(1, opts.max_iter + 1):
         start_rate = state.ev.sum_rate
@@ -433,11 +543,15 @@ def _run_start(
         eta_s = state.eta_s if cfg.optimize_sensing else _uniform_sensing(sc, delta)
         consider("time_division", _State(state.traj, delta, state.eta_c, eta_s), res, blocks)
         if cfg.optimize_trajectory:
-            traj, eta_c, psi, res = trajectory_block(
+            step = trajectory_block(
                 sc, state.traj, state.delta, state.eta_c, state.eta_s, psi=min(2 * psi, sc.max_step_m),
-                options=opts.trajectory, project=project,
+                options=opts.trajectory, reschedule=reschedule, mi_price=mi_price,
             )  # fmt: skip
-            consider("trajectory", _State(traj, state.delta, eta_c, state.eta_s), res, blocks)
+            psi = step.psi
+            consider("trajectory", _State(step.traj, step.delta, step.eta_c, step.eta_s), step.result, blocks)
+            info = blocks["trajectory"]
+            info["accepted"] = bool(info["accepted"] and step.moved_m)  # a kept trajectory is no move
+            info.update(moved_m=step.moved_m, candidates=step.candidates)
         rec = IterationRecord(it, state.ev.sum_rate, state.ev.radar_mi, blocks)
         history.append(rec)
         if progress:
@@ -445,5 +559,7 @@ def _run_start(
         if state.ev.sum_rate - start_rate <= opts.tol * max(abs(start_rate), 1e-12):
             status = "converged"
             break
+    if solver_calls and not solver_successes:
+        status = "no_progress"
     plan = Plan(sc, state.traj, state.delta, state.eta_c, state.eta_s, scheme=cfg.name).with_metrics()
     return Result(plan, status, history, cfg.name, time.perf_counter() - t0, state.ev, state.ev.radar_mi)

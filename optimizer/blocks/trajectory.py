@@ -1,23 +1,32 @@
-"""Trajectory (P4): Algorithm 1 of the paper, alternating q-step (P4.1) and z-step (P4.2).
+"""Trajectory (P4): Algorithm 1 of the paper, alternating q-step (P4.1) and z-step (P4.2), repaired.
 
 Outer iteration f linearises the directional MRT gains g_mki at the reference trajectory
 q_hat (affine surrogates g~ from the analytic gradients of
 :func:`coisac_env.physics.gradients.mrt_directional_gain_and_grad`; the beam toward UAV i
 follows q_i, so g~ is affine in both q_k and q_i), and the collision constraint is replaced by
-its affine under-estimator at q_hat. The inner loop alternates
+its affine under-estimator at q_hat. The inner loop alternates a q-step (P4.1) and a z-step
+(P4.2) under the local trust region ||q_k[n] - q_hat_k[n]|| <= psi_loc, start/end, speed,
+linearised collision and the radar-MI surrogate. Two models of the path gain 1/D_mk^2 in the
+q-step (``TrajectoryOptions.distance``, docs/optimizer.md departure 11):
 
-* q-step (P4.1): z fixed, path gains beta0 / z; maximise sum_n (1 - delta) sum_k
-  [ln(1 + S_k) - tangent of ln(1 + I_k)] subject to H_k^2 + ||q_k - v_m||^2 <= z_mk, the local
-  trust region ||q_k[n] - q_hat_k[n]|| <= psi_loc, start/end, speed, linearised collision
-  and the radar-MI surrogate;
-* z-step (P4.2): q fixed, the reciprocal 1/z replaced by its tangent lower bound
-  l(z) = 1/z0 - (z - z0)/z0^2; z >= H_k^2 + ||q_k - v_m||^2 and the MI surrogate.
+* ``minorant`` (default): the paper's tangent lower bound l(z) = 2/z0 - z/z0^2 of 1/z applied
+  on the epigraph at equality z = D_mk^2(q) (its tightest value): a concave quadratic
+  minorant of 1/D^2 in q, tight with matching gradient at the tangent point z0 = z^(r-1), on
+  the desired links; the cross links use the first-order expansion of g~ / D^2 at q_hat. The
+  z-step is then closed form, z^(r) = D^2(q^(r)) (the tight epigraph).
+* ``epigraph``: the paper's q-step as written, path gains beta0 / z^(r-1) with the ball
+  H^2 + ||q_k - v_m||^2 <= z^(r-1), and the z-step (P4.2) by cvxpy; z^(0) = (d + psi)^2 + H^2
+  (d the horizontal distance at q_hat), an upper bound of D^2 over the whole trust region, so
+  the UAV may also move away from a BS.
 
-A q-step candidate is accepted only if the true sum rate (the physics' :func:`evaluate`)
-does not decrease and the candidate is truly feasible (MI budget, speed, separation);
-otherwise it is rejected and psi_loc is halved (Algorithm 1's acceptance rule, with the true
-objective). The radar-MI surrogate is the first-order expansion of the true MI in q (q-step)
-or in z (z-step) at the current point (value and gradient exact there); see docs/optimizer.md.
+Every q-step candidate is repaired before it is judged (:func:`repair_trajectory`: pulled back
+toward the current feasible iterate, per slot, until start/end, speed and separation hold
+exactly), then handed to ``reschedule`` (the AO's scheme-specific re-allocation of the powers
+and delta, which also restores the MI budget the q-step may spend, ``mi_slack``), and accepted
+only if the physics (:func:`evaluate`) finds the re-allocated plan feasible and its true sum
+rate not below the current one; otherwise psi_loc is halved (Algorithm 1's acceptance rule,
+with the true objective). The radar-MI surrogate is the first-order expansion of the true MI
+in q (q-step) or in z (z-step) at the current point; see docs/optimizer.md.
 """
 
 from __future__ import annotations
@@ -25,21 +34,45 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import cvxpy as cp
 import numpy as np
 import scipy.sparse as sp
 
+from coisac_env.errors import InputError
 from coisac_env.physics.geometry import slant_distance
 from coisac_env.physics.gradients import mrt_directional_gain_and_grad, radar_terms_and_grad
 from coisac_env.physics.metrics import Evaluation, evaluate, flat_beams
 from coisac_env.scenario import Scenario
 from optimizer._solve import BlockResult, solve_problem, usable
 
-__all__ = ["TrajectoryOptions", "trajectory_block", "mi_and_grad", "mi_max_step"]
+__all__ = [
+    "TrajectoryOptions",
+    "TrajectoryStep",
+    "Reschedule",
+    "MIPrice",
+    "trajectory_block",
+    "mi_and_grad",
+    "mi_max_step",
+    "repair_trajectory",
+    "kinematic_excess",
+    "DISTANCE_MODELS",
+]
 
 LN2 = math.log(2.0)
+
+#: the q-step's models of the path gain (see the module docstring)
+DISTANCE_MODELS = ("minorant", "epigraph")
+
+#: relative margins the repair leaves inside the speed cap and outside D_min (exact checks, no tolerance)
+SPEED_MARGIN = 1e-9
+SEPARATION_MARGIN = 1e-9
+
+#: (q, eta_c, delta, eta_s, fast) -> (delta, eta_c, eta_s): a scheme's re-allocation for a trajectory
+Reschedule = Callable[[np.ndarray, np.ndarray, np.ndarray, np.ndarray, bool], tuple[np.ndarray, np.ndarray, np.ndarray]]
+#: (q, eta_c, delta, eta_s) -> lam >= 0: the schedule's multiplier of the MI budget (bits of rate per bit of MI)
+MIPrice = Callable[[np.ndarray, np.ndarray, np.ndarray, np.ndarray], float]
 
 
 @dataclass(frozen=True)
@@ -53,16 +86,68 @@ class TrajectoryOptions:
         eps_in: relative true-objective improvement below which the inner loop stops.
         eps_out: relative improvement below which the outer loop stops.
         eps_psi_m: the inner loop stops when psi_loc falls below this, metres.
-        mi_margin: relative margin on the MI budget inside the surrogates.
+        mi_margin: relative margin on the MI budget inside the surrogates when the block runs
+            without a re-schedule (fixed powers and delta).
+        mi_slack: with a re-schedule, the q-step's MI surrogate only has to reach
+            R_min (1 - mi_slack): the re-schedule of every candidate restores the budget (at
+            the cost of sensing time, which acceptance weighs).
+        distance: the q-step's path-gain model, ``minorant`` or ``epigraph`` (module docstring).
+        screen: judge a candidate first by the cheap re-schedule (``fast=True``) and run the
+            full one only when the cheap value is within ``screen_tol`` (relative) of the
+            current sum rate; the accepted value is always the full one.
+        screen_tol: see ``screen``.
+        expand: double the radius for the next outer iteration (up to psi0_m or V_max tau)
+            when every q-step of the outer iteration was accepted (Algorithm 1 only shrinks it).
+        mi_price: price the MI in the q-step's objective at the schedule's multiplier (the AO
+            passes it; see :func:`trajectory_block`'s ``mi_price``).
     """
 
     psi0_m: float | None = None
-    max_outer: int = 2
-    max_inner: int = 3
+    max_outer: int = 6
+    max_inner: int = 2
     eps_in: float = 1e-4
     eps_out: float = 1e-4
     eps_psi_m: float = 0.05
     mi_margin: float = 5e-4
+    mi_slack: float = 0.05
+    distance: str = "minorant"
+    screen: bool = True
+    screen_tol: float = 1e-3
+    mi_price: bool = True
+    expand: bool = True
+
+    def __post_init__(self) -> None:
+        if self.distance not in DISTANCE_MODELS:
+            raise InputError(f"distance: expected one of {', '.join(DISTANCE_MODELS)}, got {self.distance!r}")
+        if not 0.0 <= self.mi_slack < 1.0:
+            raise InputError(f"mi_slack: must be in [0, 1), got {self.mi_slack!r}")
+        for name in ("max_outer", "max_inner"):
+            if int(getattr(self, name)) < 1:
+                raise InputError(f"{name}: must be >= 1, got {getattr(self, name)!r}")
+
+
+@dataclass(frozen=True)
+class TrajectoryStep:
+    """The trajectory block's output: a candidate plan and its bookkeeping.
+
+    Attributes:
+        traj: (N, K, 2) metres; delta: (N,); eta_c: (N, M, K) W; eta_s: (N, M, B) W (the
+            re-allocated values when a candidate was accepted, else the inputs).
+        psi: the final trust-region radius, metres.
+        result: the block result (``ok`` False when no q-step solve gave a usable point).
+        moved_m: one dict per accepted q-step, ``{"max": .., "mean": ..}`` over (n, k) of
+            ||q_new - q_old||, metres.
+        candidates: q-step candidates judged (after the repair).
+    """
+
+    traj: np.ndarray
+    delta: np.ndarray
+    eta_c: np.ndarray
+    eta_s: np.ndarray
+    psi: float
+    result: BlockResult
+    moved_m: list[dict[str, float]] = field(default_factory=list)
+    candidates: int = 0
 
 
 def mi_and_grad(scenario: Scenario, traj: np.ndarray, delta: np.ndarray, eta_s: np.ndarray):
@@ -94,26 +179,177 @@ def mi_and_grad(scenario: Scenario, traj: np.ndarray, delta: np.ndarray, eta_s: 
     return mi, grad_q, grad_z
 
 
-def _affine_gain_rows(scenario, eta_c, g, dgo, dgb, z):
-    """S and I of the q-step as affine functions of dq (N, K, 2): values (N,K) and sparse coefficients."""
+def kinematic_excess(scenario: Scenario, traj: np.ndarray) -> dict[str, float]:
+    """The largest exact (no tolerance) kinematic violations of ``traj``: 0 where a constraint holds.
+
+    Returns:
+        ``start`` / ``end`` (metres from the given points), ``speed`` (metres a leg exceeds
+        V_max tau), ``separation`` (metres a pair is inside D_min).
+    """
+    sc = scenario
+    q = np.asarray(traj, dtype=float)
+    out = {
+        "start": float(np.linalg.norm(q[0] - sc.start_xy, axis=-1).max()),
+        "end": float(np.linalg.norm(q[-1] - sc.end_xy, axis=-1).max()),
+        "speed": float(max(0.0, (np.linalg.norm(np.diff(q, axis=0), axis=-1) - sc.max_step_m).max(initial=0.0))),
+        "separation": 0.0,
+    }
+    if sc.num_uavs > 1:
+        i, j = np.triu_indices(sc.num_uavs, 1)
+        dist = np.sqrt(((q[:, i] - q[:, j]) ** 2).sum(-1) + (sc.altitudes[i] - sc.altitudes[j]) ** 2)
+        out["separation"] = float(max(0.0, (sc.d_min_m - dist).max(initial=0.0)))
+    return out
+
+
+def _largest_root(a2: np.ndarray, ab: np.ndarray, b2: np.ndarray, lim2: np.ndarray) -> np.ndarray:
+    """Largest s in [0, 1] with ||a + s b||^2 <= lim^2, given ||a||^2 <= lim^2 (a convex condition in s)."""
+    with np.errstate(divide="ignore", invalid="ignore"):
+        disc = np.sqrt(np.clip(ab**2 - b2 * (a2 - lim2), 0.0, None))
+        s = np.where(b2 > 0, (-ab + disc) / np.where(b2 > 0, b2, 1.0), 1.0)
+    return np.clip(s, 0.0, 1.0)
+
+
+def _smallest_root(p2: np.ndarray, pc: np.ndarray, c2: np.ndarray, lim2: np.ndarray) -> np.ndarray:
+    """Smallest s in [0, 1] where ||p + s c||^2 falls to lim^2, given ||p||^2 >= lim^2 (1 if never)."""
+    with np.errstate(divide="ignore", invalid="ignore"):
+        disc = pc**2 - c2 * (p2 - lim2)
+        s = np.where((c2 > 0) & (disc >= 0), (-pc - np.sqrt(np.clip(disc, 0.0, None))) / np.where(c2 > 0, c2, 1.0), 1.0)
+    return np.clip(np.where(s >= 0, s, 1.0), 0.0, 1.0)
+
+
+def repair_trajectory(scenario: Scenario, q_ref: np.ndarray, q_cand: np.ndarray, max_sweeps: int = 100) -> np.ndarray:
+    """Pull ``q_cand`` back toward the feasible ``q_ref`` until every kinematic constraint holds exactly.
+
+    The repaired point is q_ref + t[n, k] (q_cand - q_ref)[n, k] with per-(slot, UAV) factors
+    t in [0, 1]: every leg longer than V_max tau (1 - 1e-9) scales both its end points' factors
+    by the largest common factor that brings it back (a convex condition, closed form), every
+    pair closer than D_min (1 + 1e-9) scales its two UAVs' factors at that slot by the factor at
+    which it first reaches D_min (closed form); the sweeps repeat until nothing is violated.
+    If they do not settle, one common factor for the whole displacement is bisected instead
+    (t = 0 is q_ref). Start and end points are q_ref's (the scenario's). The checks are exact
+    (no tolerance) wherever q_ref satisfies them exactly; where q_ref itself is over a limit
+    (within the evaluator's tolerance) that limit is q_ref's own value.
+
+    Args:
+        scenario: the system.
+        q_ref: (N, K, 2) a feasible trajectory, metres.
+        q_cand: (N, K, 2) the candidate, metres.
+        max_sweeps: speed + separation sweeps before the common-factor fallback.
+
+    Returns:
+        (N, K, 2) the repaired trajectory, metres.
+    """
+    sc = scenario
+    q_ref = np.asarray(q_ref, dtype=float)
+    d = np.asarray(q_cand, dtype=float) - q_ref
+    d[0] = 0.0
+    d[-1] = 0.0
+    n, k = sc.num_slots, sc.num_uavs
+    ref_leg = q_ref[1:] - q_ref[:-1]  # (N-1, K, 2)
+    a2 = (ref_leg**2).sum(-1)
+    lim_leg2 = np.maximum((sc.max_step_m * (1 - SPEED_MARGIN)) ** 2, a2)
+    pairs = k > 1 and sc.d_min_m > 0
+    if pairs:
+        ii, jj = np.triu_indices(k, 1)
+        dh2 = (sc.altitudes[ii] - sc.altitudes[jj]) ** 2
+        p = q_ref[:, jj] - q_ref[:, ii]  # (N, P, 2)
+        p2 = (p**2).sum(-1)
+        lim_sep2 = np.minimum((sc.d_min_m * (1 + SEPARATION_MARGIN)) ** 2 - dh2, p2)
+
+    def violated(t: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
+        q = q_ref + t[..., None] * d
+        leg = ((q[1:] - q[:-1]) ** 2).sum(-1) > lim_leg2
+        if not pairs:
+            return leg, None
+        sep = ((q[:, jj] - q[:, ii]) ** 2).sum(-1) < lim_sep2
+        return leg, sep
+
+    t = np.ones((n, k))
+    for _ in range(max_sweeps):
+        leg, sep = violated(t)
+        if not leg.any() and (sep is None or not sep.any()):
+            return q_ref + t[..., None] * d
+        if leg.any():
+            b = t[1:, :, None] * d[1:] - t[:-1, :, None] * d[:-1]
+            s = _largest_root(a2, (ref_leg * b).sum(-1), (b**2).sum(-1), lim_leg2)
+            s = np.where(leg, s, 1.0)  # (N-1, K)
+            fac = np.ones((n, k))
+            fac[:-1] = np.minimum(fac[:-1], s)
+            fac[1:] = np.minimum(fac[1:], s)
+            t = t * fac
+            continue
+        c = t[:, jj, None] * d[:, jj] - t[:, ii, None] * d[:, ii]
+        s = _smallest_root(p2, (p * c).sum(-1), (c**2).sum(-1), lim_sep2)
+        s = np.where(sep, s, 1.0)  # (N, P)
+        fac = np.ones((n, k))
+        for col in range(len(ii)):  # P = K (K - 1) / 2 pairs, each slot-vectorized
+            fac[:, ii[col]] = np.minimum(fac[:, ii[col]], s[:, col])
+            fac[:, jj[col]] = np.minimum(fac[:, jj[col]], s[:, col])
+        t = t * fac
+    # fallback: one common factor on the current direction (t = 0 is q_ref, feasible)
+    lo, hi = 0.0, 1.0
+    for _ in range(60):
+        mid = 0.5 * (lo + hi)
+        leg, sep = violated(mid * t)
+        ok = not leg.any() and (sep is None or not sep.any())
+        lo, hi = (mid, hi) if ok else (lo, mid)
+    return q_ref + (lo * t)[..., None] * d
+
+
+def _gain_model(scenario, eta_c, g, dgo, dgb, q_hat, z, distance):
+    """S (signal + interference) and I (interference) of the q-step as functions of dq = q - q_hat.
+
+    S(dq) = s0 + A_s dq - alpha_nk ||dq_nk||^2 and I(dq) = i0 + A_i dq, in units of the UAV noise.
+
+    ``minorant``: desired links beta0 eta_mk Np l_z(D_mk^2(q)) with l_z(x) = 2/z - x/z^2 (z the
+    tangent point, z = D^2 at q^(r-1)); cross links the first-order expansion of beta0 eta_mi
+    g~_mki / D_mk^2 at q_hat. ``epigraph``: every link beta0 eta_mi g~_mki / z (the paper's).
+
+    Returns:
+        s0 (N K,), A_s (sparse N K x N K 2), alpha (N K,), i0 (N K,), A_i (sparse).
+    """
     sc = scenario
     n, m, k = eta_c.shape
-    scale = sc.beta0 / sc.noise_uav_w / z  # (N, M, K): beta0 / (z sigma)
     eye = np.eye(k, dtype=bool)
     pw = eta_c[:, :, None, :]  # eta_mi -> (N, M, 1, I)
-    s_val = (scale[..., None] * pw * g).sum(axis=(1, 3))  # (N, K)
-    i_val = (scale[..., None] * pw * g * ~eye).sum(axis=(1, 3))
-    # coefficient on dq[n, k', d] of row (n, k)
-    own_s = np.einsum("nmk,nmkid->nkd", scale, pw[..., None] * dgo)
-    own_i = np.einsum("nmk,nmkid->nkd", scale, pw[..., None] * dgo * ~eye[..., None])
-    beam = np.einsum("nmk,nmkid->nkid", scale, pw[..., None] * dgb)  # row (n,k), column (n,i)
-    beam = beam * ~eye[None, :, :, None]
-    coef_s = beam.copy()
-    coef_i = beam.copy()
+    base = sc.beta0 / sc.noise_uav_w
+    if distance == "epigraph":
+        p0 = 1.0 / z  # (N, M, K)
+        dp = np.zeros((n, m, k, 2))
+    else:
+        diff = q_hat[:, None, :, :] - sc.bs_xy[None, :, None, :]  # (N, M, K, 2)
+        d2 = slant_distance(q_hat, sc.bs_xy, sc.altitudes) ** 2
+        p0 = 1.0 / d2
+        dp = -2.0 * diff / d2[..., None] ** 2  # gradient of 1 / D^2 in q_k
+    scale = base * p0  # (N, M, K)
+    cross = ~eye
+    # cross links (i != k): value and gradients in q_k (own) and q_i (beam), product rule
+    i_val = (scale[..., None] * pw * g * cross).sum(axis=(1, 3))  # (N, K)
+    own_x = base * (pw[..., None] * (p0[..., None, None] * dgo + g[..., None] * dp[:, :, :, None, :]))
+    own_i = (own_x * cross[None, None, :, :, None]).sum(axis=(1, 3))  # (N, K, 2)
+    beam_x = base * (pw[..., None] * p0[..., None, None] * dgb) * cross[None, None, :, :, None]
+    beam_i = beam_x.sum(axis=1)  # (N, K, I, 2): row (n, k), column (n, i)
+    coef_i = beam_i.copy()
     idx = np.arange(k)
-    coef_s[:, idx, idx, :] += own_s
     coef_i[:, idx, idx, :] += own_i
-    return s_val, i_val, coef_s, coef_i  # coef: (N, K, I, 2)
+    # desired links (i = k): g_mkk = Np (the beam follows the UAV)
+    own_pw = eta_c  # eta_mk: BS m's power toward UAV k
+    g_kk = np.einsum("nmkk->nmk", g)
+    coef_s = coef_i.copy()
+    if distance == "epigraph":
+        s_des = (scale * own_pw * g_kk).sum(axis=1)  # (N, K)
+        alpha = np.zeros((n, k))
+        dgo_kk = np.einsum("nmkkd->nmkd", dgo + dgb)
+        coef_s[:, idx, idx, :] += (base * (p0 * own_pw)[..., None] * dgo_kk).sum(axis=1)
+    else:
+        zt = z  # tangent points (N, M, K)
+        amp = base * own_pw * g_kk  # (N, M, K)
+        d2 = slant_distance(q_hat, sc.bs_xy, sc.altitudes) ** 2
+        s_des = (amp * (2.0 / zt - d2 / zt**2)).sum(axis=1)
+        coef_s[:, idx, idx, :] += (-2.0 * (amp / zt**2)[..., None] * diff).sum(axis=1)
+        alpha = (amp / zt**2).sum(axis=1)  # (N, K)
+    s0 = (s_des + i_val).ravel()
+    return s0, _block_matrix(coef_s), alpha.ravel(), i_val.ravel(), _block_matrix(coef_i)
 
 
 def _block_matrix(coef: np.ndarray) -> sp.csr_matrix:
@@ -158,6 +394,11 @@ def _feasible(ev: Evaluation, scenario: Scenario) -> bool:
     return ev.feasible and ev.radar_mi >= scenario.mi_min_bits
 
 
+def _moved(q_new: np.ndarray, q_old: np.ndarray) -> dict[str, float]:
+    step = np.linalg.norm(q_new - q_old, axis=-1)
+    return {"max": float(step.max()), "mean": float(step.mean())}
+
+
 def trajectory_block(
     scenario: Scenario,
     traj: np.ndarray,
@@ -166,98 +407,156 @@ def trajectory_block(
     eta_s: np.ndarray,
     psi: float | None = None,
     options: TrajectoryOptions | None = None,
-    project: Callable[[np.ndarray, np.ndarray], np.ndarray] | None = None,
-) -> tuple[np.ndarray, np.ndarray, float, BlockResult]:
-    """Algorithm 1 from ``traj`` at fixed powers and delta.
+    reschedule: Reschedule | None = None,
+    mi_price: MIPrice | None = None,
+) -> TrajectoryStep:
+    """Algorithm 1 from ``traj``; each candidate re-allocated by ``reschedule`` before it is judged.
 
     Args:
         scenario: the system.
         traj: (N, K, 2) current (feasible) trajectory, metres.
-        delta: (N,); eta_c: (N, M, K) W; eta_s: (N, M, B) W.
+        delta: (N,); eta_c: (N, M, K) W; eta_s: (N, M, B) W: the current plan.
         psi: starting trust-region radius (None: options.psi0_m or V_max tau).
         options: :class:`TrajectoryOptions`.
-        project: optional map (traj, eta_c) -> eta_c applied to every candidate (the
-            best-server benchmark re-associates its powers with the candidate's geometry).
+        reschedule: the scheme's re-allocation ``(q, eta_c, delta, eta_s, fast) -> (delta,
+            eta_c, eta_s)`` applied to every repaired candidate (see :func:`optimizer.ao`); the
+            q-step may then spend ``mi_slack`` of the MI budget, which the re-schedule
+            restores. None: powers and delta stay fixed (the candidate must keep the MI).
+        mi_price: with ``reschedule``, the multiplier lam of the schedule's MI budget at the
+            current plan; the q-step then maximizes rate + lam MI (both first order in the MI),
+            the first-order model of the re-allocated sum rate (envelope theorem), so it does
+            not spend MI the re-schedule must buy back at a higher price. None: no price.
 
     Returns:
-        traj, eta_c (possibly re-associated), the final radius psi, and the block result.
-        The trajectory is never worse than ``traj`` in true sum rate and is truly feasible.
+        A :class:`TrajectoryStep`. Its plan is never worse than the input in true sum rate and
+        is truly feasible (by :func:`evaluate`, the MI budget included).
     """
     t0 = time.perf_counter()
     sc = scenario
     opts = options or TrajectoryOptions()
     n, k, m = sc.num_slots, sc.num_uavs, sc.num_bs
-    psi = float(psi if psi is not None else (opts.psi0_m or sc.max_step_m))
-    delta = np.asarray(delta, dtype=float)
-    w = np.clip(1.0 - delta, 0.0, None)
-    eta_s = flat_beams(eta_s, sc)
-    target = sc.mi_min_bits * (1 + opts.mi_margin)
+    psi_max = float(opts.psi0_m or sc.max_step_m)
+    psi = np.full(n, float(psi if psi is not None else psi_max))
     h2 = sc.altitudes**2
     q_best = np.array(traj, dtype=float)
-    eta_best = np.array(eta_c, dtype=float)
-    ev0 = evaluate(sc, q_best, delta, eta_best, eta_s)
+    cur = [np.array(delta, dtype=float), np.array(eta_c, dtype=float), np.array(flat_beams(eta_s, sc), dtype=float)]
+    ev0 = evaluate(sc, q_best, *_plan_args(cur))
     best = ev0.sum_rate
-    # the surrogates aim at R_min (1 + margin), but never above the MI the start already has
-    target = max(sc.mi_min_bits * (1 + 1e-6), min(target, ev0.radar_mi))
-    status, solver, solves, accepted = "skipped", "", 0, 0
+    if reschedule is None:
+        # fixed powers: aim at R_min (1 + margin), never above the MI the start already has
+        target = max(sc.mi_min_bits * (1 + 1e-6), min(sc.mi_min_bits * (1 + opts.mi_margin), ev0.radar_mi))
+    else:
+        target = sc.mi_min_bits * (1 - opts.mi_slack)
+    status, solver, solves, usable_solves, judged = "skipped", "", 0, 0, 0
+    moved: list[dict[str, float]] = []
+
+    provisional = False  # the current plan comes from the cheap schedule (confirmed at the end)
+
+    def judge(q_c: np.ndarray) -> tuple[Evaluation, list[np.ndarray], bool] | None:
+        """The candidate's plan if it is feasible and not worse (cheap schedule first), else None."""
+        if reschedule is None:
+            ev = evaluate(sc, q_c, *_plan_args(cur))
+            return (ev, cur, False) if _feasible(ev, sc) and ev.sum_rate >= best else None
+        if opts.screen:
+            quick = list(reschedule(q_c, cur[1], cur[0], cur[2], True))
+            ev = evaluate(sc, q_c, *_plan_args(quick))
+            if _feasible(ev, sc) and ev.sum_rate >= best:
+                return ev, quick, True  # a feasible plan, not worse: accepted; the full schedule comes later
+            if ev.sum_rate < best - opts.screen_tol * abs(best):
+                return None
+        plan = list(reschedule(q_c, cur[1], cur[0], cur[2], False))
+        ev = evaluate(sc, q_c, *_plan_args(plan))
+        return (ev, plan, False) if _feasible(ev, sc) and ev.sum_rate >= best else None
+
     for _f in range(opts.max_outer):
         outer_start = best
         q_hat = q_best.copy()
         g, dgo, dgb = mrt_directional_gain_and_grad(q_hat, sc)
-        z = slant_distance(q_hat, sc.bs_xy, sc.altitudes) ** 2  # z^(0)
-        psi_loc = psi
+        dist2 = slant_distance(q_hat, sc.bs_xy, sc.altitudes) ** 2
+        if opts.distance == "epigraph":
+            # z^(0) = (d + psi)^2 + H^2 >= D^2 over the whole trust region: UAVs may move away from a BS
+            z = (np.sqrt(np.clip(dist2 - h2, 0.0, None)) + psi[:, None, None]) ** 2 + h2
+        else:
+            z = dist2
+        psi_loc = psi.copy()  # (N,) per slot
+        all_taken = True
         q_in, dq_in = q_hat.copy(), np.zeros((n, k, 2))
         for r in range(opts.max_inner):
             inner_start = best
-            # ---- q-step (P4.1)
-            s_val, i_val, coef_s, coef_i = _affine_gain_rows(sc, eta_best, g, dgo, dgb, z)
-            a_s, a_i = _block_matrix(coef_s), _block_matrix(coef_i)
+            w = np.clip(1.0 - cur[0], 0.0, None)
+            s0, a_s, alpha, i0, a_i = _gain_model(sc, cur[1], g, dgo, dgb, q_hat, z, opts.distance)
             flat_in = dq_in.ravel()
-            i_ref = i_val.ravel() + a_i @ flat_in  # I^(q) at q^(r-1)
-            s0 = s_val.ravel()
+            i_ref = i0 + a_i @ flat_in  # I^(q) at q^(r-1): the tangent point of log(1 + I)
+            sq_in = (dq_in.reshape(-1, 2) ** 2).sum(-1)
+            s_ref = np.maximum(1.0 + s0 + a_s @ flat_in - alpha * sq_in, 1.0)  # scales the logs near 1
             dq = cp.Variable(n * k * 2, name="dq")
+            dq2 = cp.reshape(dq, (n * k, 2), order="C")
             wk = np.repeat(w, k)
+            arg = 1.0 + s0 + a_s @ dq
+            if np.any(alpha > 0):
+                arg = arg - cp.multiply(alpha, cp.sum(cp.square(dq2), axis=1))
             slope = a_i.T @ (wk / (1.0 + i_ref))
-            obj = cp.sum(cp.multiply(wk, cp.log(1.0 + s0 + a_s @ dq))) - slope @ dq
-            cons = _kinematics(sc, q_hat, dq, psi_loc)
-            dq3 = cp.reshape(dq, (n * k, 2), order="C")
-            rows = (np.arange(n)[:, None, None] * k + np.arange(k)[None, None, :]).repeat(m, axis=1).ravel()
-            offset = (q_hat[:, None, :, :] - sc.bs_xy[None, :, None, :]).reshape(-1, 2)
-            radius = np.sqrt(np.clip(z - h2, 0.0, None)).ravel()
-            cons.append(cp.norm(offset + dq3[rows], 2, axis=1) <= radius)
-            mi_in, gq, _ = mi_and_grad(sc, q_in, delta, eta_s)
-            cons.append(mi_in + gq.ravel() @ (dq - flat_in) >= target)
+            mi_in, gq, _ = mi_and_grad(sc, q_in, cur[0], cur[2])
+            lam = 0.0
+            if reschedule is not None and mi_price is not None:
+                lam = max(0.0, float(mi_price(q_in, cur[1], cur[0], cur[2])))
+                slope = slope - LN2 * lam * gq.ravel()
+            obj = cp.sum(cp.multiply(wk, cp.log(cp.multiply(1.0 / s_ref, arg)))) - slope @ dq
+            cons = _kinematics(sc, q_hat, dq, np.repeat(psi_loc, k))
+            if opts.distance == "epigraph":
+                rows = (np.arange(n)[:, None, None] * k + np.arange(k)[None, None, :]).repeat(m, axis=1).ravel()
+                offset = (q_hat[:, None, :, :] - sc.bs_xy[None, :, None, :]).reshape(-1, 2)
+                radius = np.sqrt(np.clip(z - h2, 0.0, None)).ravel()
+                cons.append(cp.norm(offset + dq2[rows], 2, axis=1) <= radius)
+            cons.append(mi_in + gq.ravel() @ (dq - flat_in) >= min(target, mi_in))
             prob = cp.Problem(cp.Maximize(obj), cons)
             status, solver, _ = solve_problem(prob)
             solves += 1
             took = False
             if usable(status) and dq.value is not None:
-                dq_c = dq.value.reshape(n, k, 2).copy()
-                dq_c[0] = 0.0
-                dq_c[-1] = 0.0
-                q_c = q_hat + dq_c
-                eta_c_c = project(q_c, eta_best) if project is not None else eta_best
-                ev = evaluate(sc, q_c, delta, eta_c_c, eta_s)
-                if _feasible(ev, sc) and ev.sum_rate >= best:
-                    q_best, eta_best, best, q_in, dq_in = q_c, eta_c_c, ev.sum_rate, q_c, dq_c
-                    took = True
-                    accepted += 1
+                usable_solves += 1
+                q_c = repair_trajectory(sc, q_in, q_hat + dq.value.reshape(n, k, 2))
+                if np.abs(q_c - q_in).max() > 0.0:
+                    judged += 1
+                    out = judge(q_c)
+                    if out is not None:
+                        moved.append(_moved(q_c, q_in))
+                        best, cur, q_best, provisional = out[0].sum_rate, out[1], q_c, out[2]
+                        q_in, dq_in = q_c, q_c - q_hat
+                        took = True
             if not took:
                 psi_loc /= 2.0
+            all_taken = all_taken and took
             # ---- z-step (P4.2)
-            z_new = _z_step(sc, eta_best, g, dgo, dgb, dq_in, q_in, z, w, delta, eta_s, target)
-            z = z_new if z_new is not None else slant_distance(q_in, sc.bs_xy, sc.altitudes) ** 2
-            solves += 1
+            if opts.distance == "epigraph":
+                w = np.clip(1.0 - cur[0], 0.0, None)
+                z_new = _z_step(sc, cur[1], g, dgo, dgb, dq_in, q_in, z, w, cur[0], cur[2], min(target, mi_in))
+                z = z_new if z_new is not None else slant_distance(q_in, sc.bs_xy, sc.altitudes) ** 2
+                solves += 1
+            else:
+                z = slant_distance(q_in, sc.bs_xy, sc.altitudes) ** 2  # the tight epigraph, closed form
             gain = best - inner_start
-            if psi_loc < opts.eps_psi_m or (r >= 1 and took and gain <= opts.eps_in * abs(best)):
+            if psi_loc.max() < opts.eps_psi_m or (r >= 1 and took and gain <= opts.eps_in * abs(best)):
                 break
         psi = psi_loc
-        if best - outer_start <= opts.eps_out * abs(best) or psi < opts.eps_psi_m:
+        if opts.expand and all_taken:
+            psi = np.minimum(2.0 * psi_loc, psi_max)  # every q-step of this outer iteration was accepted
+        if best - outer_start <= opts.eps_out * abs(best) or psi.max() < opts.eps_psi_m:
             break
-    value = best
-    ok = True  # the block never returns a worse or infeasible trajectory
-    result = BlockResult(status, value, time.perf_counter() - t0, solves, solver, ok)
-    return q_best, eta_best, max(psi, opts.eps_psi_m), result
+    if provisional:
+        # the last accepted plan used the cheap schedule: the full one for the same trajectory, if better
+        plan = list(reschedule(q_best, cur[1], cur[0], cur[2], False))
+        ev = evaluate(sc, q_best, *_plan_args(plan))
+        if _feasible(ev, sc) and ev.sum_rate >= best:
+            best, cur = ev.sum_rate, plan
+    ok = solves == 0 or usable_solves > 0
+    result = BlockResult(status, best, time.perf_counter() - t0, solves, solver, ok)
+    return TrajectoryStep(q_best, cur[0], cur[1], cur[2], max(float(psi.max()), opts.eps_psi_m), result, moved, judged)
+
+
+def _plan_args(plan: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """[delta, eta_c, eta_s] -> the (delta, comm_power, sensing_power) order of :func:`evaluate`."""
+    return plan[0], plan[1], plan[2]
 
 
 def _z_step(sc, eta_c, g, dgo, dgb, dq_in, q_in, z0, w, delta, eta_s, target):
@@ -301,7 +600,8 @@ def mi_max_step(
 ) -> tuple[np.ndarray, float]:
     """The trajectory block's MI surrogate as an objective: raise the true MI by trust-region steps.
 
-    Used when even delta = 1 misses the budget at the start. Returns the trajectory with the
+    Used when even delta = 1 misses the budget at the start. Every candidate is repaired
+    (:func:`repair_trajectory`) before its true MI is compared. Returns the trajectory with the
     largest true MI found (kinematically feasible) and that MI.
     """
     sc = scenario
@@ -314,9 +614,7 @@ def mi_max_step(
         status, _, _ = solve_problem(prob)
         if not usable(status) or dq.value is None:
             break
-        d = dq.value.reshape(n, k, 2)
-        d[0] = d[-1] = 0.0
-        cand = q + d
+        cand = repair_trajectory(sc, q, q + dq.value.reshape(n, k, 2))
         ev = evaluate(sc, cand, delta, np.zeros((n, sc.num_bs, k)), eta_s)
         kin_ok = not [v for v in ev.violations if v.constraint in ("speed", "separation", "start", "end")]
         if kin_ok and ev.radar_mi > mi:
