@@ -222,3 +222,26 @@ def test_paper_proposed_beats_benchmarks(preset):
         if r.plan is not None:
             _check_plan(sc, r.plan)
             assert best.metrics["sum_rate"] >= r.plan.metrics["sum_rate"] * (1 - 1e-9), name
+
+
+@pytest.mark.slow
+def test_paper_1_algorithm_1_moves_the_trajectories():
+    """Issue 9: from either start the trajectory block itself bends the paths and raises the rate.
+
+    Before the repair every q-step candidate was rejected (0.00 m moved): straight 979.98,
+    bs-visit 1263.20, exactly the start's re-allocated value.
+    """
+    sc = get_scenario("paper-1", mi_min_bits=60.0)
+    for name, start, floor in (
+        ("straight", straight_line_trajectory(sc), 1100.0),
+        ("bs-visit", greedy_trajectory(sc), 1400.0),
+    ):
+        res = solve(sc, "proposed", init=(name,), max_iter=10)
+        _check_plan(sc, res.plan)
+        assert res.plan.metrics["sum_rate"] >= floor, name
+        moved = np.linalg.norm(res.plan.trajectory - start, axis=-1)
+        assert moved.max() >= 20.0, name
+        steps = [s for rec in res.history[1:] for s in rec.blocks["trajectory"]["moved_m"]]
+        assert steps and sum(s["max"] for s in steps) >= moved.max() - 1e-9
+        objs = [rec.objective for rec in res.history]
+        assert all(b >= a for a, b in zip(objs, objs[1:], strict=False)), objs

@@ -201,3 +201,39 @@ def test_trajectory_options_validated():
         TrajectoryOptions(mi_slack=1.5)
     with pytest.raises(InputError, match="distance"):
         solve(_three_uavs(), "proposed", distance="bogus")
+
+
+def test_uniform_power_schedule_is_the_smallest_common_scale_meeting_the_budget():
+    from optimizer.ao import _uniform_power_delta, _uniform_sensing
+
+    sc = _three_uavs()
+    q = greedy_trajectory(sc)
+    rng = np.random.default_rng(5)
+    delta = rng.uniform(0.05, 0.4, sc.num_slots)
+    target = 8.0
+    d = _uniform_power_delta(sc, q, delta, target, 50)
+    n, m, k = sc.num_slots, sc.num_bs, sc.num_uavs
+
+    def mi(dd):
+        return evaluate(sc, q, dd, np.zeros((n, m, k)), _uniform_sensing(sc, dd), check=False).radar_mi
+
+    assert mi(d) >= target
+    ratio = d / delta
+    np.testing.assert_allclose(ratio[d < 1], ratio[d < 1][0], rtol=1e-12)  # one common factor
+    assert mi(np.minimum(1.0, 0.999 * ratio[d < 1][0] * delta)) < target  # and the smallest one
+
+
+def test_mi_price_matches_the_re_allocated_value_s_slope_in_the_budget():
+    """lam from the slots' optimality conditions against a finite difference of the full schedule."""
+    from optimizer.ao import _mi_pricer
+
+    sc = _three_uavs()
+    q = greedy_trajectory(sc)
+    base = reallocate(sc, q, target_bits=sc.mi_min_bits)
+    lam = _mi_pricer(sc, SCHEMES["proposed"])(q, base.comm_power, base.delta, base.sensing_power)
+    step = 0.05 * sc.mi_min_bits
+    lo = reallocate(sc, q, base.comm_power, target_bits=sc.mi_min_bits - step).evaluation.sum_rate
+    hi = reallocate(sc, q, base.comm_power, target_bits=sc.mi_min_bits + step).evaluation.sum_rate
+    slope = (lo - hi) / (2 * step)  # rate given up per extra bit of MI
+    assert lam > 0 and slope > 0
+    assert lam == pytest.approx(slope, rel=0.25)
