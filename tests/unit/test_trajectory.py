@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import functools
+
 import cvxpy as cp
 import numpy as np
 import pytest
@@ -14,11 +16,14 @@ from coisac_env.physics import channel_gains, evaluate
 from coisac_env.plan import straight_line_trajectory
 from coisac_env.scenario import get_scenario
 from coisac_env.trajectories import greedy_trajectory
-from optimizer import solve
+from optimizer import solve as _solve
 from optimizer.ao import AOOptions, _rescheduler
 from optimizer.blocks.trajectory import TrajectoryOptions, kinematic_excess, repair_trajectory, trajectory_block
 from optimizer.reallocate import reallocate
 from optimizer.schemes import SCHEMES
+
+# Algorithm 1 inside the paper's AO-SCA, without the global search (tests/integration/test_search.py)
+solve = functools.partial(_solve, search="none")
 
 SETTINGS = settings(max_examples=60, deadline=None, derandomize=True, database=None)
 KINEMATIC = ("start", "end", "speed", "separation")
