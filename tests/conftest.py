@@ -134,3 +134,20 @@ def random_scenario() -> Callable[..., Scenario]:
 def random_plan() -> Callable[..., tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]]:
     """Factory ``random_plan(rng, scenario)``; see :func:`make_random_plan`."""
     return make_random_plan
+
+
+def pytest_terminal_summary(terminalreporter):
+    """The fuzz suite's case counter (tests/fuzz/fuzz_common.py) in the summary, when it ran.
+
+    Here rather than in tests/fuzz/conftest.py: a second module named ``conftest`` on the path
+    would shadow this one for ``from conftest import ...``.
+    """
+    import sys
+
+    fuzz_common = sys.modules.get("fuzz_common")
+    if fuzz_common is not None and fuzz_common.CASES:
+        by_kind = ", ".join(f"{k} {v}" for k, v in sorted(fuzz_common.CASES.items()))
+        total = sum(fuzz_common.CASES.values())
+        terminalreporter.write_line(f"fuzz: {total} generated cases ({by_kind})")
+        ok = ", ".join(f"{k} {v}" for k, v in sorted(fuzz_common.ACCEPTED.items()))
+        terminalreporter.write_line(f"fuzz: accepted as valid (and checked): {ok}")
