@@ -47,7 +47,12 @@ class AOOptions:
 
     Attributes:
         max_iter: AO iterations cap.
-        tol: relative improvement of the sum rate over one AO iteration below which it stops.
+        tol: relative improvement of the sum rate over one AO iteration below which it counts
+            as stalled.
+        patience: consecutive stalled iterations after which it stops (``converged``). The
+            trajectory block's radius doubles at each AO iteration, so with 2 a stalled
+            iteration (often a trajectory step rejected at too large a radius) is retried
+            (paper-1 R60: 1490.95 instead of 1470.69, 70 s instead of 26 s wall).
         mi_margin: the delta block aims at R_min (1 + mi_margin) so that the trajectory block
             has room to move (the true budget R_min is what acceptance checks).
         sensing_objective: ``max_mi`` (default) or ``min_power`` (the paper's P2.3 objective).
@@ -76,6 +81,7 @@ class AOOptions:
     sensing_objective: str = "max_mi"
     max_beams: int | None = 32
     init: tuple[str, ...] | None = None
+    patience: int = 1
     allocator_start: bool = True
     sensing_time: bool = True
     trajectory: TrajectoryOptions = field(default_factory=TrajectoryOptions)
@@ -497,6 +503,7 @@ def _run_start(
     mi_price = _mi_pricer(sc, cfg) if opts.trajectory.mi_price else None
     status = "max_iter"
     solver_calls = solver_successes = 0
+    stalled = 0
 
     def consider(name: str, cand: _State, res: BlockResult, blocks: dict) -> None:
         nonlocal solver_calls, solver_successes
@@ -557,8 +564,12 @@ def _run_start(
         if progress:
             progress(rec)
         if state.ev.sum_rate - start_rate <= opts.tol * max(abs(start_rate), 1e-12):
-            status = "converged"
-            break
+            stalled += 1
+            if stalled >= opts.patience:
+                status = "converged"
+                break
+        else:
+            stalled = 0
     if solver_calls and not solver_successes:
         status = "no_progress"
     plan = Plan(sc, state.traj, state.delta, state.eta_c, state.eta_s, scheme=cfg.name).with_metrics()
