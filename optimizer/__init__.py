@@ -6,7 +6,8 @@
 
 ``solve`` returns a :class:`Result`: ``.plan`` is a :class:`coisac_env.plan.Plan` (with
 metrics) or None when the MI budget is infeasible, ``.plan_dict`` its ``coisac-plan/1`` dict,
-``.history`` the per-iteration records, ``.status`` ``converged`` / ``max_iter`` / ``infeasible``.
+``.history`` the per-iteration records, ``.status`` ``converged`` / ``max_iter`` / ``no_progress``
+(every solver call failed) / ``infeasible``; ``.search`` the global search's stages.
 """
 
 from __future__ import annotations

@@ -220,8 +220,10 @@ def test_cli_optimize_init_plan(tmp_path, capsys):
 @pytest.mark.slow
 @pytest.mark.parametrize("preset", ["paper-1", "paper-2"])
 def test_paper_proposed_beats_benchmarks(preset):
+    """The paper's claim, for the oracle as users get it (the global search before AO-SCA, the
+    same search for every scheme): AO-SCA alone is a local method and may rank them otherwise."""
     sc = get_scenario(preset, mi_min_bits=100.0)
-    res = {name: solve(sc, name) for name in SCHEMES}
+    res = {name: _solve(sc, name) for name in SCHEMES}
     best = res["proposed"].plan
     _check_plan(sc, best)
     for name, r in res.items():
