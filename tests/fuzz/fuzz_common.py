@@ -231,3 +231,17 @@ def strict_loads(text: str):
         raise AssertionError(f"non-JSON token {token} in the output")
 
     return json.loads(text, parse_constant=refuse)
+
+
+def replace_numbers(draw, text: str, snippets: list[str]) -> str:
+    """``text`` with 1-3 of its numbers (from a random point on) replaced by drawn snippets."""
+    for _ in range(draw(st.integers(1, 3))):
+        start = draw(st.integers(0, len(text) - 1))
+        pos = next((i for i in range(start, len(text)) if text[i].isdigit()), None)
+        if pos is None:
+            break
+        end = pos
+        while end < len(text) and (text[end].isdigit() or text[end] in ".e-+"):
+            end += 1
+        text = text[:pos] + draw(st.sampled_from(snippets)) + text[end:]
+    return text

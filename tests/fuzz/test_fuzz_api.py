@@ -26,6 +26,7 @@ from fuzz_common import (
     known_keys,
     outcome,
     plausible,
+    replace_numbers,
     scalars,
     set_path,
     small_plan_dict,
@@ -225,16 +226,7 @@ def plan_texts(draw):
     if kind == "truncate":
         return text[: draw(st.integers(0, len(text)))].encode()
     if kind == "replace-number":
-        for _ in range(draw(st.integers(1, 3))):
-            start = draw(st.integers(0, len(text) - 1))
-            pos = next((i for i in range(start, len(text)) if text[i].isdigit()), None)
-            if pos is None:
-                break
-            end = pos
-            while end < len(text) and (text[end].isdigit() or text[end] in ".e-+"):
-                end += 1
-            text = text[:pos] + draw(st.sampled_from(SNIPPETS)) + text[end:]
-        return text.encode("utf-8", "surrogatepass")
+        return replace_numbers(draw, text, SNIPPETS).encode("utf-8", "surrogatepass")
     pos = draw(st.integers(0, len(text)))
     return (text[:pos] + draw(st.sampled_from(SNIPPETS)) + text[pos:]).encode("utf-8", "surrogatepass")
 
