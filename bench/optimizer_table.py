@@ -130,10 +130,18 @@ def main(argv: list[str] | None = None) -> int:
         for name in SCHEMES:
             cells, best, last = [], float("-inf"), None
             for lv in levels:
+                if lv == "none" and "fast" in levels and SCHEMES[name].optimize_trajectory:
+                    cells.append("")  # filled in from the fast run below
+                    continue
                 t0 = time.perf_counter()
                 res = solve(sc, name, search=lv, **opts)
                 dt = time.perf_counter() - t0
                 last = res
+                if lv == "fast" and "none" in levels and res.search:
+                    # the fast run starts with the paper's AO-SCA alone: its result is the none column
+                    none = res.search["ao_sum_rate"]
+                    i = levels.index("none")
+                    cells[i] = "infeasible | -" if none is None else f"{none:.2f} | {res.search['ao_time_s']:.1f}"
                 if res.plan is not None:
                     ev = res.plan.evaluate()
                     assert ev.feasible, ev.violations

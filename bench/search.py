@@ -35,7 +35,12 @@ def run(sc, level: str, **opts) -> dict:
     if res.plan is None:
         return {"sum_rate": float("nan"), "feasible": False, "wall_s": wall, "cpu_s": cpu, "start": ""}
     ev = res.plan.evaluate()
-    return {"sum_rate": ev.sum_rate, "feasible": ev.feasible, "wall_s": wall, "cpu_s": cpu, "start": res.start}
+    out = {"sum_rate": ev.sum_rate, "feasible": ev.feasible, "wall_s": wall, "cpu_s": cpu, "start": res.start}
+    if res.search:  # the paper's AO-SCA alone, as the search's first step ran it
+        ao = res.search["ao_sum_rate"]
+        out["none"] = {"sum_rate": float("nan") if ao is None else ao, "feasible": ao is not None,
+                       "wall_s": res.search["ao_time_s"], "cpu_s": float("nan"), "start": ""}  # fmt: skip
+    return out
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -53,12 +58,17 @@ def main(argv: list[str] | None = None) -> int:
     print(f"load average at start {load:.2f} (2 cores)")
     for preset in filter(None, args.presets.split(",")):
         sc = get_scenario(preset, mi_min_bits=args.mi_min)
-        cases = [(lv, {}) for lv in args.levels.split(",") if lv]
+        cases = [(lv, {}) for lv in args.levels.split(",") if lv and (lv != "none" or "fast" not in args.levels)]
         if args.straight:
             cases.append(("none", {"init": ("straight",)}))
         for level, opts in cases:
             r = run(sc, level, **opts)
             name = level + (" (straight)" if opts else "")
+            if "none" in r and level == "fast" and "none" in args.levels:
+                rows.append({"scenario": preset, "level": "none", **r["none"]})
+                print(f"{preset:8s} {'none':16s} sum rate {r['none']['sum_rate']:9.2f}  (the fast run's first step) "
+                      f"wall {r['none']['wall_s']:6.1f} s", flush=True)  # fmt: skip
+            r.pop("none", None)
             rows.append({"scenario": preset, "level": name, **r})
             print(f"{preset:8s} {name:16s} sum rate {r['sum_rate']:9.2f}  feasible {r['feasible']}  "
                   f"wall {r['wall_s']:6.1f} s  cpu {r['cpu_s']:6.1f} s", flush=True)  # fmt: skip
@@ -69,7 +79,9 @@ def main(argv: list[str] | None = None) -> int:
         worse = 0
         for seed in range(args.seed0, args.seed0 + args.random):
             sc = random_scenario(base, seed, bs=True)
-            none, fast = run(sc, "none"), run(sc, "fast")
+            fast = run(sc, "fast")
+            nan = float("nan")  # the fast run starts with the paper's AO-SCA alone: its result is none's
+            none = fast.pop("none", {"sum_rate": nan, "feasible": False, "wall_s": nan, "cpu_s": nan, "start": ""})
             ok = fast["sum_rate"] >= none["sum_rate"] * (1 - 1e-9) or not none["feasible"]
             worse += not ok
             for level, r in (("none", none), ("fast", fast)):

@@ -63,10 +63,11 @@ def solve(
             file, e.g. a learned policy's episode plan): its trajectory, and its powers and
             delta when they are feasible. Ignored by the static scheme (fixed trajectory).
         search: ``none``: the paper's AO-SCA alone, from the named starts (``init``) and
-            ``init_plan``; ``fast`` (default) / ``full``: the global trajectory search of
-            :mod:`optimizer.search` first (its starts: bs-visit, straight and ``init_plan``'s
-            trajectory), then AO-SCA polishes the search's plan (one start; ``init`` is then
-            ignored unless given explicitly). Schemes with a fixed trajectory (``static``)
+            ``init_plan``; ``fast`` (default) / ``full``: that, then the global trajectory
+            search of :mod:`optimizer.search` seeded with its plan (and offered bs-visit,
+            straight and ``init_plan``'s trajectory re-allocated), then AO-SCA from the search's
+            plan if it is better: never below ``none`` (``full`` runs the ``fast`` search
+            first, so never below ``fast``). Schemes with a fixed trajectory (``static``)
             always run ``none``. ``Result.search`` records the stages.
         search_log: optional callback receiving each search stage's record.
         **options: fields of :class:`AOOptions` (``max_iter``, ``tol``, ``mi_margin``,
@@ -101,29 +102,52 @@ def solve(
 
 
 def _solve_with_search(scenario, cfg, level, ao, tr, progress, init_plan, search_log) -> Result:
-    """The global search, then AO-SCA from its plan (and from ``init`` if given explicitly)."""
+    """AO-SCA alone (the ``none`` result), the global search seeded with its plan, then AO-SCA from
+    the search's plan. Each step starts from the best plan so far, so the result is never below
+    ``search="none"`` (and ``full``, which runs the ``fast`` search first, never below ``fast``)."""
+    import dataclasses
     import time
 
+    from coisac_env.physics.metrics import flat_beams
+    from optimizer.reallocate import Allocation
     from optimizer.search import SearchOptions, allocation_plan
     from optimizer.search import search as run_search
 
     t0 = time.perf_counter()
+    base = run_ao(scenario, cfg, AOOptions(**ao, trajectory=tr), progress, init_plan=init_plan)
+    seed = None
+    if base.plan is not None:
+        p = base.plan
+        seed = Allocation(
+            p.trajectory, p.delta, p.comm_power, flat_beams(p.sensing_power, scenario), p.evaluate(), True
+        )
     extra = [] if init_plan is None else [load_init_plan(scenario, init_plan).trajectory]
-    found = run_search(scenario, cfg, SearchOptions.level(level), log=search_log, starts=extra)
-    record = {"level": level, "sum_rate": found.sum_rate if found.allocation else None,
-              "stages": found.stages, "time_s": found.time_s}  # fmt: skip
-    if found.allocation is None:  # no trajectory met the budget: the AO's own starts decide
-        res = run_ao(scenario, cfg, AOOptions(**ao, trajectory=tr), progress, init_plan=init_plan)
-    else:
-        ao = {"init": (), **ao}  # polish the search's plan only, unless starts were named
-        plan = allocation_plan(scenario, found.allocation, cfg.name)
-        res = run_ao(scenario, cfg, AOOptions(**ao, trajectory=tr), progress, init_plan=plan)
-    if found.allocation is not None:  # the plan start is the search's, not a user's plan
-        for st in res.starts:
-            if st["name"] == "init_plan":
-                st["name"] = "search"
-        res.start = "search" if res.start == "init_plan" else res.start
-        res.start_histories = {("search" if k == "init_plan" else k): v for k, v in res.start_histories.items()}
+    stages: list[dict[str, Any]] = []
+    found = None
+    for lv in ("fast",) if level == "fast" else ("fast", "full"):
+        opts = SearchOptions.level(lv)
+        left = opts.time_limit_s - (time.perf_counter() - t0)
+        opts = dataclasses.replace(opts, time_limit_s=max(left, 0.0))
+        found = run_search(scenario, cfg, opts, log=search_log, starts=extra if found is None else (), seed=seed)
+        stages += [{**st, "level": lv} for st in found.stages]
+        seed = found.allocation or seed
+    record = {"level": level, "sum_rate": None if seed is None else seed.sum_rate, "stages": stages,
+              "time_s": time.perf_counter() - t0 - base.time_s, "ao_time_s": base.time_s,
+              "ao_sum_rate": None if base.plan is None else base.evaluation.sum_rate}  # fmt: skip
+    res = base
+    base_rate = base.evaluation.sum_rate if base.plan is not None else float("-inf")
+    if seed is not None and seed.sum_rate > base_rate:
+        plan = allocation_plan(scenario, seed, cfg.name)
+        polish = run_ao(scenario, cfg, AOOptions(**{**ao, "init": ()}, trajectory=tr), progress, init_plan=plan)
+        if polish.plan is not None and polish.evaluation.sum_rate > base_rate:
+            rename = {"init_plan": "search"}
+            for st in polish.starts:
+                st["name"] = rename.get(st["name"], st["name"])
+            polish.starts = [*base.starts, *polish.starts]
+            polish.start = rename.get(polish.start, polish.start)
+            polish.start_histories = {**base.start_histories,
+                                      **{rename.get(k, k): v for k, v in polish.start_histories.items()}}  # fmt: skip
+            res = polish
     res.search = record
     res.time_s = time.perf_counter() - t0
     if res.plan is not None:

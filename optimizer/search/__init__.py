@@ -221,6 +221,7 @@ def search(
     judge: Callable[[np.ndarray, np.ndarray | None, np.ndarray | None], Allocation] | None = None,
     log: Callable[[dict[str, Any]], None] | None = None,
     starts: list[np.ndarray] | tuple = (),
+    seed: Allocation | None = None,
 ) -> SearchResult:
     """Search trajectories globally for one scheme (see the module docstring).
 
@@ -234,6 +235,8 @@ def search(
         log: called with each stage's record as it ends.
         starts: extra trajectories (N, K, 2) offered before the stages (e.g. a user's plan);
             the bs-visit and straight-line trajectories are always offered.
+        seed: an incumbent to start from (e.g. AO-SCA's plan, with its own powers and delta):
+            taken as it is when feasible, so the result is never below it.
 
     Returns:
         A :class:`SearchResult`; its allocation is feasible by :func:`evaluate` (or None).
@@ -252,12 +255,15 @@ def search(
             return reallocate(sc, traj, comm_power=eta_c, sensing_power=eta_s, scheme=cfg, fast=True)
 
     with serial_kernels():  # thousands of mid-size batches: threads lose (see _kernel_calls.serial)
-        return _run(Search(sc, cfg, opts, judge, screen, log), starts)
+        return _run(Search(sc, cfg, opts, judge, screen, log), starts, seed)
 
 
-def _run(s: Search, starts) -> SearchResult:
+def _run(s: Search, starts, seed: Allocation | None) -> SearchResult:
     sc = s.sc
     t0 = time.perf_counter()
+    if seed is not None and np.isfinite(seed.sum_rate):
+        s.best = seed
+        s._update_multiplier()
     for start in (greedy_trajectory(sc), straight_line_trajectory(sc), *starts):
         s.offer(np.asarray(start, dtype=float))
     s.record("starts", t0, 0)
