@@ -102,25 +102,20 @@ def solve(
 
 
 def _solve_with_search(scenario, cfg, level, ao, tr, progress, init_plan, search_log) -> Result:
-    """AO-SCA alone (the ``none`` result), the global search seeded with its plan, then AO-SCA from
-    the search's plan. Each step starts from the best plan so far, so the result is never below
-    ``search="none"`` (and ``full``, which runs the ``fast`` search first, never below ``fast``)."""
+    """AO-SCA alone (the ``none`` result); the global search from its own starts; AO-SCA from the
+    search's plan; the better of the two AO-SCA results. So the result is never below
+    ``search="none"``, and ``full`` (the ``fast`` search, then the ``full`` stages from its
+    plan) never below ``fast``. The search is not seeded with AO-SCA's plan: from there it stays
+    in AO-SCA's basin (paper-2: 1523 seeded, 1540 unseeded)."""
     import dataclasses
     import time
 
-    from coisac_env.physics.metrics import flat_beams
-    from optimizer.reallocate import Allocation
     from optimizer.search import SearchOptions, allocation_plan
     from optimizer.search import search as run_search
 
     t0 = time.perf_counter()
     base = run_ao(scenario, cfg, AOOptions(**ao, trajectory=tr), progress, init_plan=init_plan)
     seed = None
-    if base.plan is not None:
-        p = base.plan
-        seed = Allocation(
-            p.trajectory, p.delta, p.comm_power, flat_beams(p.sensing_power, scenario), p.evaluate(), True
-        )
     extra = [] if init_plan is None else [load_init_plan(scenario, init_plan).trajectory]
     stages: list[dict[str, Any]] = []
     found = None
@@ -136,7 +131,7 @@ def _solve_with_search(scenario, cfg, level, ao, tr, progress, init_plan, search
               "ao_sum_rate": None if base.plan is None else base.evaluation.sum_rate}  # fmt: skip
     res = base
     base_rate = base.evaluation.sum_rate if base.plan is not None else float("-inf")
-    if seed is not None and seed.sum_rate > base_rate:
+    if seed is not None:
         plan = allocation_plan(scenario, seed, cfg.name)
         polish = run_ao(scenario, cfg, AOOptions(**{**ao, "init": ()}, trajectory=tr), progress, init_plan=plan)
         if polish.plan is not None and polish.evaluation.sum_rate > base_rate:
