@@ -93,7 +93,10 @@ def cmd_optimize(args: argparse.Namespace) -> int:
         stages = ", ".join(
             f"{st['stage']} {st['sum_rate']:.2f}" for st in res.search["stages"] if st["sum_rate"] is not None
         )
-        print(f"  search {res.search['level']} ({res.search['time_s']:.1f} s): {stages}; then AO-SCA from its plan")
+        ao = res.search["ao_sum_rate"]
+        print(f"  AO-SCA alone {'infeasible' if ao is None else f'{ao:.2f}'} ({res.search['ao_time_s']:.1f} s); "
+              f"search {res.search['level']} ({res.search['time_s']:.1f} s): {stages}; "
+              f"returned: {'AO-SCA from the search plan' if res.start == 'search' else 'AO-SCA alone'}")  # fmt: skip
     if len(res.starts) > 1:
         each = ", ".join(
             f"{s['name']} {s['objective']:.2f}" if s["objective"] is not None else f"{s['name']} {s['status']}"
