@@ -107,27 +107,25 @@ def _solve_with_search(scenario, cfg, level, ao, tr, progress, init_plan, search
     ``search="none"``, and ``full`` (the ``fast`` search, then the ``full`` stages from its
     plan) never below ``fast``. The search is not seeded with AO-SCA's plan: from there it stays
     in AO-SCA's basin (paper-2: 1523 seeded, 1540 unseeded)."""
-    import dataclasses
     import time
 
-    from optimizer.search import SearchOptions, allocation_plan
-    from optimizer.search import search as run_search
+    from optimizer.search import allocation_plan
 
     t0 = time.perf_counter()
-    base = run_ao(scenario, cfg, AOOptions(**ao, trajectory=tr), progress, init_plan=init_plan)
-    seed = None
     extra = [] if init_plan is None else [load_init_plan(scenario, init_plan).trajectory]
-    stages: list[dict[str, Any]] = []
-    found = None
-    for lv in ("fast",) if level == "fast" else ("fast", "full"):
-        opts = SearchOptions.level(lv)
-        left = opts.time_limit_s - (time.perf_counter() - t0)
-        opts = dataclasses.replace(opts, time_limit_s=max(left, 0.0))
-        found = run_search(scenario, cfg, opts, log=search_log, starts=extra if found is None else (), seed=seed)
-        stages += [{**st, "level": lv} for st in found.stages]
-        seed = found.allocation or seed
+    pool = _search_pool()
+    if pool is None:
+        base = run_ao(scenario, cfg, AOOptions(**ao, trajectory=tr), progress, init_plan=init_plan)
+        seed, stages = _search_levels(scenario, cfg, level, extra, search_log)
+    else:  # the search in a forked process while AO-SCA runs here: one core each
+        with pool:
+            job = pool.submit(_search_levels, scenario, cfg, level, extra, None)
+            base = run_ao(scenario, cfg, AOOptions(**ao, trajectory=tr), progress, init_plan=init_plan)
+            seed, stages = job.result()
+        for rec in stages if search_log else ():
+            search_log(rec)
     record = {"level": level, "sum_rate": None if seed is None else seed.sum_rate, "stages": stages,
-              "time_s": time.perf_counter() - t0 - base.time_s, "ao_time_s": base.time_s,
+              "time_s": sum(st["time_s"] for st in stages), "ao_time_s": base.time_s,
               "ao_sum_rate": None if base.plan is None else base.evaluation.sum_rate}  # fmt: skip
     res = base
     base_rate = base.evaluation.sum_rate if base.plan is not None else float("-inf")
@@ -151,3 +149,43 @@ def _solve_with_search(scenario, cfg, level, ao, tr, progress, init_plan, search
              "start": res.start, "starts": res.starts}
         )  # fmt: skip
     return res
+
+
+def _search_levels(scenario, cfg, level, extra, search_log):
+    """The search of one level (``full``: the ``fast`` search, then the ``full`` stages from its
+    plan): (best allocation or None, stage records)."""
+    import dataclasses
+    import time
+
+    from optimizer.search import SearchOptions
+    from optimizer.search import search as run_search
+
+    t0 = time.perf_counter()
+    seed, stages, found = None, [], None
+    for lv in ("fast",) if level == "fast" else ("fast", "full"):
+        opts = SearchOptions.level(lv)
+        left = opts.time_limit_s - (time.perf_counter() - t0)
+        opts = dataclasses.replace(opts, time_limit_s=max(left, 0.0))
+        found = run_search(scenario, cfg, opts, log=search_log, starts=extra if found is None else (), seed=seed)
+        stages += [{**st, "level": lv} for st in found.stages]
+        seed = found.allocation or seed
+    return seed, stages
+
+
+def _search_pool():
+    """A one-process pool (fork) for the search beside AO-SCA, or None to run both here.
+
+    Used when the machine has a second core and the ``fork`` start method exists (the child
+    inherits the compiled kernels; :mod:`coisac_env._kernel_calls` runs its loops serially,
+    as the optimizer does anyway). ``COISAC_SEARCH_PROCESS=0`` turns it off. The numbers do
+    not depend on it: the same search, the same AO-SCA.
+    """
+    import multiprocessing as mp
+    import os
+    from concurrent.futures import ProcessPoolExecutor
+
+    if os.environ.get("COISAC_SEARCH_PROCESS", "1") == "0" or (os.cpu_count() or 1) < 2:
+        return None
+    if "fork" not in mp.get_all_start_methods():
+        return None
+    return ProcessPoolExecutor(max_workers=1, mp_context=mp.get_context("fork"))

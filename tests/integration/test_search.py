@@ -181,3 +181,13 @@ def test_cli_optimize_search_and_certified_gap(tmp_path, capsys):
     text = capsys.readouterr().out
     assert "search fast" not in text and "certified" not in text
     assert main([*base, "--search", "deep"]) == 2
+
+
+def test_search_in_a_process_gives_the_same_plan(small, monkeypatch):
+    monkeypatch.setenv("COISAC_SEARCH_PROCESS", "1")
+    beside = solve(small, "proposed", max_iter=1)
+    monkeypatch.setenv("COISAC_SEARCH_PROCESS", "0")
+    here = solve(small, "proposed", max_iter=1)
+    np.testing.assert_array_equal(beside.plan.trajectory, here.plan.trajectory)
+    assert beside.plan.metrics["sum_rate"] == here.plan.metrics["sum_rate"]
+    assert [st["sum_rate"] for st in beside.search["stages"]] == [st["sum_rate"] for st in here.search["stages"]]
