@@ -110,7 +110,7 @@ def register(subparsers) -> None:
     """Add ``optimize`` to the ``coisac`` command line."""
     from optimizer.schemes import SCHEMES
 
-    p = subparsers.add_parser("optimize", help="AO-SCA oracle: optimize a plan with one scheme")
+    p = subparsers.add_parser("optimize", help="the oracle (global search + AO-SCA) for one scheme, with its gap")
     add_scenario_args(p)
     p.add_argument("--scheme", choices=list(SCHEMES), default="proposed", help="proposed or a benchmark")
     p.add_argument("--p-max", type=float, default=None, metavar="W", help="sets p_comm_max_w and p_sense_max_w")
