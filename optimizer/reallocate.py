@@ -25,8 +25,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from coisac_env.allocation import optimize_comm_power, uniform_sensing_power
-from coisac_env.physics.comm import best_server_mask, channel_gains, comm_sinr
+from coisac_env.allocation import comm_objective, optimize_comm_power, uniform_sensing_power
+from coisac_env.physics.comm import best_server_mask, channel_gains
 from coisac_env.physics.metrics import Evaluation, evaluate, flat_beams
 from coisac_env.physics.sensing import sensing_coefficients, sensing_sinr, slot_mi
 from coisac_env.scenario import Scenario
@@ -101,8 +101,8 @@ def allocator_comm_power(
         return eta
     if cfg.best_server:
         comm_power = comm_power * best_server_mask(gains)
-    val = np.log2(1.0 + comm_sinr(gains, eta, sc.noise_uav_w)).sum(axis=-1)
-    cur = np.log2(1.0 + comm_sinr(gains, comm_power, sc.noise_uav_w)).sum(axis=-1)
+    val = comm_objective(gains, eta, sc.noise_uav_w)
+    cur = comm_objective(gains, comm_power, sc.noise_uav_w)
     return np.where((cur > val)[:, None, None], comm_power, eta)
 
 

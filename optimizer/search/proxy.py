@@ -10,8 +10,8 @@ import math
 
 import numpy as np
 
-from coisac_env.allocation import optimize_sensing_power, uniform_sensing_power
-from coisac_env.physics.comm import channel_gains, comm_sinr
+from coisac_env.allocation import comm_objective, optimize_sensing_power, uniform_sensing_power
+from coisac_env.physics.comm import channel_gains
 from coisac_env.physics.sensing import sensing_coefficients, sensing_sinr, slot_mi
 from coisac_env.scenario import Scenario
 from optimizer.reallocate import scheme_comm_power
@@ -60,7 +60,7 @@ class SlotProxy:
             q = pos[lo:hi, None]  # (C, 1, K, 2): one-slot trajectories
             gains = channel_gains(q, sc)[:, 0]  # (C, M, K, K)
             eta_c = scheme_comm_power(sc, cfg, gains)
-            r[lo:hi] = np.log2(1.0 + comm_sinr(gains, eta_c, sc.noise_uav_w)).sum(axis=-1)
+            r[lo:hi] = comm_objective(gains, eta_c, sc.noise_uav_w)
             coef = sensing_coefficients(q, sc)
             for gi, d in enumerate(grid):
                 dd = np.full((hi - lo, 1), d)
