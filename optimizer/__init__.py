@@ -112,7 +112,9 @@ def _solve_with_search(scenario, cfg, level, ao, tr, progress, init_plan, search
     from optimizer.search import allocation_plan
 
     t0 = time.perf_counter()
-    extra = [] if init_plan is None else [load_init_plan(scenario, init_plan).trajectory]
+    if init_plan is not None:  # read (and checked) once: AO-SCA and the search both start from it
+        init_plan = load_init_plan(scenario, init_plan)
+    extra = [] if init_plan is None else [init_plan.trajectory]
     pool = _search_pool()
     if pool is None:
         base = run_ao(scenario, cfg, AOOptions(**ao, trajectory=tr), progress, init_plan=init_plan)
