@@ -41,9 +41,10 @@ def _register() -> None:
 
 _register()
 
-__version__ = "0.1.0"
+from coisac_env._version import __version__  # noqa: E402
 
 __all__ = [
+    "__version__",
     "CoISACParallelEnv",
     "InputError",
     "PRESETS",

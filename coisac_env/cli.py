@@ -21,7 +21,14 @@ from coisac_env.validate import safe_text
 
 __all__ = ["main", "build_parser", "scenario_from_args", "add_scenario_args", "add_out_args", "fail", "Parser"]
 
-#: Modules that contribute subcommands, each with ``register(subparsers)``.
+#: Entry-point group of command modules: each entry is ``module:register`` where
+#: ``register(subparsers)`` adds that module's subcommands. Other packages add commands by
+#: declaring entries in this group (``[project.entry-points."coisac.commands"]``).
+ENTRY_POINT_GROUP = "coisac.commands"
+
+#: The toolkit's own command modules, in help order. ``pyproject.toml`` declares the same
+#: entries (a test checks); they are listed here too so a source checkout whose installed
+#: metadata is missing or older still has every command.
 EXTENSIONS = ("optimizer.cli", "train.cli", "eval.cli", "optimizer.bound_cli")
 
 EXIT_BAD_INPUT = 2
@@ -34,8 +41,30 @@ def fail(message: str, status: int = EXIT_BAD_INPUT) -> int:
     return status
 
 
+class HelpFormatter(argparse.HelpFormatter):
+    """Help texts that show each option's default, unless it is None/False/empty or already said."""
+
+    def _get_help_string(self, action: argparse.Action) -> str:
+        text = action.help or ""
+        default = action.default
+        if (
+            action.option_strings
+            and default not in (None, False, argparse.SUPPRESS)
+            and default != []
+            and "default" not in text.lower()
+        ):
+            text += " (default: %(default)s)"
+        return text
+
+
 class Parser(argparse.ArgumentParser):
-    """An ``ArgumentParser`` whose usage errors are one line (``coisac: error: ...``), exit 2."""
+    """An ``ArgumentParser`` whose usage errors are one line (``coisac: error: ...``), exit 2,
+    and whose help shows the defaults (:class:`HelpFormatter`); subcommand parsers are
+    ``Parser`` too."""
+
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        kwargs.setdefault("formatter_class", HelpFormatter)
+        super().__init__(*args, **kwargs)
 
     def error(self, message: str):  # type: ignore[override]
         self.exit(EXIT_BAD_INPUT, f"coisac: error: {safe_text(' '.join(message.split()))} (see {self.prog} --help)\n")
@@ -151,6 +180,9 @@ def build_parser() -> argparse.ArgumentParser:
     parser = Parser(
         prog="coisac", description="Cooperative ISAC for low-altitude UAV networks: physics, optimizer, RL."
     )
+    from coisac_env._version import __version__
+
+    parser.add_argument("--version", action="version", version=f"coisac {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
 
     p = sub.add_parser("evaluate", help="metrics and feasibility of a coisac-plan/1 file")
@@ -174,17 +206,30 @@ def build_parser() -> argparse.ArgumentParser:
     add_out_args(q, "write here (atomically, a regular file); default: print JSON", metavar="PLAN.json")
     q.set_defaults(func=cmd_plan_straight)
 
-    for name in EXTENSIONS:
-        try:
-            module = importlib.import_module(name)
-        except ModuleNotFoundError as exc:
-            if exc.name and name.startswith(exc.name):
-                continue  # that part of the toolkit is not built yet
-            raise
-        register: Callable[[Any], None] | None = getattr(module, "register", None)
-        if register is not None:
-            register(sub)
+    for register in command_registrars():
+        register(sub)
     return parser
+
+
+def command_registrars() -> list[Callable[[Any], None]]:
+    """The ``register(subparsers)`` functions of every command module: the toolkit's own
+    (:data:`EXTENSIONS`), then those other packages declare in :data:`ENTRY_POINT_GROUP`.
+
+    A plugin that fails to import is reported on stderr and skipped, so one broken add-on
+    cannot take the whole CLI down; our own modules failing to import is a bug and raises.
+    """
+    from importlib.metadata import entry_points
+
+    registrars = [importlib.import_module(name).register for name in EXTENSIONS]
+    ours = {f"{name}:register" for name in EXTENSIONS}
+    for ep in entry_points(group=ENTRY_POINT_GROUP):
+        if ep.value in ours:
+            continue
+        try:
+            registrars.append(ep.load())
+        except Exception as exc:  # a third-party plugin: report, do not crash every command
+            print(f"coisac: warning: skipping command plugin {ep.name} ({ep.value}): {exc}", file=sys.stderr)
+    return registrars
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -6,9 +6,7 @@ plans of the environments, users' own files), so learned and optimized plans are
 
 from __future__ import annotations
 
-import io
 from collections.abc import Mapping
-from pathlib import Path
 
 import matplotlib
 
@@ -16,6 +14,7 @@ matplotlib.use("Agg")  # files only; never a window
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
+from coisac_env.figures import save_figure  # noqa: E402  (re-exported: the one figure writer)
 from coisac_env.plan import Plan  # noqa: E402
 
 __all__ = ["plot_trajectories", "plot_slots", "plot_plans", "save_figure"]
@@ -81,19 +80,3 @@ def plot_plans(plans: Mapping[str, Plan]) -> plt.Figure:
     plot_slots(plans, np.array([top, fig.add_subplot(grid[1, 1], sharex=top)]))
     fig.tight_layout()
     return fig
-
-
-def save_figure(fig: plt.Figure, path: str | Path, dpi: int = 120) -> Path:
-    """Save and close the figure, through :func:`coisac_env.plan.write_bytes_atomic` (regular
-    files only, atomic, the existing file's mode kept); the format follows the suffix."""
-    from coisac_env.plan import write_bytes_atomic
-
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    buf = io.BytesIO()
-    try:
-        fig.savefig(buf, dpi=dpi, format=path.suffix.lstrip(".") or "png")
-    finally:
-        plt.close(fig)
-    write_bytes_atomic(path, buf.getvalue())
-    return path

@@ -43,7 +43,7 @@ def plot_runs(
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from eval.plots import save_figure
+    from coisac_env.figures import save_figure
 
     fig, axes = plt.subplots(3, 1, figsize=(7.5, 8), sharex=True)
     for label, path in runs.items():
