@@ -44,6 +44,7 @@ OPTIMIZER_SCHEMES = {
     "uniform-power": "uniform-power",
     "uniform-time": "uniform-time",
     "best-server": "best-server",
+    "bs-hover": "bs-hover",
 }
 HEURISTICS = ("greedy", "straight")
 _LABEL = re.compile(r"[A-Za-z0-9_+\-][A-Za-z0-9_.+\-]{0,63}")

@@ -22,6 +22,7 @@ import numpy as np
 
 from coisac_env.scenario import get_scenario
 from optimizer import SCHEMES, solve
+from optimizer.schemes import PAPER_SCHEMES
 
 CASES = [("paper-1", 60.0), ("paper-1", 100.0), ("paper-2", 60.0), ("paper-2", 100.0)]
 
@@ -128,7 +129,7 @@ def main(argv: list[str] | None = None) -> int:
     for preset, mi in CASES:
         sc = get_scenario(preset, mi_min_bits=mi, p_comm_max_w=10.0, p_sense_max_w=10.0)
         bound = _bound(sc)
-        for name in SCHEMES:
+        for name in PAPER_SCHEMES:
             cells, best, last = [], float("-inf"), None
             for lv in levels:
                 if lv == "none" and "fast" in levels and SCHEMES[name].optimize_trajectory:

@@ -6,7 +6,9 @@
   the detour short), hovers above it, and leaves just in time to reach its end point.
 
 They live here (not in ``agents``) so that the optimizer can start from them without
-depending on the agents package.
+depending on the agents package. :data:`NAMED_TRAJECTORIES` names them for the optimizer's
+starts (``AOOptions.init``) and for the fixed path of a scheme that does not optimize it
+(``SchemeConfig.fixed_trajectory``).
 """
 
 from __future__ import annotations
@@ -16,10 +18,11 @@ from itertools import permutations
 
 import numpy as np
 
+from coisac_env.errors import InputError
 from coisac_env.plan import straight_line_trajectory
 from coisac_env.scenario import Scenario
 
-__all__ = ["straight_line_trajectory", "greedy_trajectory"]
+__all__ = ["straight_line_trajectory", "greedy_trajectory", "NAMED_TRAJECTORIES", "named_trajectory"]
 
 
 def _assign_bs(scenario: Scenario) -> list[int | None]:
@@ -103,3 +106,16 @@ def greedy_trajectory(scenario: Scenario, margin: float = 1e-6) -> np.ndarray:
                     break
             traj[t + 1, i] = chosen
     return traj
+
+
+#: name -> builder of a reference trajectory, ``f(scenario) -> (N, K, 2)`` metres.
+NAMED_TRAJECTORIES = {"straight": straight_line_trajectory, "bs-visit": greedy_trajectory}
+
+
+def named_trajectory(scenario: Scenario, name: str) -> np.ndarray:
+    """The reference trajectory called ``name`` (a key of :data:`NAMED_TRAJECTORIES`): (N, K, 2) m."""
+    try:
+        build = NAMED_TRAJECTORIES[name]
+    except (KeyError, TypeError):
+        raise InputError(f"trajectory: expected one of {', '.join(NAMED_TRAJECTORIES)}, got {name!r}") from None
+    return build(scenario)

@@ -25,7 +25,7 @@ from coisac_env.physics.metrics import Evaluation, evaluate, flat_beams
 from coisac_env.physics.sensing import sensing_coefficients, sensing_sinr, slot_mi
 from coisac_env.plan import Plan, read_plan
 from coisac_env.scenario import Scenario
-from coisac_env.trajectories import greedy_trajectory, straight_line_trajectory
+from coisac_env.trajectories import NAMED_TRAJECTORIES, named_trajectory
 from optimizer._solve import BlockResult, usable
 from optimizer.blocks.comm_power import CommPowerBlock
 from optimizer.blocks.sensing_power import solve_sensing_power
@@ -38,7 +38,7 @@ from optimizer.schemes import SchemeConfig
 __all__ = ["AOOptions", "IterationRecord", "Result", "run_ao", "INIT_TRAJECTORIES", "start_names"]
 
 #: the named initial trajectories of :attr:`AOOptions.init`
-INIT_TRAJECTORIES = ("straight", "bs-visit")
+INIT_TRAJECTORIES = tuple(NAMED_TRAJECTORIES)
 
 
 @dataclass(frozen=True)
@@ -253,7 +253,7 @@ def start_names(cfg: SchemeConfig, opts: AOOptions, allow_empty: bool = False) -
     ``allow_empty``: an empty ``init`` is allowed (the run has another start, a plan).
     """
     if not cfg.optimize_trajectory:
-        return ("straight",)
+        return (cfg.fixed_trajectory,)
     names = INIT_TRAJECTORIES if opts.init is None else tuple(opts.init)
     bad = [x for x in names if x not in INIT_TRAJECTORIES]
     if bad or not (names or allow_empty):
@@ -261,12 +261,8 @@ def start_names(cfg: SchemeConfig, opts: AOOptions, allow_empty: bool = False) -
     return tuple(dict.fromkeys(names))
 
 
-def _named_trajectory(sc: Scenario, name: str) -> np.ndarray:
-    return straight_line_trajectory(sc) if name == "straight" else greedy_trajectory(sc)
-
-
 def _named_state(sc: Scenario, cfg: SchemeConfig, opts: AOOptions, name: str) -> tuple[_State, bool, float, str]:
-    return (*_initial_state(sc, cfg, opts, _named_trajectory(sc, name)), "uniform")
+    return (*_initial_state(sc, cfg, opts, named_trajectory(sc, name)), "uniform")
 
 
 def load_init_plan(scenario: Scenario, init_plan: Plan | str | Path) -> Plan:
