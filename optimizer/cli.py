@@ -106,20 +106,35 @@ def cmd_optimize(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_schemes(args) -> int:
+    """List the registered schemes: what each optimizes and what it holds fixed."""
+    from optimizer.schemes import PAPER_SCHEMES, SCHEMES
+
+    for name, cfg in SCHEMES.items():
+        origin = "paper" if name in PAPER_SCHEMES else "coisac"
+        print(f"{name:14s} [{origin}] {cfg.description}")
+        print(f"{'':14s}   runs:  {', '.join(cfg.blocks())}")
+        print(f"{'':14s}   fixes: {', '.join(cfg.fixed()) or 'nothing'}")
+    return 0
+
+
 def register(subparsers) -> None:
-    """Add ``optimize`` to the ``coisac`` command line."""
+    """Add ``optimize`` and ``schemes`` to the ``coisac`` command line."""
     from optimizer.schemes import SCHEMES
+
+    q = subparsers.add_parser("schemes", help="list the schemes: which blocks each runs, which variables it fixes")
+    q.set_defaults(func=cmd_schemes)
 
     p = subparsers.add_parser("optimize", help="the oracle (global search + AO-SCA) for one scheme, with its gap")
     add_scenario_args(p)
-    p.add_argument("--scheme", choices=list(SCHEMES), default="proposed", help="proposed or a benchmark")
+    p.add_argument("--scheme", choices=list(SCHEMES), default="proposed", help="proposed or a benchmark (`coisac schemes` lists them)")
     p.add_argument("--p-max", type=float, default=None, metavar="W", help="sets p_comm_max_w and p_sense_max_w")
     p.add_argument("--max-iter", type=int, default=None, metavar="N", help="AO iteration cap (default 10)")
     p.add_argument(
         "--init",
         metavar="NAMES",
         default=None,
-        help="comma-separated initial trajectories: straight, bs-visit (default both; static: straight)",
+        help="comma-separated initial trajectories: straight, bs-visit (default both; fixed-path schemes: their own)",
     )
     p.add_argument(
         "--init-plan",

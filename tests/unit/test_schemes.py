@@ -78,3 +78,13 @@ def test_bs_hover_flies_the_bs_visit_path_and_optimizes_the_rest():
     # the search does not run for a fixed path: the levels agree
     fast = solve(sc, "bs-hover", max_iter=3, search="fast").plan
     assert fast.evaluate().sum_rate == pytest.approx(ev.sum_rate, rel=1e-12)
+
+
+def test_schemes_command_lists_every_scheme(capsys):
+    from coisac_env.cli import main
+
+    assert main(["schemes"]) == 0
+    out = capsys.readouterr().out
+    for name, cfg in SCHEMES.items():
+        assert f"{name}" in out and cfg.description in out
+    assert "fixes: trajectory (bs-visit)" in out
