@@ -29,7 +29,7 @@ ENTRY_POINT_GROUP = "coisac.commands"
 #: The toolkit's own command modules, in help order. ``pyproject.toml`` declares the same
 #: entries (a test checks); they are listed here too so a source checkout whose installed
 #: metadata is missing or older still has every command.
-EXTENSIONS = ("optimizer.cli", "train.cli", "eval.cli", "optimizer.bound_cli")
+EXTENSIONS = ("optimizer.cli", "train.cli", "eval.cli", "optimizer.bound_cli", "eval.benchmark_cli")
 
 EXIT_BAD_INPUT = 2
 

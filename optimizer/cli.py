@@ -127,7 +127,12 @@ def register(subparsers) -> None:
 
     p = subparsers.add_parser("optimize", help="the oracle (global search + AO-SCA) for one scheme, with its gap")
     add_scenario_args(p)
-    p.add_argument("--scheme", choices=list(SCHEMES), default="proposed", help="proposed or a benchmark (`coisac schemes` lists them)")
+    p.add_argument(
+        "--scheme",
+        choices=list(SCHEMES),
+        default="proposed",
+        help="proposed or a benchmark (`coisac schemes` lists them)",
+    )
     p.add_argument("--p-max", type=float, default=None, metavar="W", help="sets p_comm_max_w and p_sense_max_w")
     p.add_argument("--max-iter", type=int, default=None, metavar="N", help="AO iteration cap (default 10)")
     p.add_argument(

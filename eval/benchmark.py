@@ -1,0 +1,580 @@
+"""``coisac benchmark``: a fixed suite of scenarios x policies x seeds, with confidence intervals.
+
+The suite (:data:`SUITES`) is a list of :class:`Case`: a scenario (preset + overrides) and, for
+the random-layout case, the seeds of its held-out test layouts and of distinct validation
+layouts. Every case is run by two kinds of *task*:
+
+* ``reference``: the strong oracle (:class:`agents.aosca.AOSCAPolicy`, the global search +
+  AO-SCA, level ``search``), the quick upper bound (:func:`eval.main.quick_bound`) and the
+  heuristics (``greedy``, ``straight``) on each test scenario. They are deterministic: one run.
+* ``train``: one learned policy (``ppo``, ``mappo``, ... any ``coisac train --algo``) trained with
+  one seed (:func:`train.main.train`, run folder ``DIR/runs/<case>/<algo>-s<seed>``), one model
+  selected, then rolled out on each test scenario.
+
+Model selection never looks at the test scenarios. On a fixed-scenario case the policy is
+deterministic and the scenario is the one it trained on, so the model is the one training's own
+evaluation kept (``best_model.zip``: the best sum rate meeting the budget with no violation,
+else the final ``model.zip``). On a random-layout case both candidates are scored on the
+validation layouts (seeds disjoint from the test seeds, checked) and the better one is tested.
+
+Every figure comes from :meth:`coisac_env.plan.Plan.evaluate` on the episode plan (saved under
+``DIR/plans/``). Per (case, policy, seed) the test scenarios are averaged; per (case, policy)
+the seeds give the mean and a 95 % confidence interval (Student t, ``n - 1`` degrees of
+freedom; none for a single seed or a deterministic policy) of the sum rate, of its share of the
+oracle's plan (``oracle_share``: the strongest plan known for that scenario) and of the upper
+bound (``bound_share``: no feasible plan exceeds 100 %), the share of episodes meeting the MI
+budget, the mean count of other violations, the decision time per slot and the training time.
+
+Tasks are cached by content (``DIR/tasks/<key>.json``, key = sha256 of the task and of the
+code, see :func:`code_version`), written atomically, so a killed benchmark resumes where it
+stopped and a rerun with more seeds only trains the new ones.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+import time
+from collections.abc import Callable, Iterable, Mapping, Sequence
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from coisac_env.errors import InputError
+from coisac_env.plan import Plan, write_json_atomic, write_plan, write_text_atomic
+from coisac_env.scenario import Scenario, get_scenario
+
+__all__ = [
+    "Case",
+    "SUITES",
+    "BenchmarkConfig",
+    "run_benchmark",
+    "run_task",
+    "aggregate",
+    "format_table",
+    "code_version",
+    "confidence_interval",
+    "SUMMARY_FIELDS",
+    "RUN_FIELDS",
+]
+
+REFERENCE_POLICIES = ("aosca", "greedy", "straight")
+
+SUMMARY_FIELDS = (
+    "case", "policy", "seeds", "scenarios", "sum_rate", "sum_rate_ci95", "oracle_share", "oracle_share_ci95",
+    "bound_share", "bound_share_ci95", "budget_met_share", "violations", "decision_ms_per_slot", "train_wall_s",
+)  # fmt: skip
+RUN_FIELDS = (
+    "case", "policy", "seed", "scenario", "sum_rate", "radar_mi", "mi_min", "budget_met", "violations", "feasible",
+    "oracle_sum_rate", "oracle_share", "bound", "bound_share", "decision_ms_per_slot", "train_wall_s", "model",
+    "plan",
+)  # fmt: skip
+
+
+@dataclass(frozen=True)
+class Case:
+    """One scenario of the suite.
+
+    Attributes:
+        name: the case's label (a plain file name: it names folders).
+        scenario: a preset name.
+        overrides: scenario fields set on top of the preset (``mi_min_bits``, ...).
+        test_layouts: seeds of held-out random layouts (:func:`eval.scenarios.random_scenario`
+            around the scenario, BSs moved too); empty: the scenario itself is the test.
+        validation_layouts: seeds of the layouts used for model selection (disjoint from
+            ``test_layouts``).
+        spread_m: the layouts' jitter of starts, ends and BSs, metres.
+        train_env: env options of training (``randomize`` for the random-layout case).
+    """
+
+    name: str
+    scenario: str
+    overrides: Mapping[str, Any] = field(default_factory=dict)
+    test_layouts: tuple[int, ...] = ()
+    validation_layouts: tuple[int, ...] = ()
+    spread_m: float = 50.0
+    train_env: Mapping[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        from agents.registry import check_label
+
+        check_label(self.name, "case")
+        clash = set(self.test_layouts) & set(self.validation_layouts)
+        if clash:
+            raise InputError(f"case {self.name}: validation layouts {sorted(clash)} are also test layouts")
+        if self.test_layouts and not self.validation_layouts:
+            raise InputError(f"case {self.name}: random test layouts need validation layouts for model selection")
+
+    def base(self) -> Scenario:
+        return get_scenario(self.scenario, **dict(self.overrides))
+
+    def _layouts(self, seeds: Sequence[int]) -> dict[str, Scenario]:
+        from eval.scenarios import random_scenario
+
+        base = self.base()
+        return {f"layout-{s}": random_scenario(base, s, spread_m=self.spread_m, bs=True) for s in seeds}
+
+    def test_scenarios(self) -> dict[str, Scenario]:
+        """label -> test scenario."""
+        return self._layouts(self.test_layouts) if self.test_layouts else {self.name: self.base()}
+
+    def validation_scenarios(self) -> dict[str, Scenario]:
+        """label -> validation scenario (empty for a fixed-scenario case)."""
+        return self._layouts(self.validation_layouts)
+
+    def to_dict(self) -> dict[str, Any]:
+        d = asdict(self)
+        d.update(overrides=dict(self.overrides), train_env=dict(self.train_env))
+        d.update(test_layouts=list(self.test_layouts), validation_layouts=list(self.validation_layouts))
+        return d
+
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any]) -> Case:
+        d = dict(data)
+        d["test_layouts"] = tuple(d.get("test_layouts", ()))
+        d["validation_layouts"] = tuple(d.get("validation_layouts", ()))
+        return cls(**d)
+
+
+def _paper_suite() -> tuple[Case, ...]:
+    from coisac_env.scenario import PRESETS
+
+    cases = [
+        Case("paper-1-r60", "paper-1", {"mi_min_bits": 60.0}),
+        Case("paper-1-r100", "paper-1", {"mi_min_bits": 100.0}),
+        Case("paper-2-r60", "paper-2", {"mi_min_bits": 60.0}),
+        Case("paper-2-r100", "paper-2", {"mi_min_bits": 100.0}),
+    ]
+    # the K = 2 and K = 4 presets (issue 11) when this build has them
+    for k in (2, 4):
+        name = next((n for n, sc in PRESETS.items() if sc.num_uavs == k), None)
+        if name is not None:
+            cases.append(Case(f"{name}-r100", name, {"mi_min_bits": 100.0}))
+    cases.append(
+        Case("random-bs", "paper-1", {"mi_min_bits": 60.0}, test_layouts=tuple(range(100, 110)),
+             validation_layouts=tuple(range(200, 205)), train_env={"randomize": True})
+    )  # fmt: skip
+    cases.append(Case("tight", "paper-2", {"mi_min_bits": 150.0}))
+    return tuple(cases)
+
+
+#: suite name -> its cases (built on first use, so the presets are those of this build).
+SUITES: dict[str, Callable[[], tuple[Case, ...]]] = {
+    "paper": _paper_suite,
+    "quick": lambda: (Case("paper-1-r60", "paper-1", {"mi_min_bits": 60.0}),),
+}
+
+
+@dataclass
+class BenchmarkConfig:
+    """Everything a benchmark depends on (saved as ``DIR/benchmark.json``'s ``config``).
+
+    Attributes:
+        suite: a key of :data:`SUITES`.
+        cases: case names to keep (empty: all of the suite).
+        policies: learned algorithms (``coisac train --algo`` names), trained per case and seed.
+        seeds: training seeds ``0 .. seeds - 1`` (>= 5 for the issue's confidence intervals).
+        timesteps: env steps per training run.
+        max_minutes: wall-time cap per training run (0: none).
+        n_envs: parallel envs per training run.
+        search: the oracle's search level (``none``, ``fast``, ``full``).
+        env_kwargs: env options of every training run (``mi_shield``, ...), under the case's.
+        hyperparameters: PPO hyperparameters (``--hp``).
+    """
+
+    suite: str = "paper"
+    cases: tuple[str, ...] = ()
+    policies: tuple[str, ...] = ("ppo", "mappo")
+    seeds: int = 5
+    timesteps: int = 150_000
+    max_minutes: float = 0.0
+    n_envs: int = 8
+    search: str = "fast"
+    env_kwargs: Mapping[str, Any] = field(default_factory=lambda: {"mi_shield": True})
+    hyperparameters: Mapping[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        from agents.model_file import ALGOS
+
+        if self.suite not in SUITES:
+            raise InputError(f"--suite: expected one of {', '.join(SUITES)}, got {self.suite!r}")
+        for name, low in (("seeds", 1), ("timesteps", 1), ("n_envs", 1)):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or value < low:
+                raise InputError(f"--{name.replace('_', '-')}: expected an integer >= {low}, got {value!r}")
+        m = self.max_minutes
+        if isinstance(m, bool) or not isinstance(m, (int, float)) or not math.isfinite(m) or m < 0:
+            raise InputError(f"--max-minutes: expected a finite number >= 0 (0: no limit), got {m!r}")
+        bad = [p for p in self.policies if p not in ALGOS]
+        if bad or len(set(self.policies)) != len(self.policies):
+            raise InputError(f"--policies: expected distinct names among {', '.join(ALGOS)}, got {list(self.policies)}")
+        if self.search not in ("none", "fast", "full"):
+            raise InputError(f"--search: expected none, fast or full, got {self.search!r}")
+        known = [c.name for c in SUITES[self.suite]()]
+        unknown = [c for c in self.cases if c not in known]
+        if unknown:
+            raise InputError(f"--cases: {unknown} not in suite {self.suite} ({', '.join(known)})")
+
+    def suite_cases(self) -> tuple[Case, ...]:
+        cases = SUITES[self.suite]()
+        return tuple(c for c in cases if not self.cases or c.name in self.cases)
+
+
+# --- tasks -------------------------------------------------------------------------------
+def code_version() -> str:
+    """sha256 over the sources a task's numbers depend on (physics, optimizer, agents, training,
+    this module): an edit there re-runs the tasks instead of reusing stale records."""
+    root = Path(__file__).resolve().parents[1]
+    h = hashlib.sha256()
+    files = [p for pkg in ("coisac_env", "optimizer", "agents", "train") for p in sorted((root / pkg).rglob("*.py"))]
+    for path in [*files, Path(__file__).resolve()]:
+        h.update(str(path.relative_to(root)).encode())
+        h.update(path.read_bytes())
+    return h.hexdigest()[:16]
+
+
+def task_key(task: Mapping[str, Any], code: str) -> str:
+    text = json.dumps({"task": task, "code": code}, sort_keys=True, allow_nan=False)
+    return hashlib.sha256(text.encode()).hexdigest()[:24]
+
+
+def _episode(policy: Any, label: str, sc: Scenario) -> tuple[dict[str, Any], Plan]:
+    """One deterministic episode of ``policy`` on ``sc``: its figures and its plan."""
+    from agents.rollout import run_episode
+
+    plan, seconds = run_episode(policy, sc, 0)
+    ev = plan.evaluate()
+    row = {
+        "scenario": label,
+        "sum_rate": ev.sum_rate if math.isfinite(ev.sum_rate) else None,
+        "radar_mi": ev.radar_mi if math.isfinite(ev.radar_mi) else None,
+        "mi_min": sc.mi_min_bits,
+        "budget_met": not any(v.constraint == "radar_mi" for v in ev.violations),
+        "violations": sum(1 for v in ev.violations if v.constraint != "radar_mi"),
+        "feasible": bool(ev.feasible),
+        "decision_ms_per_slot": 1e3 * seconds / sc.num_slots,
+    }
+    return row, plan
+
+
+def _reference_task(case: Case, search: str, out: Path) -> dict[str, Any]:
+    from agents.aosca import AOSCAPolicy
+    from agents.heuristics import GreedyPolicy, StraightPolicy
+    from eval.main import quick_bound
+
+    oracle = AOSCAPolicy(name="aosca", options={"search": search}, cache_dir=out / "cache" / "aosca")
+    rows, plans = [], {}
+    for label, sc in case.test_scenarios().items():
+        bound = quick_bound(sc)
+        for policy in (oracle, GreedyPolicy(), StraightPolicy()):
+            row, plan = _episode(policy, label, sc)
+            rows.append({"policy": policy.name, "bound": bound, **row})
+            plans[f"{case.name}/{label}/{policy.name}"] = plan.to_dict()
+    return {"rows": rows, "plans": plans}
+
+
+def _score(policy: Any, scenarios: Mapping[str, Scenario]) -> tuple[float, float]:
+    """(share of episodes feasible, mean sum rate) of ``policy`` on ``scenarios``: the selection key."""
+    rows = [_episode(policy, label, sc)[0] for label, sc in scenarios.items()]
+    feasible = float(np.mean([r["feasible"] for r in rows]))
+    return feasible, float(np.mean([r["sum_rate"] if r["sum_rate"] is not None else -np.inf for r in rows]))
+
+
+def _train_task(case: Case, task: Mapping[str, Any], out: Path) -> dict[str, Any]:
+    from agents.registry import load_learned
+    from train.main import TrainConfig, train
+
+    algo, seed = task["algo"], int(task["seed"])
+    run_dir = out / "runs" / case.name / f"{algo}-s{seed}"
+    cfg = TrainConfig(
+        scenario=case.base().to_dict(), scenario_name=case.scenario, algo=algo, timesteps=int(task["timesteps"]),
+        seed=seed, out=str(run_dir), n_envs=int(task["n_envs"]),
+        eval_every=max(int(task["timesteps"]) // 10, 1), checkpoint_every=0,
+        hyperparameters=dict(task["hyperparameters"]), env_kwargs={**task["env_kwargs"], **case.train_env},
+        max_minutes=float(task["max_minutes"]),
+    )  # fmt: skip
+    t0 = time.perf_counter()
+    train(cfg)
+    wall = time.perf_counter() - t0
+    candidates = [p for p in (run_dir / "best_model.zip", run_dir / "model.zip") if p.is_file()]
+    if not candidates:
+        raise RuntimeError(f"training wrote no model in {run_dir}")
+    validation = case.validation_scenarios()
+    chosen, scores = candidates[0], {}
+    if validation and len(candidates) > 1:
+        for path in candidates:
+            scores[path.name] = _score(load_learned(algo, path), validation)
+        chosen = max(candidates, key=lambda p: scores[p.name])
+    policy = load_learned(algo, chosen)
+    rows, plans = [], {}
+    for label, sc in case.test_scenarios().items():
+        row, plan = _episode(policy, label, sc)
+        rows.append({"policy": algo, "seed": seed, "train_wall_s": wall, "model": str(chosen.relative_to(out)), **row})
+        plans[f"{case.name}/{label}/{algo}-s{seed}"] = plan.to_dict()
+    return {"rows": rows, "plans": plans, "selection": {k: list(v) for k, v in scores.items()}}
+
+
+def run_task(task: Mapping[str, Any], out: str) -> dict[str, Any]:
+    """Run one task (see the module docstring) and return its record (numbers and plan dicts);
+    ``out`` is the benchmark folder (run folders and the oracle cache go there)."""
+    case = Case.from_dict(task["case"])
+    t0 = time.perf_counter()
+    if task["kind"] == "reference":
+        record = _reference_task(case, task["search"], Path(out))
+    elif task["kind"] == "train":
+        record = _train_task(case, task, Path(out))
+    else:
+        raise InputError(f"task kind: expected reference or train, got {task['kind']!r}")
+    return {"task": dict(task), "seconds": time.perf_counter() - t0, **record}
+
+
+def make_tasks(cfg: BenchmarkConfig) -> list[dict[str, Any]]:
+    """The reference task of every case, then its training tasks (policy x seed)."""
+    tasks: list[dict[str, Any]] = []
+    for case in cfg.suite_cases():
+        tasks.append({"kind": "reference", "case": case.to_dict(), "search": cfg.search})
+    for case in cfg.suite_cases():
+        for algo in cfg.policies:
+            for seed in range(cfg.seeds):
+                tasks.append({
+                    "kind": "train", "case": case.to_dict(), "algo": algo, "seed": seed, "timesteps": cfg.timesteps,
+                    "max_minutes": cfg.max_minutes, "n_envs": cfg.n_envs, "env_kwargs": dict(cfg.env_kwargs),
+                    "hyperparameters": dict(cfg.hyperparameters),
+                })  # fmt: skip
+    return tasks
+
+
+def _execute(tasks: Sequence[Mapping[str, Any]], out: str, backend: str, workers: int, address: str | None):
+    """Yield (index, record) as tasks finish: in this process, a process pool, or Ray tasks."""
+    if backend == "ray":
+        try:
+            import ray
+        except ImportError:
+            raise InputError("--backend ray: ray is not installed (pip install -e '.[ray]')") from None
+        if not ray.is_initialized():
+            ray.init(address=address, num_cpus=None if address else workers, include_dashboard=False,
+                     log_to_driver=False)  # fmt: skip
+        remote = ray.remote(num_cpus=1)(run_task)
+        pending = {remote.remote(dict(t), out): i for i, t in enumerate(tasks)}
+        while pending:
+            done, _ = ray.wait(list(pending), num_returns=1)
+            yield pending.pop(done[0]), ray.get(done[0])
+        return
+    if workers <= 1 or len(tasks) <= 1:
+        for i, t in enumerate(tasks):
+            yield i, run_task(t, out)
+        return
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor, as_completed
+
+    # spawn, not fork: a forked torch / OpenMP runtime can deadlock in the child
+    with ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn")) as pool:
+        futures = {pool.submit(run_task, dict(t), out): i for i, t in enumerate(tasks)}
+        for fut in as_completed(futures):
+            yield futures[fut], fut.result()
+
+
+def run_benchmark(
+    cfg: BenchmarkConfig,
+    out: str | Path,
+    backend: str = "local",
+    workers: int = 1,
+    address: str | None = None,
+    progress: bool = True,
+) -> tuple[list[dict[str, Any]], list[dict[str, Any]]]:
+    """Run (or resume) the benchmark in ``out``; write its tables and figure; return
+    (summary rows, run rows)."""
+    if backend not in ("local", "ray"):
+        raise InputError(f"--backend: expected local or ray, got {backend!r}")
+    if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
+        raise InputError(f"--workers: expected a positive integer, got {workers!r}")
+    if address is not None and backend != "ray":
+        raise InputError("--address: only with --backend ray")
+    out = Path(out)
+    (out / "tasks").mkdir(parents=True, exist_ok=True)
+    code = code_version()
+    tasks = make_tasks(cfg)
+    keys = [task_key(t, code) for t in tasks]
+    records: dict[int, dict[str, Any]] = {}
+    todo = []
+    for i, key in enumerate(keys):
+        path = out / "tasks" / f"{key}.json"
+        if path.is_file():
+            records[i] = json.loads(path.read_text())
+        else:
+            todo.append(i)
+    from tqdm.auto import tqdm
+
+    bar = tqdm(total=len(tasks), initial=len(records), desc="benchmark", unit="task", disable=not progress)
+    try:
+        for j, record in _execute([tasks[i] for i in todo], str(out), backend, workers, address):
+            i = todo[j]
+            for name, plan in record.pop("plans").items():
+                write_plan(out / "plans" / f"{name}.json", Plan.from_dict(plan))
+            write_json_atomic(out / "tasks" / f"{keys[i]}.json", record)
+            records[i] = record
+            t = tasks[i]
+            bar.set_postfix_str(f"{t['case']['name']} {t.get('algo', 'reference')}", refresh=False)
+            bar.update(1)
+    finally:
+        bar.close()
+    summary, runs = aggregate([records[i] for i in range(len(tasks))])
+    write_results(out, cfg, summary, runs)
+    return summary, runs
+
+
+# --- statistics and tables ------------------------------------------------------------------
+def confidence_interval(values: Sequence[float], level: float = 0.95) -> float | None:
+    """Half-width of the Student-t confidence interval of the mean (None for fewer than 2 values)."""
+    vals = np.asarray([v for v in values if v is not None and math.isfinite(v)], dtype=float)
+    if vals.size < 2:
+        return None
+    from scipy.stats import t
+
+    return float(t.ppf(0.5 + level / 2, vals.size - 1) * vals.std(ddof=1) / math.sqrt(vals.size))
+
+
+def _mean(values: Iterable[Any]) -> float | None:
+    vals = [float(v) for v in values if v is not None and math.isfinite(float(v))]
+    return float(np.mean(vals)) if vals else None
+
+
+def aggregate(records: Sequence[Mapping[str, Any]]) -> tuple[list[dict[str, Any]], list[dict[str, Any]]]:
+    """(summary rows: one per case and policy; run rows: one per case, policy, seed and scenario)."""
+    oracle: dict[tuple[str, str], float | None] = {}
+    bounds: dict[tuple[str, str], float | None] = {}
+    runs: list[dict[str, Any]] = []
+    for rec in records:
+        if rec["task"]["kind"] == "reference":
+            case = rec["task"]["case"]["name"]
+            for row in rec["rows"]:
+                bounds[case, row["scenario"]] = row["bound"]
+                if row["policy"] == "aosca":
+                    oracle[case, row["scenario"]] = row["sum_rate"]
+    for rec in records:
+        case = rec["task"]["case"]["name"]
+        for row in rec["rows"]:
+            ref, bound = oracle.get((case, row["scenario"])), bounds.get((case, row["scenario"]))
+            rate = row["sum_rate"]
+            policy = row["policy"]
+            seed = row.get("seed")
+            runs.append({
+                "case": case, "policy": policy, "seed": seed, "scenario": row["scenario"], "sum_rate": rate,
+                "radar_mi": row["radar_mi"], "mi_min": row["mi_min"], "budget_met": row["budget_met"],
+                "violations": row["violations"], "feasible": row["feasible"], "oracle_sum_rate": ref,
+                "oracle_share": rate / ref if rate is not None and ref else None, "bound": bound,
+                "bound_share": rate / bound if rate is not None and bound else None,
+                "decision_ms_per_slot": row["decision_ms_per_slot"], "train_wall_s": row.get("train_wall_s"),
+                "model": row.get("model", ""),
+                "plan": f"plans/{case}/{row['scenario']}/{policy if seed is None else f'{policy}-s{seed}'}.json",
+            })  # fmt: skip
+    groups: dict[tuple[str, str], dict[Any, list[dict[str, Any]]]] = {}
+    for r in runs:
+        groups.setdefault((r["case"], r["policy"]), {}).setdefault(r["seed"], []).append(r)
+    summary = []
+    cases = list(dict.fromkeys(r["case"] for r in runs))
+    order = sorted(groups, key=lambda cp: (cases.index(cp[0]), cp[1] not in REFERENCE_POLICIES, cp[1]))
+    for case, policy in order:
+        by_seed = groups[case, policy]
+        per_seed = {
+            name: [_mean(r[name] for r in rows) for rows in by_seed.values()]
+            for name in ("sum_rate", "oracle_share", "bound_share", "train_wall_s")
+        }
+        every = [r for rows in by_seed.values() for r in rows]
+        summary.append({
+            "case": case, "policy": policy, "seeds": len(by_seed) if None not in by_seed else 0,
+            "scenarios": len({r["scenario"] for r in every}),
+            "sum_rate": _mean(per_seed["sum_rate"]), "sum_rate_ci95": confidence_interval(per_seed["sum_rate"]),
+            "oracle_share": _mean(per_seed["oracle_share"]),
+            "oracle_share_ci95": confidence_interval(per_seed["oracle_share"]),
+            "bound_share": _mean(per_seed["bound_share"]),
+            "bound_share_ci95": confidence_interval(per_seed["bound_share"]),
+            "budget_met_share": _mean(float(r["budget_met"]) for r in every),
+            "violations": _mean(r["violations"] for r in every),
+            "decision_ms_per_slot": _mean(r["decision_ms_per_slot"] for r in every),
+            "train_wall_s": _mean(per_seed["train_wall_s"]),
+        })  # fmt: skip
+    return summary, runs
+
+
+def _pct(value: float | None, ci: float | None) -> str:
+    if value is None:
+        return "-"
+    return f"{100 * value:.1f} %" + ("" if ci is None else f" +- {100 * ci:.1f}")
+
+
+def format_table(summary: Sequence[Mapping[str, Any]]) -> str:
+    """A markdown table of the summary rows (shares in %, +- the 95 % interval)."""
+    width = max([len(str(r["policy"])) for r in summary] + [6])
+    cw = max([len(str(r["case"])) for r in summary] + [4])
+    lines = [
+        f"| {'case':{cw}s} | {'policy':{width}s} | seeds | sum rate | of oracle | of bound | budget met | violations "
+        "| ms/slot |",
+        f"|{'-' * (cw + 2)}|{'-' * (width + 2)}|---|---|---|---|---|---|---|",
+    ]
+    for r in summary:
+        rate = "-" if r["sum_rate"] is None else f"{r['sum_rate']:.1f}"
+        if r["sum_rate_ci95"] is not None:
+            rate += f" +- {r['sum_rate_ci95']:.1f}"
+        lines.append(
+            f"| {r['case']:{cw}s} | {r['policy']:{width}s} | {r['seeds'] or '-'} | {rate} | "
+            f"{_pct(r['oracle_share'], r['oracle_share_ci95'])} | {_pct(r['bound_share'], r['bound_share_ci95'])} | "
+            f"{_pct(r['budget_met_share'], None)} | {r['violations']:.2f} | {r['decision_ms_per_slot']:.3g} |"
+        )
+    return "\n".join(lines)
+
+
+def _csv(rows: Sequence[Mapping[str, Any]], fields: Sequence[str]) -> str:
+    import csv
+    import io
+
+    buf = io.StringIO()
+    w = csv.DictWriter(buf, fieldnames=list(fields), lineterminator="\n")
+    w.writeheader()
+    for row in rows:
+        w.writerow({k: "" if row.get(k) is None else row.get(k) for k in fields})
+    return buf.getvalue()
+
+
+def write_results(out: Path, cfg: BenchmarkConfig, summary: Sequence[Mapping], runs: Sequence[Mapping]) -> None:
+    """``summary.csv``, ``runs.csv``, ``benchmark.json``, ``benchmark.md`` and ``benchmark.png``."""
+    write_text_atomic(out / "summary.csv", _csv(summary, SUMMARY_FIELDS))
+    write_text_atomic(out / "runs.csv", _csv(runs, RUN_FIELDS))
+    config = {**asdict(cfg), "cases": [c.to_dict() for c in cfg.suite_cases()], "code_version": code_version()}
+    write_json_atomic(out / "benchmark.json", {"config": config, "summary": list(summary), "runs": list(runs)})
+    write_text_atomic(out / "benchmark.md", format_table(summary) + "\n")
+    _figure(out / "benchmark.png", summary)
+
+
+def _figure(path: Path, summary: Sequence[Mapping[str, Any]]) -> None:
+    """Share of the oracle per case (groups) and policy (bars), with the 95 % intervals."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from coisac_env.figures import save_figure
+
+    cases = list(dict.fromkeys(r["case"] for r in summary))
+    policies = list(dict.fromkeys(r["policy"] for r in summary if r["policy"] != "aosca"))
+    by = {(r["case"], r["policy"]): r for r in summary}
+    fig, ax = plt.subplots(figsize=(max(6.0, 1.3 * len(cases) * max(1, len(policies)) / 2), 4.2))
+    width = 0.8 / max(1, len(policies))
+    x = np.arange(len(cases))
+    for j, policy in enumerate(policies):
+        vals = [by.get((c, policy), {}).get("oracle_share") for c in cases]
+        errs = [by.get((c, policy), {}).get("oracle_share_ci95") or 0.0 for c in cases]
+        heights = [100 * v if v is not None else 0.0 for v in vals]
+        ax.bar(x + (j - (len(policies) - 1) / 2) * width, heights, width, yerr=[100 * e for e in errs],
+               capsize=3, label=policy)  # fmt: skip
+    ax.axhline(100, color="k", lw=1, ls="--", label="oracle (aosca)")
+    ax.set_xticks(x, cases, rotation=20, ha="right")
+    ax.set_ylabel("sum rate, % of the oracle's plan")
+    ax.set_title("Benchmark: mean over seeds, 95 % confidence intervals")
+    ax.grid(axis="y", alpha=0.3)
+    ax.legend(fontsize=8, ncol=2)
+    fig.tight_layout()
+    save_figure(fig, path)

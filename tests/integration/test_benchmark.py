@@ -1,0 +1,117 @@
+"""``coisac benchmark``: the numbers come from the saved plans, the intervals are Student t,
+model selection never sees the test layouts, reruns resume from the cache."""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+
+import numpy as np
+import pytest
+
+from coisac_env.errors import InputError
+from coisac_env.plan import read_plan
+from eval import benchmark as B
+
+TINY = {"num_slots": 8, "codebook": {"q": 3, "l": 4}, "mi_min_bits": 5.0}
+
+
+@pytest.fixture
+def tiny_suite(monkeypatch):
+    monkeypatch.setitem(
+        B.SUITES,
+        "tiny",
+        lambda: (
+            B.Case("tiny", "paper-1", TINY),
+            B.Case(
+                "tiny-rand",
+                "paper-1",
+                TINY,
+                test_layouts=(100, 101),
+                validation_layouts=(200,),
+                train_env={"randomize": True},
+            ),
+        ),  # fmt: skip
+    )
+    return "tiny"
+
+
+def test_confidence_interval_is_student_t():
+    # mean 2, sample sd 1, n = 3: t_{0.975, 2} = 4.302653 (tables)
+    assert B.confidence_interval([1.0, 2.0, 3.0]) == pytest.approx(4.302653 / math.sqrt(3), rel=1e-6)
+    assert B.confidence_interval([5.0]) is None
+    # None is skipped: values 1, 3 (sd sqrt(2), n = 2) give t_{0.975, 1} = 12.706205
+    assert B.confidence_interval([1.0, None, 3.0]) == pytest.approx(12.706205, rel=1e-6)
+
+
+def test_cases_keep_validation_and_test_layouts_apart():
+    with pytest.raises(InputError, match="also test layouts"):
+        B.Case("x", "paper-1", test_layouts=(1, 2), validation_layouts=(2, 3))
+    with pytest.raises(InputError, match="validation layouts"):
+        B.Case("x", "paper-1", test_layouts=(1, 2))
+    with pytest.raises(InputError, match="plain name"):
+        B.Case("../x", "paper-1")
+    paper = {c.name: c for c in B.SUITES["paper"]()}
+    assert {"paper-1-r60", "paper-1-r100", "paper-2-r60", "paper-2-r100", "random-bs", "tight"} <= set(paper)
+    rnd = paper["random-bs"]
+    assert len(rnd.test_layouts) == 10 and not set(rnd.test_layouts) & set(rnd.validation_layouts)
+    assert paper["tight"].base().mi_min_bits == 150.0 and paper["tight"].scenario == "paper-2"
+    test = rnd.test_scenarios()
+    assert len(test) == 10 and all(not np.allclose(sc.bs_xy, rnd.base().bs_xy) for sc in test.values())
+
+
+def test_config_rejects_bad_values():
+    with pytest.raises(InputError, match="--policies"):
+        B.BenchmarkConfig(policies=("nope",))
+    with pytest.raises(InputError, match="--seeds"):
+        B.BenchmarkConfig(seeds=0)
+    with pytest.raises(InputError, match="--suite"):
+        B.BenchmarkConfig(suite="nope")
+    with pytest.raises(InputError, match="--cases"):
+        B.BenchmarkConfig(cases=("nope",))
+
+
+def test_tiny_benchmark_numbers_come_from_the_plans(tiny_suite, tmp_path, monkeypatch):
+    cfg = B.BenchmarkConfig(suite=tiny_suite, policies=("ppo",), seeds=2, timesteps=256, n_envs=2, search="none")
+    out = tmp_path / "bench"
+    summary, runs = B.run_benchmark(cfg, out, progress=False)
+    for name in ("summary.csv", "runs.csv", "benchmark.json", "benchmark.md", "benchmark.png"):
+        assert (out / name).is_file()
+    # every run row is its saved plan's evaluation, its share the ratio to the oracle's saved plan
+    for row in runs:
+        ev = read_plan(out / row["plan"]).evaluate()
+        assert row["sum_rate"] == pytest.approx(ev.sum_rate, rel=1e-12)
+        oracle = read_plan(out / f"plans/{row['case']}/{row['scenario']}/aosca.json").evaluate().sum_rate
+        assert row["oracle_share"] == pytest.approx(ev.sum_rate / oracle, rel=1e-12)
+        assert row["bound_share"] is None or row["bound_share"] <= 1.0
+    # per case and policy: the mean over seeds of the per-seed mean over test scenarios
+    rows = {(r["case"], r["policy"]): r for r in summary}
+    rand = [r for r in runs if r["case"] == "tiny-rand" and r["policy"] == "ppo"]
+    assert len(rand) == 4 and {r["scenario"] for r in rand} == {"layout-100", "layout-101"}
+    per_seed = [np.mean([r["oracle_share"] for r in rand if r["seed"] == s]) for s in (0, 1)]
+    got = rows["tiny-rand", "ppo"]
+    assert got["oracle_share"] == pytest.approx(np.mean(per_seed), rel=1e-12)
+    half = 12.706205 * np.std(per_seed, ddof=1) / math.sqrt(2)
+    assert got["oracle_share_ci95"] == pytest.approx(half, rel=1e-6)
+    assert rows["tiny", "aosca"]["oracle_share"] == pytest.approx(1.0) and rows["tiny", "aosca"]["seeds"] == 0
+    # selection on the validation layout only (test layouts never scored before the choice)
+    task = next(json.loads(p.read_text()) for p in (out / "tasks").glob("*.json")
+                if json.loads(p.read_text())["task"].get("algo") == "ppo"
+                and json.loads(p.read_text())["task"]["case"]["name"] == "tiny-rand")  # fmt: skip
+    assert task["task"]["case"]["validation_layouts"] == [200]
+    with open(out / "summary.csv") as f:
+        assert [r["policy"] for r in csv.DictReader(f)][:4] == ["aosca", "greedy", "straight", "ppo"]
+    # a rerun resumes: nothing is trained or solved again, the same numbers come back
+    monkeypatch.setattr(B, "run_task", lambda *a, **k: pytest.fail("a cached task ran again"))
+    again, _ = B.run_benchmark(cfg, out, progress=False)
+    assert again == summary
+
+
+def test_cli_bad_input_exits_2(tmp_path, capsys):
+    from coisac_env.cli import main
+
+    assert main(["benchmark", "--out", str(tmp_path / "b"), "--policies", "nope"]) == 2
+    assert "--policies" in capsys.readouterr().err
+    assert main(["benchmark", "--out", str(tmp_path / "b"), "--suite", "nope"]) == 2
+    assert main(["benchmark", "--out", str(tmp_path / "b"), "--workers", "0", "--policies", ""]) == 2
