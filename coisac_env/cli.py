@@ -130,11 +130,45 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
 
     plan = read_plan(args.plan)
     ev = plan.evaluate()
+    random = None
+    if args.draws is not None or args.channel:
+        random = _evaluate_random(plan, args)
     if args.json:
-        print(json.dumps({"scheme": plan.scheme, **ev.to_dict()}, allow_nan=False))
+        extra = {} if random is None else {"stochastic": random.to_dict()}
+        print(json.dumps({"scheme": plan.scheme, **ev.to_dict(), **extra}, allow_nan=False))
     else:
         print(_format_table(plan, ev))
+        if random is not None:
+            print(_format_random(random))
     return 0
+
+
+def _evaluate_random(plan, args: argparse.Namespace):
+    """The plan under ``--draws`` realizations of its scenario's channel with ``--channel`` applied."""
+    from coisac_env.physics.stochastic import evaluate_draws
+    from coisac_env.scenario import parse_pairs
+
+    draws = 200 if args.draws is None else args.draws
+    if isinstance(draws, bool) or not 1 <= draws <= 100_000:
+        raise InputError(f"--draws: expected an integer in [1, 100000], got {draws!r}")
+    if args.seed < 0:
+        raise InputError(f"--seed: expected an integer >= 0, got {args.seed!r}")
+    overrides = {f"channel.{k}": v for k, v in parse_pairs(args.channel, "--channel").items()}
+    sc = plan.scenario.with_overrides(**overrides) if overrides else plan.scenario
+    return evaluate_draws(sc, plan.trajectory, plan.delta, plan.comm_power, plan.sensing_power, draws, args.seed)
+
+
+def _format_random(random) -> str:
+    d = random.to_dict()
+    ch = ", ".join(f"{k}={v}" for k, v in d["channel"].items())
+    return "\n".join([
+        "",
+        f"under the random channel ({ch}), {d['draws']} draws, seed {d['seed']}:",
+        f"sum rate    {d['sum_rate_mean']:12.4f}  +- {d['sum_rate_ci95']:.4f} (95 % CI of the mean; std "
+        f"{d['sum_rate_std']:.4f})",
+        f"radar MI    {d['radar_mi_mean']:12.4f}  +- {d['radar_mi_ci95']:.4f} (std {d['radar_mi_std']:.4f})",
+        f"P(MI >= {d['mi_min_bits']:g})  {d['budget_met_probability']:.4f}",
+    ])  # fmt: skip
 
 
 # --- scenario ---------------------------------------------------------------------------
@@ -188,6 +222,12 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("evaluate", help="metrics and feasibility of a coisac-plan/1 file")
     p.add_argument("plan", metavar="PLAN.json")
     p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.add_argument("--draws", type=int, default=None, metavar="N",
+                   help="evaluate under N draws of the random channel too (200 with --channel)")  # fmt: skip
+    p.add_argument("--seed", type=int, default=0, help="seed of the channel draws")
+    p.add_argument("--channel", action="append", default=[], metavar="KEY=VALUE",
+                   help="channel setting for the draws (JSON value): model=rician|3gpp-uma-av, k_factor_db=6, "
+                        "csi_error_m=5, swerling=1 (docs/channels.md); repeatable")  # fmt: skip
     p.set_defaults(func=cmd_evaluate)
 
     p = sub.add_parser("scenario", help="list or show scenarios")

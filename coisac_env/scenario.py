@@ -170,6 +170,65 @@ class CodebookConfig:
         return self.q * self.l
 
 
+#: Channel models (:mod:`coisac_env.physics.channels`): ``paper`` is MODEL.md's deterministic
+#: line-of-sight model, the others are random and used by the stochastic evaluation.
+CHANNEL_MODELS = ("paper", "rician", "3gpp-uma-av")
+
+
+@dataclass(frozen=True)
+class ChannelConfig:
+    """The channel and sensing model the plans are evaluated under (``docs/channels.md``).
+
+    The optimizer and the environments plan on the paper's model; a random model is drawn by
+    :func:`coisac_env.physics.stochastic.evaluate_draws` (``coisac evaluate --draws N``).
+
+    Attributes:
+        model: ``paper`` (MODEL.md: beta0 / D^2, line of sight), ``rician`` (the paper's path
+            gain times small-scale Rician fading of K-factor ``k_factor_db``) or
+            ``3gpp-uma-av`` (3GPP TR 36.777 Annex B, UMa aerial UE: LoS probability, LoS/NLoS
+            path loss and log-normal shadowing, as an excess loss over free space at the
+            array's carrier, on the communication links and on both radar legs).
+        k_factor_db: Rician K-factor, dB (``rician``); at zero elevation when
+            ``k_factor_90_db`` is set.
+        k_factor_90_db: if set, K (dB) grows linearly with the elevation angle from
+            ``k_factor_db`` at 0 degrees to this value at 90 degrees.
+        shadowing: draw the 3GPP log-normal shadowing (``3gpp-uma-av``).
+        csi_error_m: standard deviation, metres, of each BS's estimate of each UAV's
+            horizontal position per slot (Gaussian, per axis); the communication beams point
+            at the estimates, the rates are those of the true channel. 0: perfect CSI.
+        swerling: radar target fluctuation: 0 (none, MODEL.md), 1 (Swerling I: the echo power
+            of each UAV an exponential draw, mean 1, per slot) or 2 (Swerling II: per beam dwell).
+    """
+
+    model: str = "paper"
+    k_factor_db: float = 10.0
+    k_factor_90_db: float | None = None
+    shadowing: bool = True
+    csi_error_m: float = 0.0
+    swerling: int = 0
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.model, str) or self.model not in CHANNEL_MODELS:
+            raise InputError(f"channel.model: expected one of {', '.join(CHANNEL_MODELS)}, got {show(self.model)}")
+        object.__setattr__(self, "k_factor_db", real("channel.k_factor_db", self.k_factor_db, low=-50.0, high=50.0))
+        if self.k_factor_90_db is not None:
+            value = real("channel.k_factor_90_db", self.k_factor_90_db, low=-50.0, high=50.0)
+            object.__setattr__(self, "k_factor_90_db", value)
+        if not isinstance(self.shadowing, (bool, np.bool_)):
+            raise InputError(f"channel.shadowing: expected true or false, got {show(self.shadowing)}")
+        object.__setattr__(self, "shadowing", bool(self.shadowing))
+        object.__setattr__(self, "csi_error_m", real("channel.csi_error_m", self.csi_error_m, low=0.0, high=1e4))
+        sw = self.swerling
+        if isinstance(sw, (bool, np.bool_)) or not isinstance(sw, (int, np.integer)) or sw not in (0, 1, 2):
+            raise InputError(f"channel.swerling: expected 0, 1 or 2, got {show(sw)}")
+        object.__setattr__(self, "swerling", int(sw))
+
+    @property
+    def random(self) -> bool:
+        """True when a draw differs from the paper's deterministic model."""
+        return self.model != "paper" or self.csi_error_m > 0 or self.swerling != 0
+
+
 def _nested(cls: type, name: str, value: Any) -> Any:
     if isinstance(value, cls):
         return value
@@ -201,6 +260,8 @@ class Scenario:
         noise_uav_dbm: sigma_k^2 at every UAV, dBm.
         noise_bs_dbm: sigma_m^2 at every BS receiver, dBm.
         mi_min_bits: R^MI_min, the mission's cumulative radar-MI budget, bits.
+        channel: the channel model plans are evaluated under (:class:`ChannelConfig`; the
+            default is MODEL.md's, and is then left out of the JSON form).
     """
 
     num_slots: int = 40
@@ -220,6 +281,7 @@ class Scenario:
     noise_uav_dbm: float = -30.0
     noise_bs_dbm: float = -30.0
     mi_min_bits: float = 100.0
+    channel: ChannelConfig = field(default_factory=ChannelConfig)
 
     def __post_init__(self) -> None:
         def put(name: str, value: Any) -> None:
@@ -236,6 +298,7 @@ class Scenario:
             put(name, _nonnegative(name, getattr(self, name)))
         put("array", _nested(ArrayConfig, "array", self.array))
         put("codebook", _nested(CodebookConfig, "codebook", self.codebook))
+        put("channel", _nested(ChannelConfig, "channel", self.channel))
         put("bs_positions_m", _points("bs_positions_m", self.bs_positions_m, limit=MAX_BS))
         put("start_m", _points("start_m", self.start_m))
         k = len(self.start_m)
@@ -329,8 +392,9 @@ class Scenario:
 
     # --- JSON form ------------------------------------------------------------------------
     def to_dict(self) -> dict[str, Any]:
-        """The scenario in MODEL.md's JSON form (plain lists and numbers)."""
-        return {
+        """The scenario in MODEL.md's JSON form (plain lists and numbers); ``channel`` only
+        when it is not the paper's model (so files of the paper's model are MODEL.md's exactly)."""
+        out = {
             "num_slots": self.num_slots,
             "duration_s": self.duration_s,
             "altitude_m": list(self.altitude_m),
@@ -354,6 +418,9 @@ class Scenario:
             "noise_bs_dbm": self.noise_bs_dbm,
             "mi_min_bits": self.mi_min_bits,
         }
+        if self.channel != ChannelConfig():
+            out["channel"] = dataclasses.asdict(self.channel)
+        return out
 
     @classmethod
     @boundary("scenario")
@@ -386,17 +453,21 @@ class Scenario:
             if head not in known:
                 raise InputError(f"unknown scenario field {key!r} (known: {', '.join(sorted(known))})")
             if sub:
-                if head not in ("array", "codebook"):
+                if head not in ("array", "codebook", "channel"):
                     raise InputError(f"{label(key)}: {head} has no sub-fields")
+                if head == "channel":  # left out of to_dict() when it is the paper's
+                    data.setdefault("channel", dataclasses.asdict(self.channel))
                 if not isinstance(data[head], dict):
                     raise InputError(f"{label(key)}: {head} is set to {show(data[head])}, not an object")
                 if sub not in data[head]:
                     raise InputError(f"unknown scenario field {key!r}")
                 data[head] = {**data[head], sub: value}
-            elif head in ("array", "codebook") and isinstance(value, (ArrayConfig, CodebookConfig)):
+            elif head in ("array", "codebook", "channel") and isinstance(
+                value, (ArrayConfig, CodebookConfig, ChannelConfig)
+            ):
                 data[head] = dataclasses.asdict(value)
-            elif head in ("array", "codebook") and isinstance(value, Mapping):
-                data[head] = {**data[head], **value}
+            elif head in ("array", "codebook", "channel") and isinstance(value, Mapping):
+                data[head] = {**data.get(head, dataclasses.asdict(self.channel)), **value}
             else:
                 data[head] = value
         if "start_m" in overrides and "altitude_m" not in overrides:

@@ -3,7 +3,8 @@
 Modules: :mod:`geometry` (distances, direction cosines, steering vectors, codebook, the
 phase-form Fejer kernel), :mod:`comm` (gains, SINR, rates), :mod:`sensing` (beam and radar
 gains, sensing SINR, MI), :mod:`constraints` (feasibility of (P1)), :mod:`gradients`
-(Section III-C), :mod:`metrics` (one plan's figures of merit). Every public name of those
+(Section III-C), :mod:`metrics` (one plan's figures of merit), :mod:`stochastic` (a plan under a random
+channel, :mod:`channels`). Every public name of those
 modules (their ``__all__``) is re-exported here; tests/unit/test_physics_exports.py keeps it so.
 """
 
@@ -67,6 +68,7 @@ from coisac_env.physics.sensing import (
     sensing_sinr,
     slot_mi,
 )
+from coisac_env.physics.stochastic import StochasticEvaluation, evaluate_draws, mean_interval
 
 __all__ = [
     "CONSTRAINTS",
@@ -101,6 +103,9 @@ __all__ = [
     "fejer_derivative",
     "fejer_from_phases",
     "flat_beams",
+    "StochasticEvaluation",
+    "evaluate_draws",
+    "mean_interval",
     "mrt_directional_gain_and_grad",
     "mrt_gain_and_grad",
     "path_gain",

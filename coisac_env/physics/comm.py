@@ -17,7 +17,13 @@ import numpy as np
 
 from coisac_env._kernel_calls import as_rows
 from coisac_env.physics import _kernels
-from coisac_env.physics.geometry import SlotGeometry, slot_geometry
+from coisac_env.physics.geometry import (
+    SlotGeometry,
+    direction_cosines,
+    direction_phases,
+    fejer_from_phases,
+    slot_geometry,
+)
 from coisac_env.scenario import Scenario
 
 __all__ = [
@@ -36,7 +42,13 @@ def path_gain(dist: np.ndarray, beta0: float) -> np.ndarray:
     return beta0 / dist**2
 
 
-def channel_gains(traj: np.ndarray, scenario: Scenario, geometry: SlotGeometry | None = None) -> np.ndarray:
+def channel_gains(
+    traj: np.ndarray,
+    scenario: Scenario,
+    geometry: SlotGeometry | None = None,
+    link_gain: np.ndarray | None = None,
+    beam_traj: np.ndarray | None = None,
+) -> np.ndarray:
     """All BS-to-UAV gains under MRT beamforming.
 
     Args:
@@ -44,14 +56,22 @@ def channel_gains(traj: np.ndarray, scenario: Scenario, geometry: SlotGeometry |
         scenario: the system.
         geometry: optional :func:`~coisac_env.physics.geometry.slot_geometry` of ``traj``
             (computed here if omitted; pass it to share it with the sensing gains).
+        link_gain: optional (..., N, M, K) power factor on each beta_mk (a channel model's
+            draw, :mod:`coisac_env.physics.channels`); None: the paper's model.
+        beam_traj: optional (..., N, M, K, 2) positions BS m's beams toward each UAV point at
+            (imperfect CSI); None: at the true positions (MODEL.md).
 
     Returns:
         gains: (..., N, M, K, K) linear; gains[..., n, m, k, i] = |h_mk^H w^c_mi|^2 is the gain
         at UAV k of the beam BS m points at UAV i. The diagonal i = k is the desired gain
-        beta_mk * Np.
+        beta_mk * Np (with perfect CSI).
     """
     geo = slot_geometry(traj, scenario) if geometry is None else geometry
     beta = path_gain(geo.dist, scenario.beta0)  # (..., N, M, K)
+    if link_gain is not None:
+        beta = beta * link_gain
+    if beam_traj is not None:
+        return _mismatched_gains(geo, beta, np.asarray(beam_traj, dtype=float), scenario)
     arr = scenario.array
     m, k = beta.shape[-2:]
     out = np.empty((*beta.shape, k))
@@ -65,6 +85,25 @@ def channel_gains(traj: np.ndarray, scenario: Scenario, geometry: SlotGeometry |
         out.reshape(-1, m, k, k),
     )
     return out
+
+
+def _mismatched_gains(geo: SlotGeometry, beta: np.ndarray, beam_traj: np.ndarray, scenario: Scenario) -> np.ndarray:
+    """beta_mk |a_mk^H a(beam_mi)|^2 / Np with beams at other positions than the UAVs (imperfect CSI).
+
+    ``beam_traj``: (..., N, M, K, 2); BS m's beam toward UAV i points at beam_traj[..., m, i].
+    """
+    arr = scenario.array
+    m = beta.shape[-2]
+    # direction cosines of each BS's own estimates: BS m as the only BS of leading row m
+    per_bs = np.moveaxis(beam_traj, -3, 0)  # (M, ..., N, K, 2)
+    bs = scenario.bs_xy.reshape(m, *([1] * (per_bs.ndim - 3)), 1, 2)  # (M, 1.., 1, 2)
+    phi, omega, _ = direction_cosines(per_bs, bs, scenario.altitudes)  # (M, ..., N, 1, K)
+    phi, omega = np.moveaxis(phi[..., 0, :], 0, -2), np.moveaxis(omega[..., 0, :], 0, -2)  # (..., N, M, K)
+    beams = direction_phases(phi, omega, arr)  # (8, ..., N, M, K)
+    true = geo.phases[..., :, None]  # UAV k on axis -2
+    aim = beams[..., None, :]  # beam i on axis -1
+    pair = fejer_from_phases(true[:4], aim[:4], arr.nx) * fejer_from_phases(true[4:], aim[4:], arr.ny)
+    return beta[..., None] * pair / arr.num_elements
 
 
 @functools.lru_cache(maxsize=16)

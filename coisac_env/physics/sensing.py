@@ -109,6 +109,8 @@ def sensing_coefficients(
     codebook: tuple[np.ndarray, np.ndarray] | Codebook | None = None,
     geometry: SlotGeometry | None = None,
     out: SensingCoefficients | None = None,
+    leg_gain: np.ndarray | None = None,
+    target_gain: np.ndarray | None = None,
 ) -> SensingCoefficients:
     """The coefficients of every sensing SINR for a trajectory (..., N, K, 2).
 
@@ -120,6 +122,11 @@ def sensing_coefficients(
         out: optional coefficients of the result's shapes (C-contiguous float64), written in
             place and returned: the environments reuse one per batch, since fresh arrays of a
             few MB cost page faults on every step.
+        leg_gain: optional (..., N, M, K) power factor on each radar leg BS m <-> UAV k (a
+            channel model's draw): beta^s_jmk becomes beta^s_jmk leg_jk leg_mk.
+        target_gain: optional RCS factor rho of each UAV (a Swerling draw): (..., N, K), the
+            same over the slot's beams, or (..., N, K, B), one per beam dwell; beta^s_jmk
+            becomes rho_k beta^s_jmk. None for both: MODEL.md's model.
     """
     geo = slot_geometry(traj, scenario) if geometry is None else geometry
     if codebook is None:
@@ -132,8 +139,16 @@ def sensing_coefficients(
     lead = geo.dist.shape[:-2]
     m, k = geo.dist.shape[-2:]
     arr = scenario.array
-    inv_d2 = (1.0 / (geo.dist * geo.dist)).reshape(-1, m, k)
+    inv_d2 = 1.0 / (geo.dist * geo.dist)
+    # beta^s_jmk = g inv_jk inv_mk: a per-leg factor scales inv, a per-UAV one its square root
+    if leg_gain is not None:
+        inv_d2 = inv_d2 * leg_gain
     b = codebook.weights.shape[-1]
+    if target_gain is not None and np.ndim(target_gain) == inv_d2.ndim:  # one rho per beam dwell
+        return _per_beam_coefficients(geo, inv_d2, np.asarray(target_gain), codebook, scenario)
+    if target_gain is not None:
+        inv_d2 = inv_d2 * np.sqrt(target_gain)[..., None, :]
+    inv_d2 = inv_d2.reshape(-1, m, k)
     if out is None:
         signal, cross = np.empty((len(inv_d2), m, b)), np.empty((len(inv_d2), m, m, b))
     else:
@@ -155,6 +170,25 @@ def sensing_coefficients(
     return SensingCoefficients(
         signal=signal.reshape(*lead, m, b), cross=cross.reshape(*lead, m, m, b), noise_w=scenario.noise_bs_w
     )
+
+
+def _per_beam_coefficients(
+    geo: SlotGeometry, inv_d2: np.ndarray, rho: np.ndarray, codebook: Codebook, scenario: Scenario
+) -> SensingCoefficients:
+    """The coefficients with an RCS factor per UAV and beam dwell, rho (..., N, K, B).
+
+    signal_mb = g sum_k rho_kb t_mkb^2, cross_mjb = g sum_k rho_kb t_mkb t_jkb (j != m), with
+    t_mkb = S_mkb inv_mk: the compiled kernel's sums, each term weighted by its own rho.
+    """
+    s = beam_gains(geo.phi, geo.omega, scenario, codebook, phases=geo.phases)  # (..., N, M, K, B)
+    t = s * inv_d2[..., None]
+    g = scenario.radar_ref_gain
+    weighted = t * rho[..., None, :, :]  # (..., N, M, K, B)
+    signal = g * np.einsum("...mkb,...mkb->...mb", weighted, t)
+    cross = g * np.einsum("...mkb,...jkb->...mjb", weighted, t)
+    m = cross.shape[-2]
+    cross[..., np.arange(m), np.arange(m), :] = 0.0
+    return SensingCoefficients(signal=signal, cross=cross, noise_w=scenario.noise_bs_w)
 
 
 def sensing_sinr(coef: SensingCoefficients, sensing_power: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:

@@ -4,7 +4,7 @@ import importlib
 
 import coisac_env.physics as physics
 
-MODULES = ("comm", "constraints", "geometry", "gradients", "metrics", "sensing")
+MODULES = ("comm", "constraints", "geometry", "gradients", "metrics", "sensing", "stochastic")
 
 
 def test_package_exports_every_module_name():
