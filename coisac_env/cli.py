@@ -131,7 +131,7 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     plan = read_plan(args.plan)
     ev = plan.evaluate()
     random = None
-    if args.draws is not None or args.channel:
+    if args.draws is not None or args.channel or plan.scenario.channel.random:
         random = _evaluate_random(plan, args)
     if args.json:
         extra = {} if random is None else {"stochastic": random.to_dict()}
@@ -144,7 +144,8 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
 
 
 def _evaluate_random(plan, args: argparse.Namespace):
-    """The plan under ``--draws`` realizations of its scenario's channel with ``--channel`` applied."""
+    """The plan under ``--draws`` realizations of its scenario's channel with ``--channel`` applied
+    (also without those flags when the plan's scenario names a random channel)."""
     from coisac_env.physics.stochastic import evaluate_draws
     from coisac_env.scenario import parse_pairs
 

@@ -31,7 +31,7 @@ def cmd_benchmark(args: argparse.Namespace) -> int:
 
 def register(sub: argparse._SubParsersAction) -> None:
     """Add ``benchmark`` to the ``coisac`` command line."""
-    p = sub.add_parser("benchmark", help="the fixed suite x learned policies x seeds, with 95 % confidence intervals")
+    p = sub.add_parser("benchmark", help="the fixed suite x learned policies x seeds, with 95 %% confidence intervals")
     p.add_argument("--out", required=True, metavar="DIR", help="results folder (reruns resume from its cache)")
     p.add_argument("--suite", default="paper", help="paper (the issue's suite) or quick (paper-1 R60 only)")
     p.add_argument("--cases", default="", metavar="A,B", help="keep only these cases of the suite (default: all)")

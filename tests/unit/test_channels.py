@@ -207,6 +207,10 @@ def test_cli_evaluate_draws(tmp_path, capsys):
     out = json.loads(capsys.readouterr().out)
     assert out["stochastic"]["draws"] == 20 and out["stochastic"]["channel"]["model"] == "rician"
     assert out["sum_rate"] > out["stochastic"]["sum_rate_mean"] - 10 * out["stochastic"]["sum_rate_std"]
+    rician = tmp_path / "rician.json"
+    write_plan(rician, _plan(sc.with_overrides(**{"channel.model": "rician"})))
+    assert main(["evaluate", str(rician), "--json"]) == 0  # a random channel in the file: draws by default
+    assert json.loads(capsys.readouterr().out)["stochastic"]["draws"] == 200
     assert main(["evaluate", str(path), "--draws", "0"]) == 2
     assert main(["evaluate", str(path), "--channel", "model=nosuch"]) == 2
     assert "channel.model" in capsys.readouterr().err
