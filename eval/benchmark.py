@@ -575,6 +575,7 @@ def _figure(path: Path, summary: Sequence[Mapping[str, Any]]) -> None:
     ax.set_ylabel("sum rate, % of the oracle's plan")
     ax.set_title("Benchmark: mean over seeds, 95 % confidence intervals")
     ax.grid(axis="y", alpha=0.3)
-    ax.legend(fontsize=8, ncol=2)
+    ax.set_ylim(0, 112)
+    ax.legend(fontsize=8, ncol=3, loc="lower center")
     fig.tight_layout()
     save_figure(fig, path)
