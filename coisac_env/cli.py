@@ -22,7 +22,7 @@ from coisac_env.validate import safe_text
 __all__ = ["main", "build_parser", "scenario_from_args", "add_scenario_args", "add_out_args", "fail", "Parser"]
 
 #: Modules that contribute subcommands, each with ``register(subparsers)``.
-EXTENSIONS = ("optimizer.cli", "train.cli", "eval.cli", "optimizer.bound_cli")
+EXTENSIONS = ("optimizer.cli", "train.cli", "eval.cli", "optimizer.bound_cli", "eval.sweep_cli")
 
 EXIT_BAD_INPUT = 2
 

@@ -1,7 +1,9 @@
 """The scenario: every parameter of the system, frozen and validated.
 
 The field names and the JSON form are those of ``../shared/MODEL.md`` ("Scenario object");
-units are in the names. Two presets reproduce the paper's position settings:
+units are in the names. Two presets reproduce the paper's position settings (``paper-1``,
+``paper-2``); ``paper-1-k2`` and ``paper-1-k4`` are setting 1 with K = 2 and K = 4 UAVs for the
+paper's K sensitivity (their start and end points are ours: see :data:`PRESETS`):
 
 >>> from coisac_env.scenario import get_scenario
 >>> sc = get_scenario("paper-1")
@@ -425,6 +427,22 @@ PRESETS: dict[str, Scenario] = {
     "paper-2": Scenario(
         start_m=((0.0, 250.0), (0.0, 100.0), (0.0, -50.0)),
         end_m=((500.0, 250.0), (500.0, 100.0), (500.0, -50.0)),
+    ),
+    # K = 2 and K = 4 for the paper's K sensitivity (Section IV-D), which gives no start or end
+    # points. Both keep setting 1's BSs, mission and lane pattern (a fan of lanes from x = 0 to
+    # x = 500 m, starts 150 m apart in y, ends 200 m apart), so only K changes:
+    # K = 2: setting 1's UAVs 1 and 2, (0, 0) -> (500, 0) and (0, 150) -> (500, 200);
+    # K = 4: setting 1's three UAVs and a fourth lane continuing the fan to the north,
+    # (0, 300) -> (500, 400) (every lane flyable in 40 s at 25 m/s: the longest is 510 m of 975 m).
+    "paper-1-k2": Scenario(
+        altitude_m=(80.0, 80.0),
+        start_m=((0.0, 0.0), (0.0, 150.0)),
+        end_m=((500.0, 0.0), (500.0, 200.0)),
+    ),
+    "paper-1-k4": Scenario(
+        altitude_m=(80.0, 80.0, 80.0, 80.0),
+        start_m=((0.0, 0.0), (0.0, 150.0), (0.0, -150.0), (0.0, 300.0)),
+        end_m=((500.0, 0.0), (500.0, 200.0), (500.0, -200.0), (500.0, 400.0)),
     ),
 }
 

@@ -40,6 +40,7 @@ from __future__ import annotations
 
 import csv
 import dataclasses
+import functools
 import hashlib
 import io
 import itertools
@@ -190,7 +191,19 @@ class Point:
 def code_version() -> str:
     """The code part of the cache key: :func:`agents.aosca.optimizer_fingerprint` (the
     optimizer and :data:`agents.aosca.PLAN_SOURCES`: physics, allocators, plans, scenarios,
-    start trajectories) and :data:`RECORD_VERSION`."""
+    start trajectories) and :data:`RECORD_VERSION`.
+
+    Computed once per process (for a given ``PLAN_SOURCES``): the code a process runs is the
+    code it imported, so a file edited during a sweep does not change the version its
+    points are filed under.
+    """
+    import agents.aosca as aosca
+
+    return _code_version(tuple(aosca.PLAN_SOURCES))
+
+
+@functools.lru_cache(maxsize=8)
+def _code_version(_sources: tuple[str, ...]) -> str:
     from agents.aosca import optimizer_fingerprint
 
     return f"{optimizer_fingerprint()}/{RECORD_VERSION}"

@@ -59,7 +59,7 @@ def test_preset_positions():
     assert one.end_m == ((500.0, 0.0), (500.0, 200.0), (500.0, -200.0))
     assert two.start_m == ((0.0, 250.0), (0.0, 100.0), (0.0, -50.0))
     assert two.end_m == ((500.0, 250.0), (500.0, 100.0), (500.0, -50.0))
-    assert set(PRESETS) == {"paper-1", "paper-2"}
+    assert set(PRESETS) == {"paper-1", "paper-2", "paper-1-k2", "paper-1-k4"}
     assert load_scenario("paper-2") is PRESETS["paper-2"]
 
 
@@ -239,7 +239,8 @@ def test_load_scenario_from_files(tmp_path):
     plan_like = tmp_path / "plan.json"
     plan_like.write_text(json.dumps({"format": "coisac-plan/1", "scenario": {"num_slots": 12}}))
     assert load_scenario(plan_like).num_slots == 12
-    with pytest.raises(InputError, match=r"scenario: 'nope' is neither a preset \(paper-1, paper-2\) nor a file"):
+    presets = r"\(paper-1, paper-2, paper-1-k2, paper-1-k4\)"
+    with pytest.raises(InputError, match=rf"scenario: 'nope' is neither a preset {presets} nor a file"):
         load_scenario("nope")
     bad = tmp_path / "bad.json"
     bad.write_text("{not json")

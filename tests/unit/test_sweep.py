@@ -243,3 +243,20 @@ def test_tables(serial_run, tmp_path):
     assert float(read[0]["sum_rate"]) == res.records[0]["sum_rate"]  # repr round-trips exactly
     assert read[0]["feasible"] == "true" and read[0]["figure"] == "demo"
     assert json.loads(json_path.read_text())[1]["plan"] == res.records[1]["plan"]
+
+
+def test_k_presets_extend_setting_1():
+    one = get_scenario("paper-1")
+    for name, k in (("paper-1-k2", 2), ("paper-1-k4", 4)):
+        sc = get_scenario(name)
+        assert sc.num_uavs == k and sc.altitude_m == (80.0,) * k
+        # everything but the UAVs is setting 1
+        assert sc.bs_positions_m == one.bs_positions_m and sc.num_slots == one.num_slots
+        assert sc.mi_min_bits == one.mi_min_bits and sc.p_comm_max_w == one.p_comm_max_w
+        shared = min(k, 3)
+        assert sc.start_m[:shared] == one.start_m[:shared] and sc.end_m[:shared] == one.end_m[:shared]
+        leg = np.linalg.norm(sc.end_xy - sc.start_xy, axis=1)
+        assert np.all(leg <= sc.v_max_mps * sc.slot_s * (sc.num_slots - 1))
+        for pts in (sc.start_xy, sc.end_xy):
+            gaps = np.linalg.norm(pts[:, None] - pts[None], axis=-1)[np.triu_indices(k, 1)]
+            assert gaps.min() >= 150.0  # the lanes' spacing
