@@ -205,8 +205,10 @@ def fig_trajectories(runs: Runs, cases: Sequence[tuple[str, dict]], title: str):
     from eval.plots import plot_trajectories
 
     plt = _plt()
-    fig, axes = plt.subplots(1, len(cases), figsize=(5.2 * len(cases), 5.0), squeeze=False)
-    for ax, (label, row) in zip(axes[0], cases, strict=True):
+    cols = 2 if len(cases) == 4 else max(len(cases), 1)
+    rows_n = math.ceil(len(cases) / cols)
+    fig, axes = plt.subplots(rows_n, cols, figsize=(6.0 * cols, 5.0 * rows_n), squeeze=False)
+    for ax, (label, row) in zip(axes.flat, cases, strict=True):
         plan = runs.plan(row)
         if plan is None:
             ax.text(0.5, 0.5, f"{label}\ninfeasible / failed", ha="center", va="center", transform=ax.transAxes)
@@ -448,7 +450,7 @@ def _claims(runs: Runs, grid: Grid) -> list[tuple[str, str, str, str, str]]:  # 
     search = grid.options.get("search", "fast")
     local_note = (
         f"these runs use search level `{search}`: AO-SCA alone refines its two starts (straight, bs-visit) locally, "
-        "so the paths stay in the bs-visit start's basin (hover right above a BS); the global search of "
+        "so the paths stay in the bs-visit start's basin (hovering at or near a BS); the global search of "
         "docs/search.md (`fast`, the full set) is what moves hover points off the BSs"
         if search == "none"
         else "the global search and AO-SCA are local/heuristic methods: no optimality guarantee (docs/search.md)"
@@ -487,7 +489,8 @@ def _claims(runs: Runs, grid: Grid) -> list[tuple[str, str, str, str, str]]:  # 
                 "closest horizontal approach to a BS per UAV (m): "
                 + "; ".join(f"{n} " + "/".join(f"{v:.0f}" for v in m) for n, m in mins)
                 + " (verdict: every UAV >= 10 m)",
-                _verdict(hits, len(mins)), "" if hits == len(mins) else local_note))  # fmt: skip
+                _verdict(hits, len(mins)), "" if hits == len(mins) else "some UAVs hover within 10 m of a BS; "
+                + local_note))  # fmt: skip
     # 4. speed profile
     row = runs.one("slots")
     plan = runs.plan(row)
@@ -503,31 +506,45 @@ def _claims(runs: Runs, grid: Grid) -> list[tuple[str, str, str, str, str]]:  # 
         out.append(("IV-C, Fig. speed", "fast far from the BS cluster, slow in the middle slots",
                     f"mean speed, middle half of the legs {v_mid:.1f} m/s vs first/last quarters {v_edge:.1f} m/s",
                     _verdict(int(v_mid < v_edge), 1), "" if v_mid < v_edge else local_note))  # fmt: skip
-        rmid, redge = s["rate"][_mid(sc.num_slots)].mean(), s["rate"][~_mid(sc.num_slots)].mean()
+        mid_n = _mid(sc.num_slots)
+        rmid, redge = s["rate"][mid_n].mean(), s["rate"][~mid_n].mean()
         slot_speed = np.concatenate([s["speed"][:1], 0.5 * (s["speed"][1:] + s["speed"][:-1]), s["speed"][-1:]])
         c = _corr(s["rate"], slot_speed.mean(axis=1))
+        # the rate before the sensing-time factor: evaluate's R[n] / (1 - delta[n]) (slots with delta < 1)
+        live = s["delta"] < 1 - 1e-9
+        raw = np.where(live, s["rate"] / np.where(live, 1 - s["delta"], 1.0), np.nan)
+        raw_mid, raw_edge = np.nanmean(raw[mid_n]), np.nanmean(raw[~mid_n])
+        c_raw = _corr(raw[live], slot_speed.mean(axis=1)[live])
+        d_mid, d_edge = s["delta"][mid_n].mean(), s["delta"][~mid_n].mean()
+        why_time = (f"the middle slots carry the sensing time (mean delta {d_mid:.2f} there vs {d_edge:.2f}), which "
+                    f"costs them (1 - delta) of their rate: before that factor the middle slots' rate is "
+                    f"{raw_mid:.1f} vs {raw_edge:.1f} and corr(rate, speed) is {c_raw:+.2f}")  # fmt: skip
         out.append(("IV-C, Fig. rate", "rate modest at the start and end, much higher mid-mission",
                     f"mean R[n], slots {sc.num_slots // 4}-{sc.num_slots - sc.num_slots // 4 - 1}: {rmid:.1f}; "
-                    f"other slots: {redge:.1f} bits/s/Hz", _verdict(int(rmid > redge), 1), ""))  # fmt: skip
+                    f"other slots: {redge:.1f} bits/s/Hz", _verdict(int(rmid > 1.05 * redge), 1),
+                    "" if rmid > 1.05 * redge else why_time))  # fmt: skip
         out.append(("IV-C, Fig. rate", "the per-slot rate is inversely correlated with the speed",
                     f"corr(R[n], mean UAV speed around slot n) = {c:+.2f}", _verdict(int(c < -0.3), 1),
-                    "" if c < -0.3 else local_note))  # fmt: skip
+                    "" if c < -0.3 else why_time))  # fmt: skip
         p_tot = s["comm_uav"].sum(axis=1)
-        pm, pe = p_tot[_mid(sc.num_slots)].mean(), p_tot[~_mid(sc.num_slots)].mean()
+        pm, pe = p_tot[mid_n].mean(), p_tot[~mid_n].mean()
+        budget = sc.num_bs * sc.p_comm_max_w
         out.append(("IV-C, Fig. power", "much more total comm power in the middle slots (about 10-30)",
                     f"total comm power (sum over BSs and UAVs), middle {pm:.2f} W vs other slots {pe:.2f} W "
-                    f"(budget {sc.num_bs * sc.p_comm_max_w:g} W)",
-                    _verdict(int(pm > pe * 1.05), 1),
-                    "" if pm > pe * 1.05 else "every BS spends its whole budget in every slot: with the "
-                    "noncoherent SINR a BS's power only adds signal where it serves and the allocator moves it "
-                    "between UAVs instead of idling it, so the total is flat; the shift shows as the split "
-                    "between UAVs"))  # fmt: skip
+                    f"(budget {budget:g} W)", _verdict(int(pm > pe * 1.05), 1),
+                    "" if pm > pe * 1.05 else f"the BSs use {pe / budget:.0%} of their budget already in the "
+                    "other slots, so there is little left to add mid-mission"))  # fmt: skip
         top_p = s["comm_uav"].argmax(axis=1)
         top_r = s["rate_uav"].argmax(axis=1)
         share = float(np.mean(top_p == top_r))
+        chance = 1.0 / sc.num_uavs
+        verdict = "reproduced" if share >= 0.75 else ("partly" if share > chance else "not")
         out.append(("IV-C, Fig. power", "power is asymmetric: the UAV with the best channel gets the most power",
-                    f"slots where the UAV with the most comm power has the highest rate: {share:.0%}",
-                    _verdict(int(share > 0.5), 1), ""))  # fmt: skip
+                    f"slots where the UAV with the most comm power has the highest rate: {share:.0%} (chance "
+                    f"{chance:.0%}; verdict: reproduced from 75 %)", verdict,
+                    "" if verdict == "reproduced" else "the cooperative allocator also gives power to a UAV whose "
+                    "link adds little interference to the others, and a UAV's rate is (1 - delta) log2(1 + SINR) "
+                    "with interference, so the most-powered UAV is not always the highest-rate one"))  # fmt: skip
     # 5./6. scheme comparisons
     out += _scheme_claims(runs, "rate_vs_power", "p_max_w", "P", "W", local_note)
     out += _scheme_claims(runs, "rate_vs_mi", "mi_min_bits", "R_min", "bits", local_note)
@@ -580,9 +597,9 @@ def _scheme_claims(runs: Runs, figure: str, xkey: str, xname: str, unit: str, lo
                                                                             if exc else ""),
                 _verdict(total - len(exc), total),
                 "" if not exc else "every benchmark's plan is feasible for the proposed problem, so the gap is the "
-                "algorithm's, not the model's: AO-SCA is a local method and the restricted problem can land in a "
-                "better local optimum (best-server's single-link support removes interference the proposed comm "
-                "SCA keeps, docs/optimizer.md 'Starts'); " + local_note))  # fmt: skip
+                "algorithm's, not the model's: AO-SCA is a local method, and a restricted problem (one delta for "
+                "all slots, or one serving BS) can steer it into a better local optimum from the same starts "
+                "(docs/optimizer.md 'Starts'); " + local_note))  # fmt: skip
     # best-server vs the weaker ablations; uniform-time vs static
     bs_hits, bs_tot, ut_hits, ut_tot = 0, 0, 0, 0
     for x in xs:
@@ -622,14 +639,20 @@ def _scheme_claims(runs: Runs, figure: str, xkey: str, xname: str, unit: str, lo
                     "uniform power at " + ", ".join(feas) + f" {unit}", _verdict(infeasible_hi, len(hi)),
                     "" if infeasible_hi == len(hi) else "the pinned radar_ref_gain = 1e3 makes uniform power's "
                     "largest MI about 270 bits (issue 11), so it stays feasible up to there"))  # fmt: skip
-        worst = 0
+        worst, below = 0, []
         for x in xs:
             vals = {s: _rate(t.get(s, {}).get(x)) for s in SCHEMES_ORDER}
             feas_vals = {s: v for s, v in vals.items() if v is not None}
-            if "uniform-power" not in feas_vals or min(feas_vals, key=feas_vals.get) == "uniform-power":
+            low = min(feas_vals, key=feas_vals.get) if feas_vals else None
+            if "uniform-power" not in feas_vals or low == "uniform-power":
                 worst += 1
-        out.append((where, "uniform power is the worst scheme (or infeasible)", f"{worst} of {len(xs)} R_min values",
-                    _verdict(worst, len(xs)), ""))  # fmt: skip
+            else:
+                below.append(f"{low} {feas_vals[low]:.1f} < uniform power {feas_vals['uniform-power']:.1f} at {x:g}")
+        out.append((where, "uniform power is the worst scheme (or infeasible)",
+                    f"{worst} of {len(xs)} R_min values" + (" (" + "; ".join(below) + ")" if below else ""),
+                    _verdict(worst, len(xs)),
+                    "" if not below else "at a low R_min the MI budget is cheap and the straight path (static) "
+                    "loses more than uniform powers do"))  # fmt: skip
         gaps = []
         for x in xs:
             p, u = _rate(t.get("proposed", {}).get(x)), _rate(t.get("uniform-time", {}).get(x))
@@ -695,23 +718,31 @@ def _sensitivity_claims(runs: Runs, local_note: str):
         comm = series(lambda s: s["comm_bs"].mean())
         sense = series(lambda s: s["sense_bs"].mean())
         per_uav = [s["comm_uav"].sum(axis=1).mean() / k for k, s in ks]
-        out.append((w, "the sum rate increases with K", show_vals(rate), _verdict(int(mono(rate)), 1), ""))
+        cap = next(p for r in rows if (p := runs.plan(r)) is not None).scenario.p_sense_max_w
+        k_note = (
+            "depends on our K = 2 and K = 4 start and end points (the paper gives none; the fourth lane "
+            "runs north of BS 1) and on the search level; " + local_note
+        )
+        out.append((w, "the sum rate increases with K", show_vals(rate), _verdict(int(mono(rate)), 1),
+                    "" if mono(rate) else k_note))  # fmt: skip
         sharp = len(md) == 3 and md[1] < 0.8 * md[0] and md[2] <= md[1] * 1.2
         out.append((w, "the mean delta falls sharply from K = 2 to 3 and stays low at K = 4", show_vals(md, ".3f"),
-                    _verdict(int(sharp), 1), "" if sharp else "the MI of a slot grows with K (more echoes), "
-                    "but our K = 2 / 4 lanes are our own choice (the paper gives none), " + local_note))  # fmt: skip
+                    _verdict(int(sharp), 1), "" if sharp else k_note))  # fmt: skip
         out.append((w, "the mean pairwise distance increases with K", show_vals(pm),
-                    _verdict(int(mono(pm)), 1), ""))  # fmt: skip
+                    _verdict(int(mono(pm)), 1), "" if mono(pm) else k_note))  # fmt: skip
         out.append((w, "the minimum pairwise distance decreases with K", show_vals(pn),
-                    _verdict(int(mono(pn, up=False)), 1), ""))  # fmt: skip
+                    _verdict(int(mono(pn, up=False)), 1), "" if mono(pn, up=False) else k_note))  # fmt: skip
         both = mono(comm) and mono(sense)
         out.append((w, "total average comm and sensing powers increase with K",
                     "per BS, comm " + show_vals(comm, ".2f") + "; sensing " + show_vals(sense, ".2f"),
                     _verdict(int(mono(comm)) + int(mono(sense)), 2),
-                    "" if both else "every BS already spends its whole comm budget and its whole sensing energy at "
-                    "every K (the powers sit at their caps), so the totals cannot grow"))  # fmt: skip
+                    "" if both else f"sensing power per BS is at or near its cap ({sense[-1]:.2f} of {cap:g} W at "
+                    "the largest K), so it cannot grow; "
+                    "comm power per BS is below its cap and set by each geometry's interference (the allocator "
+                    "idles power that would only add interference), so it need not grow with K; "
+                    + k_note))  # fmt: skip
         out.append((w, "the average BS power per UAV decreases with K", show_vals(per_uav, ".2f"),
-                    _verdict(int(mono(per_uav, up=False)), 1), ""))  # fmt: skip
+                    _verdict(int(mono(per_uav, up=False)), 1), "" if mono(per_uav, up=False) else k_note))  # fmt: skip
     return out
 
 
@@ -736,11 +767,26 @@ def _gain_claims(runs: Runs, grid: Grid):
                    + f"; proposed at 10 W reaches {_f(pp10)} bits")  # fmt: skip
     pinned = [p for gg, p in up if gg == pinned_gain and up[(gg, p)] is not None and up[(gg, p)] >= r_min]
     ok = bool(pinned) and min(pinned) >= 16.0
-    out.append(("IV-D + issue 11", "uniform power infeasible at R_min = 60 until about 18 W (at the pinned model)",
-                "; ".join(txt), _verdict(int(ok), 1),
-                "" if ok else "no single radar_ref_gain reproduces both this and R_min = 100 being feasible for "
-                "proposed at 10 W: where the uniform-power boundary falls near 18 W (gain about 0.15), proposed's "
-                "largest MI at 10 W is below 100 bits (table below)"))  # fmt: skip
+    # the gains where uniform power first meets r_min at 16 W or more (or at no tested P): the paper's boundary
+    first = {}
+    for g in gains:
+        feas = [p for (gg, p), mi in up.items() if gg == g and mi is not None and mi >= r_min]
+        first[g] = min(feas) if feas else math.inf
+    late = [g for g in gains if first[g] >= 16.0]
+    reason = ""
+    if not ok and late:
+        g_star = max(late)
+        p10 = pr.get((g_star, 10.0))
+        where = f"at {first[g_star]:g} W" if math.isfinite(first[g_star]) else "at no tested P"
+        reason = (f"with the pinned radar_ref_gain = {pinned_gain:g} sensing is limited by inter-BS interference, "
+                  "not noise, so power barely changes the MI. Lowering the gain moves the boundary up: at gain "
+                  f"{g_star:g} uniform power first meets {r_min:g} bits {where}, but there proposed's largest MI at "
+                  f"10 W is {_f(p10)} bits, so the paper's default R_min = 100 would be infeasible for proposed: "
+                  "no single gain reproduces both claims")  # fmt: skip
+    elif not ok:
+        reason = "no tested gain moves the boundary to 16 W or more"
+    out.append(("IV-D + issue 11", f"uniform power infeasible at R_min = {r_min:g} until about 18 W",
+                "; ".join(txt), _verdict(int(ok), 1), reason))  # fmt: skip
     return out
 
 
