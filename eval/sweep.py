@@ -521,8 +521,27 @@ def _import_ray():
     return ray
 
 
+def _check_reachable(address: str, timeout_s: float = 5.0) -> None:
+    """A ``host:port`` (or ``ray://host:port``) address must accept a TCP connection within
+    ``timeout_s``; Ray itself would retry for minutes. ``auto`` / ``local`` are left to Ray."""
+    import socket
+
+    if address in ("auto", "local"):
+        return
+    hostport = address.split("://", 1)[-1]
+    host, sep, port = hostport.rpartition(":")
+    if not sep or not port.isdigit() or not host:
+        raise InputError(f"--address: expected host:port (or ray://host:port, auto), got {show(address)}")
+    try:
+        socket.create_connection((host.strip("[]"), int(port)), timeout=timeout_s).close()
+    except OSError as exc:
+        raise InputError(f"--address: cannot reach Ray at {show(address)} ({exc.strerror or exc})") from None
+
+
 def _execute_ray(items, code: str, workers: int, address: str | None):
     ray = _import_ray()
+    if address:
+        _check_reachable(address)
     root = str(Path(__file__).resolve().parent.parent)
     env = {"COISAC_SEARCH_PROCESS": "0"}
     started = False

@@ -260,3 +260,19 @@ def test_k_presets_extend_setting_1():
         for pts in (sc.start_xy, sc.end_xy):
             gaps = np.linalg.norm(pts[:, None] - pts[None], axis=-1)[np.triu_indices(k, 1)]
             assert gaps.min() >= 150.0  # the lanes' spacing
+
+
+def test_unreachable_ray_address_fails_fast(tmp_path):
+    import socket
+    import time
+
+    pytest.importorskip("ray")
+    with socket.socket() as sock:  # a port nobody listens on: bound, never listening
+        sock.bind(("127.0.0.1", 0))
+        port = sock.getsockname()[1]
+        t0 = time.perf_counter()
+        with pytest.raises(InputError, match="--address: cannot reach Ray at '127.0.0.1:"):
+            run_sweep(tiny_points(), tmp_path, backend="ray", address=f"127.0.0.1:{port}", progress=False)
+    assert time.perf_counter() - t0 < 10
+    with pytest.raises(InputError, match="expected host:port"):
+        run_sweep(tiny_points(), tmp_path, backend="ray", address="nonsense", progress=False)
