@@ -79,3 +79,36 @@ def test_bad_spec_content(tmp_path, capsys):
         assert main(["sweep", str(f), "--out", str(tmp_path / "o")]) == 2
         err = capsys.readouterr().err
         assert err.count("\n") == 1 and needle in err, err
+
+
+def test_parse_grid_values():
+    from eval.sweep_cli import parse_grid
+
+    grid = parse_grid(["p_max_w=2,10.5", "scheme=static,proposed", "start_m=[[[0,0]],[[0,10]]]", "screen=true,false"])
+    assert grid == {
+        "p_max_w": [2, 10.5],
+        "scheme": ["static", "proposed"],
+        "start_m": [[[0, 0]], [[0, 10]]],
+        "screen": [True, False],
+    }
+    from coisac_env.errors import InputError
+
+    for bad, needle in ((["a=1", "a=2"], "given twice"), (["a=1,,2"], "empty value"), (["=1"], "expected key")):
+        with pytest.raises(InputError, match=needle):
+            parse_grid(bad)
+
+
+def test_paper_figures_bad_input_is_one_line(tmp_path, capsys):
+    (tmp_path / "file").write_text("x")
+    cases = [
+        (["--out", str(tmp_path / "file")], "--out"),
+        (["--out", str(tmp_path / "o"), "--workers", "0"], "--workers: expected a positive integer"),
+        (["--out", str(tmp_path / "o"), "--fidelity", str(tmp_path)], "--fidelity"),
+        (["--out", str(tmp_path / "o"), "--backend", "mpi"], "invalid choice"),
+    ]
+    for argv, needle in cases:
+        assert main(["paper-figures", "--quick", "--no-progress", *argv]) == 2
+        err = capsys.readouterr().err
+        assert err.startswith("coisac: error:") and err.count("\n") == 1 and needle in err, err
+    assert main(["paper-figures", "--help"]) == 0 and "--quick" in capsys.readouterr().out
+    assert main(["sweep", "--help"]) == 0 and "--grid" in capsys.readouterr().out
