@@ -52,6 +52,7 @@ __all__ = [
     "SUITES",
     "BenchmarkConfig",
     "run_benchmark",
+    "BenchmarkError",
     "run_task",
     "aggregate",
     "format_table",
@@ -347,34 +348,17 @@ def make_tasks(cfg: BenchmarkConfig) -> list[dict[str, Any]]:
     return tasks
 
 
-def _execute(tasks: Sequence[Mapping[str, Any]], out: str, backend: str, workers: int, address: str | None):
-    """Yield (index, record) as tasks finish: in this process, a process pool, or Ray tasks."""
-    if backend == "ray":
-        try:
-            import ray
-        except ImportError:
-            raise InputError("--backend ray: ray is not installed (pip install -e '.[ray]')") from None
-        if not ray.is_initialized():
-            ray.init(address=address, num_cpus=None if address else workers, include_dashboard=False,
-                     log_to_driver=False)  # fmt: skip
-        remote = ray.remote(num_cpus=1)(run_task)
-        pending = {remote.remote(dict(t), out): i for i, t in enumerate(tasks)}
-        while pending:
-            done, _ = ray.wait(list(pending), num_returns=1)
-            yield pending.pop(done[0]), ray.get(done[0])
-        return
-    if workers <= 1 or len(tasks) <= 1:
-        for i, t in enumerate(tasks):
-            yield i, run_task(t, out)
-        return
-    import multiprocessing
-    from concurrent.futures import ProcessPoolExecutor, as_completed
+def _worker(data: Mapping[str, Any], key: str, code: str) -> dict[str, Any]:
+    """One task in a pool worker or a Ray task (:func:`eval.sweep.run_tasks`); an exception
+    becomes an ``error`` record, reported and not cached (a rerun tries the task again)."""
+    try:
+        return run_task(data["task"], data["out"])
+    except Exception as exc:  # a crashed training run must not take the other tasks down
+        return {"task": dict(data["task"]), "error": f"{type(exc).__name__}: {exc}"}
 
-    # spawn, not fork: a forked torch / OpenMP runtime can deadlock in the child
-    with ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn")) as pool:
-        futures = {pool.submit(run_task, dict(t), out): i for i, t in enumerate(tasks)}
-        for fut in as_completed(futures):
-            yield futures[fut], fut.result()
+
+def _lost(data: Mapping[str, Any], key: str, code: str, exc: BaseException) -> dict[str, Any]:
+    return {"task": dict(data["task"]), "error": f"worker lost: {type(exc).__name__}: {exc}"}
 
 
 def run_benchmark(
@@ -394,6 +378,8 @@ def run_benchmark(
     if address is not None and backend != "ray":
         raise InputError("--address: only with --backend ray")
     out = Path(out)
+    if out.exists() and not out.is_dir():
+        raise InputError(f"--out: {str(out)!r} exists and is not a folder")
     (out / "tasks").mkdir(parents=True, exist_ok=True)
     code = code_version()
     tasks = make_tasks(cfg)
@@ -408,22 +394,41 @@ def run_benchmark(
             todo.append(i)
     from tqdm.auto import tqdm
 
+    from eval.sweep import run_tasks
+
     bar = tqdm(total=len(tasks), initial=len(records), desc="benchmark", unit="task", disable=not progress)
+    items = [(keys[i], {"task": tasks[i], "out": str(out)}) for i in todo]
+    index = {keys[i]: i for i in todo}
+    errors = []
     try:
-        for j, record in _execute([tasks[i] for i in todo], str(out), backend, workers, address):
-            i = todo[j]
+        for key, record in run_tasks(_worker, items, code, backend, workers, address, failed=_lost):
+            i = index[key]
+            bar.update(1)
+            if "error" in record:
+                errors.append(f"{tasks[i]['case']['name']} {tasks[i].get('algo', 'reference')} "
+                              f"seed {tasks[i].get('seed', '-')}: {record['error']}")  # fmt: skip
+                continue
             for name, plan in record.pop("plans").items():
                 write_plan(out / "plans" / f"{name}.json", Plan.from_dict(plan))
             write_json_atomic(out / "tasks" / f"{keys[i]}.json", record)
             records[i] = record
             t = tasks[i]
             bar.set_postfix_str(f"{t['case']['name']} {t.get('algo', 'reference')}", refresh=False)
-            bar.update(1)
     finally:
         bar.close()
-    summary, runs = aggregate([records[i] for i in range(len(tasks))])
+    summary, runs = aggregate([records[i] for i in sorted(records)])
     write_results(out, cfg, summary, runs)
+    if errors:
+        raise BenchmarkError(len(errors), errors)
     return summary, runs
+
+
+class BenchmarkError(RuntimeError):
+    """Some tasks failed (the others' results are written); ``messages`` says which and why."""
+
+    def __init__(self, count: int, messages: list[str]) -> None:
+        super().__init__(f"{count} task(s) failed: " + "; ".join(messages))
+        self.messages = messages
 
 
 # --- statistics and tables ------------------------------------------------------------------

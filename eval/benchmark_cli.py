@@ -3,13 +3,14 @@
 from __future__ import annotations
 
 import argparse
+import sys
 
 __all__ = ["register"]
 
 
 def cmd_benchmark(args: argparse.Namespace) -> int:
     from coisac_env.scenario import parse_pairs
-    from eval.benchmark import BenchmarkConfig, format_table, run_benchmark
+    from eval.benchmark import BenchmarkConfig, BenchmarkError, format_table, run_benchmark
     from eval.main import check_out_dir
 
     check_out_dir(args.out)
@@ -20,8 +21,15 @@ def cmd_benchmark(args: argparse.Namespace) -> int:
         env_kwargs={"mi_shield": True, **parse_pairs(args.env_opt, "--env-opt")},
         hyperparameters=parse_pairs(args.hp, "--hp"),
     )  # fmt: skip
-    summary, _ = run_benchmark(cfg, args.out, backend=args.backend, workers=args.workers, address=args.address,
-                               progress=not args.quiet)  # fmt: skip
+    try:
+        summary, _ = run_benchmark(cfg, args.out, backend=args.backend, workers=args.workers, address=args.address,
+                                   progress=not args.quiet)  # fmt: skip
+    except BenchmarkError as exc:
+        for line in exc.messages:
+            print(f"coisac: task failed: {line}", file=sys.stderr)
+        print(f"coisac: {len(exc.messages)} task(s) failed; the others are in {args.out} (rerun to retry)",
+              file=sys.stderr)  # fmt: skip
+        return 1
     print(format_table(summary))
     print(f"oracle = optimizer.solve(proposed, search={cfg.search}); of bound: share of the quick upper bound; "
           f"+- : 95 % confidence interval over seeds")  # fmt: skip

@@ -63,6 +63,7 @@ __all__ = [
     "SweepResult",
     "run_sweep",
     "run_point",
+    "run_tasks",
     "expand_grid",
     "point_key",
     "code_version",
@@ -480,19 +481,48 @@ def _progress_bar(total: int, initial: int, enabled: bool):
 
 def _execute(todo: Mapping[str, Point], code: str, backend: str, workers: int, address: str | None):
     """Yield (key, result) as the points finish (completion order)."""
-    if not todo:
-        return
     items = [(k, p.to_dict()) for k, p in todo.items()]
+    yield from run_tasks(run_point, items, code, backend, workers, address, failed=_failed_point)
+
+
+def _failed_point(data: Mapping[str, Any], key: str, code: str, exc: BaseException) -> dict[str, Any]:
+    return {"record": _failed_record(data, key, code, exc), "plan": None}
+
+
+def run_tasks(
+    fn: Callable[[Any, str, str], Any],
+    items: Sequence[tuple[str, Any]],
+    code: str,
+    backend: str = "local",
+    workers: int = 1,
+    address: str | None = None,
+    failed: Callable[[Any, str, str, BaseException], Any] | None = None,
+):
+    """Run ``fn(data, key, code)`` for every ``(key, data)`` of ``items``; yield (key, result)
+    as they finish. The executor under :func:`run_sweep` and ``coisac benchmark``.
+
+    Args:
+        fn: a module-level function (it is pickled to pool workers and Ray tasks).
+        items: (key, data) pairs; data must be picklable.
+        code: the code version, passed on to ``fn``.
+        backend: ``local`` (``workers`` processes; 1: this process) or ``ray``.
+        workers: processes, or CPUs of a local Ray instance.
+        address: a Ray cluster address (None: a local instance).
+        failed: on Ray, the result of a task whose worker or node was lost,
+            ``failed(data, key, code, exc)`` (None: the exception propagates).
+    """
+    if not items:
+        return
     if backend == "ray":
-        yield from _execute_ray(items, code, workers, address)
+        yield from _execute_ray(fn, items, code, workers, address, failed)
     elif workers == 1 or len(items) == 1:
         for key, data in items:
-            yield key, run_point(data, key, code)
+            yield key, fn(data, key, code)
     else:
-        yield from _execute_pool(items, code, workers)
+        yield from _execute_pool(fn, items, code, workers)
 
 
-def _execute_pool(items, code: str, workers: int):
+def _execute_pool(fn, items, code: str, workers: int):
     import multiprocessing as mp
     from concurrent.futures import ProcessPoolExecutor, as_completed
 
@@ -501,7 +531,7 @@ def _execute_pool(items, code: str, workers: int):
     ctx = mp.get_context("fork" if "fork" in mp.get_all_start_methods() else "spawn")
     with ProcessPoolExecutor(max_workers=min(workers, len(items)), mp_context=ctx,
                              initializer=_pool_worker_init) as pool:  # fmt: skip
-        futures = {pool.submit(run_point, data, key, code): key for key, data in items}
+        futures = {pool.submit(fn, data, key, code): key for key, data in items}
         try:
             for fut in as_completed(futures):
                 yield futures[fut], fut.result()
@@ -538,7 +568,7 @@ def _check_reachable(address: str, timeout_s: float = 5.0) -> None:
         raise InputError(f"--address: cannot reach Ray at {show(address)} ({exc.strerror or exc})") from None
 
 
-def _execute_ray(items, code: str, workers: int, address: str | None):
+def _execute_ray(fn, items, code: str, workers: int, address: str | None, failed=None):
     ray = _import_ray()
     if address:
         _check_reachable(address)
@@ -552,9 +582,10 @@ def _execute_ray(items, code: str, workers: int, address: str | None):
                 import coisac_env
                 import eval as eval_pkg
                 import optimizer
+                import train
 
                 # the cluster gets this code (the workers check its version against ours)
-                mods = [coisac_env, optimizer, agents, eval_pkg]
+                mods = [coisac_env, optimizer, agents, train, eval_pkg]
                 ray.init(address=address, runtime_env={"py_modules": mods, "env_vars": env},
                          log_to_driver=False)  # fmt: skip
             else:
@@ -565,7 +596,7 @@ def _execute_ray(items, code: str, workers: int, address: str | None):
             raise InputError(f"--address: cannot start or reach Ray at {show(address)}: {_error_text(exc)}") from None
         started = True
     try:
-        task = ray.remote(num_cpus=1, max_retries=1)(run_point)
+        task = ray.remote(num_cpus=1, max_retries=1)(fn)
         refs = {task.remote(data, key, code): key for key, data in items}
         pending = list(refs)
         while pending:
@@ -575,8 +606,9 @@ def _execute_ray(items, code: str, workers: int, address: str | None):
                 try:
                     result = ray.get(ref)
                 except Exception as exc:  # a lost worker or node: the point is a failed row
-                    data = dict(items)[key]
-                    result = {"record": _failed_record(data, key, code, exc), "plan": None}
+                    if failed is None:
+                        raise
+                    result = failed(dict(items)[key], key, code, exc)
                 yield key, result
     finally:
         if started:

@@ -115,3 +115,37 @@ def test_cli_bad_input_exits_2(tmp_path, capsys):
     assert "--policies" in capsys.readouterr().err
     assert main(["benchmark", "--out", str(tmp_path / "b"), "--suite", "nope"]) == 2
     assert main(["benchmark", "--out", str(tmp_path / "b"), "--workers", "0", "--policies", ""]) == 2
+
+
+def test_a_failed_task_is_reported_and_not_cached(tiny_suite, tmp_path, monkeypatch):
+    cfg = B.BenchmarkConfig(suite=tiny_suite, cases=("tiny",), policies=("ppo",), seeds=1, timesteps=256, n_envs=2,
+                            search="none")  # fmt: skip
+    real = B.run_task
+
+    def flaky(task, out):
+        if task["kind"] == "train":
+            raise RuntimeError("training diverged")
+        return real(task, out)
+
+    monkeypatch.setattr(B, "run_task", flaky)
+    out = tmp_path / "bench"
+    with pytest.raises(B.BenchmarkError, match="tiny ppo seed 0: RuntimeError: training diverged") as info:
+        B.run_benchmark(cfg, out, progress=False)
+    assert len(info.value.messages) == 1
+    assert len(list((out / "tasks").glob("*.json"))) == 1  # the reference task only
+    assert (out / "summary.csv").is_file()  # the rest is written
+    monkeypatch.setattr(B, "run_task", real)
+    summary, _ = B.run_benchmark(cfg, out, progress=False)  # the rerun retries the failed task
+    assert [r["policy"] for r in summary] == ["aosca", "greedy", "straight", "ppo"]
+
+
+def test_ray_backend_gives_the_local_numbers(tiny_suite, tmp_path):
+    pytest.importorskip("ray")
+    cfg = B.BenchmarkConfig(suite=tiny_suite, cases=("tiny",), policies=(), seeds=1, search="none")
+    local, _ = B.run_benchmark(cfg, tmp_path / "local", progress=False)
+    remote, _ = B.run_benchmark(cfg, tmp_path / "ray", backend="ray", workers=2, progress=False)
+
+    def strip(rows):
+        return [{k: v for k, v in r.items() if k != "decision_ms_per_slot"} for r in rows]
+
+    assert strip(remote) == strip(local)
