@@ -1,0 +1,125 @@
+"""Same transitions as the recorded ones: every env view, bit for bit, against a fixture.
+
+``tests/data/transitions.npz`` was written by :func:`write_fixture` at commit 2208570, before
+the per-step glue of the environments was reworked (issue 12): observations, rewards,
+terminations and every info entry of random-action rollouts (actions drawn in [-1.2, 1.2],
+so clipping is exercised, and long enough to cross an episode end and its reset) of
+
+* CoISAC-v0 with optimized and with uniform power (randomized start and end points),
+* the PettingZoo parallel env,
+* the batched VecEnv with 3 (serial kernels) and 20 (threaded kernels, a BS layout per env)
+  environments, and the parameter-sharing VecEnv.
+
+A rollout is flattened into one float64 vector and a signature (the keys, shapes and strings
+in the order met), so a change of any value, key or shape fails. Regenerate (only for an
+intended change of the transitions) with::
+
+    python -c "from tests.integration.test_transitions import write_fixture; write_fixture()"
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+
+FIXTURE = Path(__file__).resolve().parent.parent / "data" / "transitions.npz"
+STEPS = 43  # paper-1 has N = 40: crosses one episode end
+
+
+def _flatten(obj: Any, key: str, values: list[float], sig: list[str]) -> None:
+    """Append obj's numbers to ``values`` and its structure to ``sig`` (dicts in sorted key order)."""
+    if isinstance(obj, dict):
+        sig.append(f"{key}{{")
+        for k in sorted(obj):
+            _flatten(obj[k], str(k), values, sig)
+        sig.append("}")
+    elif isinstance(obj, (list, tuple)):
+        sig.append(f"{key}[{len(obj)}")
+        for i, v in enumerate(obj):
+            _flatten(v, str(i), values, sig)
+        sig.append("]")
+    elif isinstance(obj, str):
+        sig.append(f"{key}={obj}")
+    elif isinstance(obj, (bool, np.bool_)):
+        sig.append(f"{key}:b")
+        values.append(float(obj))
+    else:
+        a = np.asarray(obj)
+        sig.append(f"{key}:{a.dtype.kind}{a.shape}")
+        values.extend(a.astype(np.float64).ravel().tolist())
+
+
+def _actions(rng: np.random.Generator, shape: tuple[int, ...]) -> np.ndarray:
+    return rng.uniform(-1.2, 1.2, size=shape).astype(np.float32)
+
+
+def rollout(name: str) -> tuple[np.ndarray, str]:
+    """The flattened rollout of configuration ``name`` (see the module docstring)."""
+    import coisac_env
+    from coisac_env.gym_env import CoISACEnv
+    from coisac_env.parallel_env import CoISACParallelEnv
+    from coisac_env.sim import Randomizer
+    from coisac_env.vec import SharedUAVVecEnv
+
+    values: list[float] = []
+    sig: list[str] = []
+    rng = np.random.default_rng(sum(map(ord, name)))
+    if name.startswith("single"):
+        kwargs = {"power": "optimized"} if name == "single_optimized" else {"power": "uniform", "randomize": True}
+        env = CoISACEnv(**kwargs)
+        _flatten(env.reset(seed=5), "reset", values, sig)
+        for _ in range(STEPS):
+            out = env.step(_actions(rng, env.action_space.shape))
+            _flatten(out, "step", values, sig)
+            if out[2]:
+                _flatten(env.reset(), "reset", values, sig)
+    elif name == "parallel":
+        env = CoISACParallelEnv()
+        _flatten(env.reset(seed=7), "reset", values, sig)
+        for _ in range(STEPS):
+            acts = {a: _actions(rng, env.action_space(a).shape) for a in env.agents}
+            out = env.step(acts)
+            _flatten(out, "step", values, sig)
+            _flatten(env.state(), "state", values, sig)
+            if not env.agents:
+                _flatten(env.reset(), "reset", values, sig)
+    else:
+        if name == "vec3_uniform":
+            vec = coisac_env.make_vec(3, power="uniform")
+        elif name == "vec20_randomized":
+            vec = coisac_env.make_vec(20, randomize=Randomizer(bs=True))
+        else:
+            vec = SharedUAVVecEnv(n_games=4)
+        vec.seed(3)
+        _flatten(vec.reset(), "reset", values, sig)
+        for _ in range(STEPS):
+            _flatten(vec.step(_actions(rng, (vec.num_envs, *vec.action_space.shape))), "step", values, sig)
+    return np.asarray(values, dtype=np.float64), "|".join(sig)
+
+
+CONFIGS = ("single_optimized", "single_uniform_randomized", "parallel", "vec3_uniform", "vec20_randomized", "shared")
+
+
+def write_fixture(path: Path = FIXTURE) -> None:
+    """Record every configuration into ``path`` (values and signatures)."""
+    data = {}
+    for name in CONFIGS:
+        values, sig = rollout(name)
+        data[f"{name}.values"] = values
+        data[f"{name}.sig"] = np.array(sig)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(".tmp.npz")
+    np.savez_compressed(tmp, **data)
+    tmp.replace(path)
+
+
+@pytest.mark.parametrize("name", CONFIGS)
+def test_transitions_equal_the_recorded_ones(name):
+    ref = np.load(FIXTURE)
+    values, sig = rollout(name)
+    assert sig == str(ref[f"{name}.sig"])
+    assert values.shape == ref[f"{name}.values"].shape
+    np.testing.assert_array_equal(values, ref[f"{name}.values"])
