@@ -79,8 +79,9 @@ def test_ppo_learns_a_few_steps_on_both_adapters():
 
 def test_threaded_batch_matches_single_envs():
     """20 environments take the threaded kernels (allocators from 16 envs, sensing arrays from
-    65,536 numbers); their transitions are the single envs' (which run the serial ones)."""
-    from coisac_env import _allocation_kernels
+    65,536 numbers; two threads forced, whatever the load on the machine); their transitions
+    are the single envs' (which run the serial ones)."""
+    from coisac_env import _allocation_kernels, _kernel_calls
 
     n = 20
     assert n >= _allocation_kernels.PARALLEL_FROM
@@ -91,11 +92,13 @@ def test_threaded_batch_matches_single_envs():
     rng = np.random.default_rng(1)
     for _ in range(6):
         a = rng.uniform(-1, 1, size=(n, vec.action_space.shape[0])).astype(np.float32)
-        o1, r1, _, i1 = vec.step(a)
+        with _kernel_calls.threads(2):
+            o1, r1, _, i1 = vec.step(a)
         steps = [e.step(a[i]) for i, e in enumerate(ref)]
         np.testing.assert_array_equal(o1, np.stack([s[0] for s in steps]))
         np.testing.assert_array_equal(r1, np.array([s[1] for s in steps], dtype=np.float32))
         np.testing.assert_array_equal([i["sum_rate"] for i in i1], [s[4]["sum_rate"] for s in steps])
+    assert _kernel_calls._started
 
 
 def _step_in_child(queue):
@@ -109,9 +112,13 @@ def test_a_process_forked_after_threaded_steps_still_steps():
     ones (coisac_env._kernel_calls) instead of being terminated, with the same numbers."""
     import multiprocessing
 
+    from coisac_env import _kernel_calls
+
     vec = coisac_env.make_vec(32)
     vec.reset()
-    parent = vec.step(np.zeros((32, vec.action_space.shape[0]), np.float32))[1]
+    with _kernel_calls.threads(2):  # threads start here, whatever the load on the machine
+        parent = vec.step(np.zeros((32, vec.action_space.shape[0]), np.float32))[1]
+    assert _kernel_calls._started
     ctx = multiprocessing.get_context("fork")
     queue = ctx.Queue()
     child = ctx.Process(target=_step_in_child, args=(queue,))
