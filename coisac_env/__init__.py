@@ -5,19 +5,48 @@ The physics (:mod:`coisac_env.physics`), scenarios (:mod:`coisac_env.scenario`) 
 and the evaluator all call.
 """
 
+import importlib
+
 from coisac_env.errors import InputError
 
-# The submodule is loaded here, before the name ``coisac_env.parallel_env`` is bound to the
-# factory function below (a later ``import coisac_env.parallel_env`` finds the module in
-# sys.modules and does not rebind it).
-from coisac_env.parallel_env import CoISACParallelEnv
-from coisac_env.plan import Plan, read_plan, straight_plan, write_plan
-from coisac_env.scenario import PRESETS, Scenario, get_scenario, load_scenario
-from coisac_env.sim import Randomizer, Simulator
+# The names below load their modules on first use (PEP 562), so that ``import coisac_env``
+# (and so ``coisac scenario list``) does not import numba, the physics or the envs.
+_LAZY = {
+    "CoISACParallelEnv": "coisac_env.parallel_env",
+    "Plan": "coisac_env.plan",
+    "read_plan": "coisac_env.plan",
+    "straight_plan": "coisac_env.plan",
+    "write_plan": "coisac_env.plan",
+    "PRESETS": "coisac_env.scenario",
+    "Scenario": "coisac_env.scenario",
+    "get_scenario": "coisac_env.scenario",
+    "load_scenario": "coisac_env.scenario",
+    "Randomizer": "coisac_env.sim",
+    "Simulator": "coisac_env.sim",
+}
 
 
-def parallel_env(**kwargs) -> CoISACParallelEnv:
-    """The PettingZoo ParallelEnv (:class:`coisac_env.parallel_env.CoISACParallelEnv`)."""
+def __getattr__(name: str):
+    module = _LAZY.get(name)
+    if module is None:
+        raise AttributeError(f"module 'coisac_env' has no attribute {name!r}")
+    value = getattr(importlib.import_module(module), name)
+    globals()[name] = value
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted({*globals(), *_LAZY})
+
+
+def parallel_env(**kwargs):
+    """The PettingZoo ParallelEnv (:class:`coisac_env.parallel_env.CoISACParallelEnv`).
+
+    Once the submodule is imported, the name ``coisac_env.parallel_env`` is the module, which
+    is callable with the same effect (:mod:`coisac_env.parallel_env`).
+    """
+    from coisac_env.parallel_env import CoISACParallelEnv
+
     return CoISACParallelEnv(**kwargs)
 
 

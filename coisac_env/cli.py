@@ -24,6 +24,16 @@ __all__ = ["main", "build_parser", "scenario_from_args", "add_scenario_args", "a
 #: Modules that contribute subcommands, each with ``register(subparsers)``.
 EXTENSIONS = ("optimizer.cli", "train.cli", "eval.cli", "optimizer.bound_cli")
 
+#: The commands of this module: they load no extension (``coisac scenario list`` starts in
+#: well under a second, without cvxpy, torch or numba).
+CORE_COMMANDS = ("evaluate", "scenario", "plan")
+#: Which extension module adds which command, so that a command loads only its own module
+#: (``coisac train`` does not import the optimizer's cvxpy). A startup shortcut only: a command
+#: missing here (a new extension) loads every module of :data:`EXTENSIONS`, as ``--help`` does;
+#: a test checks that every entry names the module that registers it.
+COMMAND_MODULES = {"optimize": "optimizer.cli", "bound": "optimizer.bound_cli", "train": "train.cli",
+                   "plot": "eval.cli", "compare": "eval.cli", "demo": "eval.cli"}  # fmt: skip
+
 EXIT_BAD_INPUT = 2
 
 
@@ -147,7 +157,18 @@ def _num(value: float | None) -> str:
     return "non-finite" if value is None else f"{value:.4f}"
 
 
-def build_parser() -> argparse.ArgumentParser:
+def _extensions_for(command: str | None) -> tuple[str, ...]:
+    """The extension modules to load for ``command`` (None: all of them)."""
+    if command in CORE_COMMANDS:
+        return ()
+    if command in COMMAND_MODULES and COMMAND_MODULES[command] in EXTENSIONS:
+        return (COMMAND_MODULES[command],)
+    return EXTENSIONS
+
+
+def build_parser(command: str | None = None) -> argparse.ArgumentParser:
+    """The ``coisac`` parser; with ``command``, only the extension module that adds it is loaded
+    (see :data:`COMMAND_MODULES`), else every one."""
     parser = Parser(
         prog="coisac", description="Cooperative ISAC for low-altitude UAV networks: physics, optimizer, RL."
     )
@@ -174,7 +195,7 @@ def build_parser() -> argparse.ArgumentParser:
     add_out_args(q, "write here (atomically, a regular file); default: print JSON", metavar="PLAN.json")
     q.set_defaults(func=cmd_plan_straight)
 
-    for name in EXTENSIONS:
+    for name in _extensions_for(command):
         try:
             module = importlib.import_module(name)
         except ModuleNotFoundError as exc:
@@ -195,7 +216,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     arguments are parsed is bad input too; raised later, inside a command, it is a bug and
     surfaces as a traceback (the library turns malformed input into ``InputError`` itself).
     """
-    parser = build_parser()
+    words = sys.argv[1:] if argv is None else list(argv)
+    command = next((w for w in words if isinstance(w, str) and not w.startswith("-")), None)
+    parser = build_parser(command)
     try:
         args = parser.parse_args(argv)
     except SystemExit as exc:  # --help (0) or a usage error (2, already printed on one line)

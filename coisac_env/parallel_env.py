@@ -42,6 +42,8 @@ changes: the episode goes on as if that call had not been made.
 
 from __future__ import annotations
 
+import sys
+import types
 from collections.abc import Mapping
 from typing import Any
 
@@ -250,3 +252,15 @@ class CoISACParallelEnv(ParallelEnv):
 
     def close(self) -> None:
         pass
+
+
+class _CallableModule(types.ModuleType):
+    """This module, callable: ``coisac_env.parallel_env(**kwargs)`` builds the env whether the
+    name is the package's factory function or, once this module is imported (which binds the
+    name to the module), the module itself."""
+
+    def __call__(self, **kwargs: Any) -> CoISACParallelEnv:
+        return CoISACParallelEnv(**kwargs)
+
+
+sys.modules[__name__].__class__ = _CallableModule
