@@ -15,6 +15,9 @@ import math
 import numpy as np
 from numba import njit
 
+from coisac_env import _allocation_kernels as _alloc
+from coisac_env.physics import _kernels as _phys
+
 _EPS = 1e-9
 
 
@@ -185,3 +188,49 @@ def observation(pos, end, bs, slot, mi_bits, last_rate, last_delta, consts, low,
         row[c + 2 * k_ + 2] = last_delta[e]
         for i in range(out.shape[1]):
             out[e, i] = min(max(row[i], low[i]), high[i])
+
+
+@njit(cache=True)
+def slot_physics(
+    pos, bs, alt, phase_half, nx_f, ny_f, nx, ny, inv_np, beta0, weights, radar_gain,
+    p_comm, noise_uav, subsets, starts, comm_iters, delta, budget_num, delta_floor, noise_bs, rounds,
+    phi, omega, dist, phases, sq, beta, inv_d2, gains, signal, cross, comm, comm_val, budget, sense, sense_val,
+    sinr_s,
+):  # fmt: skip
+    """One slot of every environment up to the sensing SINRs, in one call, serial loops: the
+    compiled loops that :meth:`coisac_env.sim.Simulator.step` reaches through
+    :func:`~coisac_env.physics.geometry.slot_geometry`,
+    :func:`~coisac_env.physics.comm.channel_gains`,
+    :func:`~coisac_env.physics.sensing.sensing_coefficients`, the optimized allocators of
+    :mod:`coisac_env.allocation` and :func:`~coisac_env.physics.sensing.sensing_sinr`, called
+    in the same order on the same numbers (the elementwise steps between them are the same
+    IEEE operations: D^2 = D D, beta = beta0 / D^2, 1 / D^2, the budget Q L P^s / max(delta,
+    floor)), so the results are bit for bit those of the Python path (tested).
+
+    Args:
+        pos: (E, K, 2) m; bs: (E, M, 2) m; alt: (K,) m; delta: (E,) in [0, 1].
+        phase_half, nx_f, ny_f, nx, ny, inv_np: the array (pi d / lambda, Nx, Ny as floats
+            and as integers, 1 / Np); beta0, radar_gain: the path and radar reference gains;
+            weights: (4, 2, B) the codebook's contraction weights.
+        p_comm, noise_uav, subsets, starts, comm_iters: the comm allocator's inputs
+            (:func:`coisac_env.allocation.optimize_comm_power`); budget_num (Q L P^s_max, W),
+            delta_floor, noise_bs, rounds: the sensing allocator's.
+        phi, omega, dist, sq, beta, inv_d2: (E, M, K) scratch and outputs; phases: (8, E M K);
+            gains: (E, M, K, K); signal, sense, sinr_s: (E, M, B); cross: (E, M, M, B);
+            comm: (E, M, K) W; comm_val, budget, sense_val: (E,). All written.
+    """
+    _phys.cosines_table(pos, bs, alt, phi, omega, dist)
+    _phys.phases_table(phi.reshape(-1), omega.reshape(-1), phase_half, phase_half, nx_f, ny_f, phases)
+    d = dist.reshape(-1)
+    sq1, beta1, inv1 = sq.reshape(-1), beta.reshape(-1), inv_d2.reshape(-1)
+    for i in range(d.shape[0]):
+        sq1[i] = d[i] * d[i]
+        beta1[i] = beta0 / sq1[i]
+        inv1[i] = 1.0 / sq1[i]
+    _phys.pair_gain_table(phases, beta, nx, ny, inv_np, gains)
+    _phys.coefficient_table(phases, inv_d2, weights, nx, ny, inv_np, radar_gain, signal, cross)
+    _alloc.comm_allocate(gains, p_comm, noise_uav, subsets, starts, comm_iters, comm, comm_val)
+    for e in range(delta.shape[0]):
+        budget[e] = budget_num / max(delta[e], delta_floor)
+    _alloc.sensing_allocate(signal, cross, noise_bs, budget, rounds, False, sense, sense_val)
+    _phys.sensing_sinr_table(signal, cross, sense, noise_bs, sinr_s)

@@ -36,16 +36,20 @@ from typing import NamedTuple
 
 import numpy as np
 
+from coisac_env import _allocation_kernels, _kernel_calls
 from coisac_env import _step_kernels as _kernels
 from coisac_env._kernel_calls import as_rows
 from coisac_env.allocation import (
+    DELTA_FLOOR,
     POWER_MODES,
+    _cached_subsets,
     optimize_comm_power,
     optimize_sensing_power,
     uniform_comm_power,
     uniform_sensing_power,
 )
 from coisac_env.errors import InputError
+from coisac_env.physics import _kernels as _physics_kernels
 from coisac_env.physics.comm import channel_gains, comm_sinr, uav_rates
 from coisac_env.physics.geometry import codebook_directions, slot_geometry
 from coisac_env.physics.sensing import SensingCoefficients, sensing_coefficients, sensing_sinr, slot_mi
@@ -251,6 +255,7 @@ class Simulator:
         self.history_mi = np.zeros((e, n))
         self._rows = np.arange(e)
         self._altitudes = np.ascontiguousarray(scenario.altitudes, dtype=float)
+        self._fast: dict | None = None  # the one-call slot's buffers, made on first use
         self.reset()
 
     # --- state ---------------------------------------------------------------------------
@@ -316,6 +321,63 @@ class Simulator:
             )[0]
         return uniform_comm_power(gains, sc.p_comm_max_w)
 
+    # --- the one-call slot ---------------------------------------------------------------
+    def _fast_buffers(self) -> dict:
+        """Buffers and constants of :func:`coisac_env._step_kernels.slot_physics`."""
+        sc = self.scenario
+        e, m, k, b = self.n_envs, sc.num_bs, sc.num_uavs, sc.num_beams
+        arr = sc.array
+        subsets = _cached_subsets(m, k, float(sc.p_comm_max_w))
+        mek = (e, m, k)
+        buf = {
+            "phi": np.empty(mek), "omega": np.empty(mek), "dist": np.empty(mek), "phases": np.empty((8, e * m * k)),
+            "sq": np.empty(mek), "beta": np.empty(mek), "inv_d2": np.empty(mek), "gains": np.empty((e, m, k, k)),
+            "comm": np.empty(mek), "comm_val": np.empty(e), "budget": np.empty(e), "sense_val": np.empty(e),
+        }  # fmt: skip
+        buf["consts"] = (
+            self._altitudes,
+            float(np.pi * arr.spacing_wavelengths),  # as direction_phases: u / 2
+            float(arr.nx),
+            float(arr.ny),
+            arr.nx,
+            arr.ny,
+            1.0 / arr.num_elements,
+            sc.beta0,
+            np.ascontiguousarray(self._codebook.weights, dtype=np.float64),
+            sc.radar_ref_gain,
+            float(sc.p_comm_max_w),
+            float(sc.noise_uav_w),
+            subsets,
+            min(self.comm_starts, len(subsets) ** m if len(subsets) else 0),
+            self.comm_iterations,
+        )
+        buf["budget_num"] = sc.num_beams * sc.p_sense_max_w  # as allocation.sensing_budget
+        # the batch sizes from which pick() would thread a loop (then the Python path runs)
+        buf["threaded_from"] = min(
+            _allocation_kernels.PARALLEL_FROM, -(-_physics_kernels.PARALLEL_FROM // max(m * k * b, m * m * b, 1))
+        )
+        return buf
+
+    def _fast_slot(self, delta: np.ndarray):
+        """(gains, coef, comm, sense, sensing SINR) of the current slot in one compiled call,
+        or None where the Python path runs (another power mode, a replay, the MI shield, or a
+        batch that the thread policy would split over threads)."""
+        if self.power != "optimized" or self.replay is not None or self.mi_shield:
+            return None
+        if self._fast is None:
+            self._fast = self._fast_buffers()
+        f = self._fast
+        if self.n_envs >= f["threaded_from"] and _kernel_calls.num_threads() > 1:
+            return None
+        coef = self._coef_buf
+        _kernels.slot_physics(
+            self.pos, self.bs, *f["consts"], delta, f["budget_num"], DELTA_FLOOR, float(coef.noise_w), 2,
+            f["phi"], f["omega"], f["dist"], f["phases"], f["sq"], f["beta"], f["inv_d2"], f["gains"],
+            coef.signal, coef.cross, f["comm"], f["comm_val"], f["budget"], self._sense_buf, f["sense_val"],
+            self._sinr_buf,
+        )  # fmt: skip
+        return f["gains"], coef, f["comm"], self._sense_buf, self._sinr_buf
+
     # --- one slot ------------------------------------------------------------------------
     def step(self, velocity: np.ndarray, delta: np.ndarray) -> SlotResult:
         """Evaluate the current slot of every environment and move to the next.
@@ -352,15 +414,19 @@ class Simulator:
             delta = self.replay.delta[n]
         # fmax/fmin: NaN reads as 0 (as non-finite velocities do), so delta is always in [0, 1]
         delta = np.fmin(np.fmax(np.asarray(delta, dtype=float).reshape(self.n_envs), 0.0), 1.0)
-        # the environments' current positions (E, K, 2) take the place of the slot axis
-        geo = slot_geometry(self.pos, sc, self.bs)  # shared by the comm and the sensing gains
-        gains = channel_gains(self.pos, sc, geo)  # (E, M, K, K)
-        coef = sensing_coefficients(self.pos, sc, self._codebook, geo, self._coef_buf)  # (E, M, B), (E, M, J, B)
+        fast = self._fast_slot(delta)
+        if fast is None:
+            # the environments' current positions (E, K, 2) take the place of the slot axis
+            geo = slot_geometry(self.pos, sc, self.bs)  # shared by the comm and the sensing gains
+            gains = channel_gains(self.pos, sc, geo)  # (E, M, K, K)
+            coef = sensing_coefficients(self.pos, sc, self._codebook, geo, self._coef_buf)  # (E, M, B), (E, M, J, B)
+        else:  # the same numbers in one compiled call
+            gains, coef, comm, sense, sinr_s = fast
         raised = np.zeros(self.n_envs)
         if self.replay is not None:
             comm = self.replay.comm_power[n]
             sense = self._replay_sense[n]
-        else:
+        elif fast is None:
             comm = self._comm(gains)
             if self.mi_shield:
                 ones = np.ones(self.n_envs)
@@ -382,15 +448,24 @@ class Simulator:
                 sense = self._sensing(coef, delta, self._sense_buf)
         sinr = comm_sinr(gains, comm, sc.noise_uav_w)  # (E, K)
         rate = uav_rates(sinr, delta)  # (E, K)
-        mi = slot_mi(sensing_sinr(coef, sense, self._sinr_buf), delta)  # (E,)
+        mi = slot_mi(sensing_sinr(coef, sense, self._sinr_buf) if fast is None else sinr_s, delta)  # (E,)
         slot_rate = rate.sum(axis=-1)
         # bookkeeping
-        self.history_traj[rows, n] = self.pos
-        self.history_delta[rows, n] = delta
-        self.history_comm[rows, n] = comm
-        self.history_sense[rows, n] = sense
-        self.history_rate[rows, n] = rate
-        self.history_mi[rows, n] = mi
+        if self.n_envs == 1:  # plain indices: fancy indexing costs microseconds per array
+            i = int(n[0])
+            self.history_traj[0, i] = self.pos[0]
+            self.history_delta[0, i] = delta[0]
+            self.history_comm[0, i] = comm[0]
+            self.history_sense[0, i] = sense[0]
+            self.history_rate[0, i] = rate[0]
+            self.history_mi[0, i] = mi[0]
+        else:
+            self.history_traj[rows, n] = self.pos
+            self.history_delta[rows, n] = delta
+            self.history_comm[rows, n] = comm
+            self.history_sense[rows, n] = sense
+            self.history_rate[rows, n] = rate
+            self.history_mi[rows, n] = mi
         self.mi_bits += mi
         self.total_rate += slot_rate
         self.last_rate = np.log2(1.0 + sinr)
