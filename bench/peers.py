@@ -51,9 +51,7 @@ def _parallel_runner(env, steps: int, seed: int) -> Callable[[], None]:
     rng = np.random.default_rng(seed)
     agents = list(env.possible_agents)
     spaces = {a: env.action_space(a) for a in agents}
-    acts = [
-        {a: rng.uniform(spaces[a].low, spaces[a].high).astype(np.float32) for a in agents} for _ in range(steps)
-    ]
+    acts = [{a: rng.uniform(spaces[a].low, spaces[a].high).astype(np.float32) for a in agents} for _ in range(steps)]
 
     def run():
         for act in acts:

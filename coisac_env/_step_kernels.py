@@ -193,7 +193,7 @@ def observation(pos, end, bs, slot, mi_bits, last_rate, last_delta, consts, low,
 @njit(cache=True)
 def slot_physics(
     pos, bs, alt, phase_half, nx_f, ny_f, nx, ny, inv_np, beta0, weights, radar_gain,
-    p_comm, noise_uav, subsets, starts, comm_iters, delta, budget_num, delta_floor, noise_bs, rounds,
+    p_comm, noise_uav, subsets, starts, comm_iters, optimized, delta, budget_num, delta_floor, noise_bs, rounds,
     phi, omega, dist, phases, sq, beta, inv_d2, gains, signal, cross, comm, comm_val, budget, sense, sense_val,
     sinr_s,
 ):  # fmt: skip
@@ -215,6 +215,9 @@ def slot_physics(
         p_comm, noise_uav, subsets, starts, comm_iters: the comm allocator's inputs
             (:func:`coisac_env.allocation.optimize_comm_power`); budget_num (Q L P^s_max, W),
             delta_floor, noise_bs, rounds: the sensing allocator's.
+        optimized: the optimized allocators, else the uniform powers
+            (:func:`~coisac_env.allocation.uniform_comm_power`, P^c_max / K, and
+            :func:`~coisac_env.allocation.uniform_sensing_power`, the budget / (Q L)).
         phi, omega, dist, sq, beta, inv_d2: (E, M, K) scratch and outputs; phases: (8, E M K);
             gains: (E, M, K, K); signal, sense, sinr_s: (E, M, B); cross: (E, M, M, B);
             comm: (E, M, K) W; comm_val, budget, sense_val: (E,). All written.
@@ -229,8 +232,67 @@ def slot_physics(
         inv1[i] = 1.0 / sq1[i]
     _phys.pair_gain_table(phases, beta, nx, ny, inv_np, gains)
     _phys.coefficient_table(phases, inv_d2, weights, nx, ny, inv_np, radar_gain, signal, cross)
-    _alloc.comm_allocate(gains, p_comm, noise_uav, subsets, starts, comm_iters, comm, comm_val)
+    if optimized:
+        _alloc.comm_allocate(gains, p_comm, noise_uav, subsets, starts, comm_iters, comm, comm_val)
+    else:
+        comm[:] = p_comm / comm.shape[2]
     for e in range(delta.shape[0]):
         budget[e] = budget_num / max(delta[e], delta_floor)
-    _alloc.sensing_allocate(signal, cross, noise_bs, budget, rounds, False, sense, sense_val)
+    if optimized:
+        _alloc.sensing_allocate(signal, cross, noise_bs, budget, rounds, False, sense, sense_val)
+    else:
+        for e in range(sense.shape[0]):
+            sense[e] = budget[e] / sense.shape[2]
     _phys.sensing_sinr_table(signal, cross, sense, noise_bs, sinr_s)
+
+
+@njit(cache=True)
+def local_observation(pos, end, bs, slot, mi_bits, last_rate, last_delta, consts, low, high, out):
+    """Every UAV's local observation (E, K, 2K + 2M + 7) float32 of :mod:`coisac_env.parallel_env`
+    (its table documents the entries); pos, end (E, K, 2) and bs (E, M, 2) in metres.
+
+    consts as :func:`observation` takes them (centre x, centre y, scale, max step, N,
+    R^MI_min, rate normalization). The entries are computed in float64 with the same
+    operations as the numpy formulation (differences of positions divided by the scale, the
+    distance to the end point as sqrt(dx^2 + dy^2)), clipped to [low, high], then rounded to
+    float32.
+    """
+    cx, cy, scale, step, n_slots, mi_min, rate_norm = (
+        consts[0],
+        consts[1],
+        consts[2],
+        consts[3],
+        consts[4],
+        consts[5],
+        consts[6],
+    )
+    e_, k_, m_ = pos.shape[0], pos.shape[1], bs.shape[1]
+    row = np.empty(out.shape[2])
+    for e in range(e_):
+        reach = (n_slots - 1 - slot[e]) * step
+        frac = slot[e] / (n_slots - 1)
+        mi_frac = max(mi_min - mi_bits[e], 0.0) / mi_min if mi_min > 0 else 0.0
+        for k in range(k_):
+            px, py = pos[e, k, 0], pos[e, k, 1]
+            row[0] = (px - cx) / scale
+            row[1] = (py - cy) / scale
+            dx, dy = end[e, k, 0] - px, end[e, k, 1] - py
+            row[2] = dx / scale
+            row[3] = dy / scale
+            row[4] = math.sqrt(dx * dx + dy * dy) / max(reach, 1e-300) if reach > 0 else 0.0
+            c = 5
+            for j in range(k_):
+                if j != k:
+                    row[c] = (pos[e, j, 0] - px) / scale
+                    row[c + 1] = (pos[e, j, 1] - py) / scale
+                    c += 2
+            for m in range(m_):
+                row[c] = (bs[e, m, 0] - px) / scale
+                row[c + 1] = (bs[e, m, 1] - py) / scale
+                c += 2
+            row[c] = frac
+            row[c + 1] = mi_frac
+            row[c + 2] = last_rate[e, k] / rate_norm
+            row[c + 3] = last_delta[e]
+            for i in range(out.shape[2]):
+                out[e, k, i] = min(max(row[i], low[i]), high[i])

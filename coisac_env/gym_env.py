@@ -227,12 +227,18 @@ class ObservationLayout:
     def norm(self, p: np.ndarray) -> np.ndarray:
         return (p - self.centre) / self.scale
 
+    def consts(self, sim: Simulator) -> np.ndarray:
+        """(7,) float64 constants of the observation kernels: centre x, centre y, scale, max
+        step (m), N, R^MI_min (bits), rate normalization (rebuilt when one of them changes)."""
+        key = (sim.scenario.max_step_m, sim.num_slots, sim.mi_min_bits)
+        if getattr(self, "_consts_key", None) != key:
+            self._consts = np.array([*self.centre, self.scale, *key, RATE_NORM], dtype=np.float64)
+            self._consts_key = key
+        return self._consts
+
     def build(self, sim: Simulator) -> np.ndarray:
         """(E, D) observations of every environment of ``sim`` (one compiled loop)."""
-        sc = sim.scenario
-        consts = np.array(
-            [*self.centre, self.scale, sc.max_step_m, sim.num_slots, sim.mi_min_bits, RATE_NORM], dtype=np.float64
-        )
+        consts = self.consts(sim)
         out = np.empty((sim.n_envs, self.size), dtype=np.float32)
         _kernels.observation(
             sim.pos,

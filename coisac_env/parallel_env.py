@@ -42,6 +42,7 @@ changes: the episode goes on as if that call had not been made.
 
 from __future__ import annotations
 
+import functools
 import sys
 import types
 from collections.abc import Mapping
@@ -51,10 +52,10 @@ import numpy as np
 from gymnasium import spaces
 from pettingzoo import ParallelEnv
 
+from coisac_env import _step_kernels as _kernels
 from coisac_env.errors import InputError
 from coisac_env.gym_env import (
     POS_BOUND,
-    RATE_NORM,
     ObservationLayout,
     action_array,
     action_to_controls,
@@ -72,7 +73,11 @@ SCHEDULER = "scheduler"
 
 
 def local_observation_space(scenario: Scenario) -> spaces.Box:
-    k, m = scenario.num_uavs, scenario.num_bs
+    """The UAV agents' observation space (the table of the module docstring)."""
+    return _local_space(scenario.num_uavs, scenario.num_bs)
+
+
+def _local_space(k: int, m: int) -> spaces.Box:
     size = 2 * k + 2 * m + 7
     low = np.full(size, -POS_BOUND, dtype=np.float32)
     high = np.full(size, POS_BOUND, dtype=np.float32)
@@ -83,34 +88,34 @@ def local_observation_space(scenario: Scenario) -> spaces.Box:
 
 
 def local_observations(sim: Simulator, layout: ObservationLayout) -> np.ndarray:
-    """(E, K, 2K + 2M + 7) float32 local observations of every UAV of every environment."""
-    e, k = sim.n_envs, sim.scenario.num_uavs
-    s = layout.scale
-    pos = sim.pos
-    left = sim.moves_left()
-    reach = left[:, None] * sim.scenario.max_step_m
-    to_end = sim.end - pos
-    ratio = np.where(reach > 0, np.linalg.norm(to_end, axis=-1) / np.maximum(reach, 1e-300), 0.0)
-    rel = (pos[:, None, :, :] - pos[:, :, None, :]) / s  # (E, K, K, 2): [e, me, other]
-    others = rel[:, ~np.eye(k, dtype=bool)].reshape(e, k, 2 * (k - 1))
-    bs = ((sim.bs[:, None] - pos[:, :, None, :]) / s).reshape(e, k, -1)
-    mi_frac = sim.mi_remaining() / sim.mi_min_bits if sim.mi_min_bits > 0 else np.zeros(e)
-    glob = np.stack([sim.slot / (sim.num_slots - 1), mi_frac], axis=-1)  # (E, 2)
-    obs = np.concatenate(
-        [
-            layout.norm(pos),
-            to_end / s,
-            ratio[..., None],
-            others,
-            bs,
-            np.broadcast_to(glob[:, None], (e, k, 2)),
-            (sim.last_rate / RATE_NORM)[..., None],
-            np.broadcast_to(sim.last_delta[:, None, None], (e, k, 1)),
-        ],
-        axis=-1,
+    """(E, K, 2K + 2M + 7) float32 local observations of every UAV of every environment (the
+    table of the module docstring; one compiled loop, :func:`coisac_env._step_kernels.local_observation`)."""
+    space = _local_bounds(sim.scenario)
+    out = np.empty((sim.n_envs, sim.scenario.num_uavs, space[0].shape[0]), dtype=np.float32)
+    _kernels.local_observation(
+        sim.pos,
+        sim.end,
+        sim.bs,
+        sim.slot,
+        sim.mi_bits,
+        sim.last_rate,
+        sim.last_delta,
+        layout.consts(sim),
+        space[0],
+        space[1],
+        out,
     )
-    space = local_observation_space(sim.scenario)
-    return np.clip(obs, space.low, space.high).astype(np.float32)
+    return out
+
+
+@functools.lru_cache(maxsize=16)
+def _local_bounds_cached(k: int, m: int) -> tuple[np.ndarray, np.ndarray]:
+    space = _local_space(k, m)
+    return space.low, space.high
+
+
+def _local_bounds(scenario: Scenario) -> tuple[np.ndarray, np.ndarray]:
+    return _local_bounds_cached(scenario.num_uavs, scenario.num_bs)
 
 
 class CoISACParallelEnv(ParallelEnv):

@@ -350,8 +350,20 @@ class Simulator:
             subsets,
             min(self.comm_starts, len(subsets) ** m if len(subsets) else 0),
             self.comm_iterations,
+            self.power == "optimized",
         )
-        buf["budget_num"] = sc.num_beams * sc.p_sense_max_w  # as allocation.sensing_budget
+        buf["power"] = self.power
+        coef = self._coef_buf
+        buf["after_delta"] = (
+            sc.num_beams * sc.p_sense_max_w,  # as allocation.sensing_budget
+            DELTA_FLOOR,
+            float(coef.noise_w),
+            2,  # water-filling rounds (optimize_sensing_power's default)
+            *(buf[name] for name in ("phi", "omega", "dist", "phases", "sq", "beta", "inv_d2", "gains")),
+            coef.signal, coef.cross, buf["comm"], buf["comm_val"], buf["budget"], self._sense_buf, buf["sense_val"],
+            self._sinr_buf,
+        )  # fmt: skip
+        buf["result"] = (buf["gains"], coef, buf["comm"], self._sense_buf, self._sinr_buf)
         # the batch sizes from which pick() would thread a loop (then the Python path runs)
         buf["threaded_from"] = min(
             _allocation_kernels.PARALLEL_FROM, -(-_physics_kernels.PARALLEL_FROM // max(m * k * b, m * m * b, 1))
@@ -360,23 +372,17 @@ class Simulator:
 
     def _fast_slot(self, delta: np.ndarray):
         """(gains, coef, comm, sense, sensing SINR) of the current slot in one compiled call,
-        or None where the Python path runs (another power mode, a replay, the MI shield, or a
-        batch that the thread policy would split over threads)."""
-        if self.power != "optimized" or self.replay is not None or self.mi_shield:
+        or None where the Python path runs (a replay, the MI shield, or a batch that the thread
+        policy would split over threads)."""
+        if self.replay is not None or self.mi_shield:
             return None
-        if self._fast is None:
+        if self._fast is None or self._fast["power"] != self.power:
             self._fast = self._fast_buffers()
         f = self._fast
         if self.n_envs >= f["threaded_from"] and _kernel_calls.num_threads() > 1:
             return None
-        coef = self._coef_buf
-        _kernels.slot_physics(
-            self.pos, self.bs, *f["consts"], delta, f["budget_num"], DELTA_FLOOR, float(coef.noise_w), 2,
-            f["phi"], f["omega"], f["dist"], f["phases"], f["sq"], f["beta"], f["inv_d2"], f["gains"],
-            coef.signal, coef.cross, f["comm"], f["comm_val"], f["budget"], self._sense_buf, f["sense_val"],
-            self._sinr_buf,
-        )  # fmt: skip
-        return f["gains"], coef, f["comm"], self._sense_buf, self._sinr_buf
+        _kernels.slot_physics(self.pos, self.bs, *f["consts"], delta, *f["after_delta"])
+        return f["result"]
 
     # --- one slot ------------------------------------------------------------------------
     def step(self, velocity: np.ndarray, delta: np.ndarray) -> SlotResult:

@@ -25,6 +25,8 @@ from typing import Any
 import numpy as np
 import pytest
 
+from coisac_env.scenario import get_scenario
+
 FIXTURE = Path(__file__).resolve().parent.parent / "data" / "transitions.npz"
 STEPS = 43  # paper-1 has N = 40: crosses one episode end
 
@@ -123,3 +125,28 @@ def test_transitions_equal_the_recorded_ones(name):
     assert sig == str(ref[f"{name}.sig"])
     assert values.shape == ref[f"{name}.values"].shape
     np.testing.assert_array_equal(values, ref[f"{name}.values"])
+
+
+@pytest.mark.parametrize("n_envs, power", [(1, "optimized"), (3, "uniform"), (20, "optimized"), (70, "uniform")])
+def test_one_call_slot_equals_the_python_path(n_envs, power, monkeypatch):
+    """The compiled one-call slot (Simulator._fast_slot) against the functions of
+    coisac_env.physics and coisac_env.allocation it stands for, bit for bit, over an episode
+    with random actions and a BS layout per environment."""
+    from coisac_env import _kernel_calls
+    from coisac_env.sim import Randomizer, Simulator
+
+    sims = [Simulator(get_scenario("paper-1"), n_envs, power=power, randomizer=Randomizer(bs=True)) for _ in (0, 1)]
+    monkeypatch.setattr(sims[1], "_fast_slot", lambda delta: None)  # the Python path
+    for sim in sims:
+        sim.reset(rngs=[np.random.default_rng(g) for g in range(n_envs)])
+    rng = np.random.default_rng(n_envs)
+    with _kernel_calls.serial():  # the one-call slot runs where every loop would be serial
+        assert sims[0]._fast_slot(np.full(n_envs, 0.5)) is not None
+        for _ in range(sims[0].num_slots):
+            vel = rng.uniform(-40, 40, size=(n_envs, 3, 2))
+            delta = rng.uniform(-0.1, 1.1, size=n_envs)
+            a, b = (sim.step(vel, delta) for sim in sims)
+            for x, y in zip(a, b, strict=True):
+                np.testing.assert_array_equal(x, y)
+    for name in ("history_traj", "history_delta", "history_comm", "history_sense", "history_rate", "history_mi"):
+        np.testing.assert_array_equal(getattr(sims[0], name), getattr(sims[1], name))
