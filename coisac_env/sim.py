@@ -49,7 +49,6 @@ from coisac_env.allocation import (
     uniform_sensing_power,
 )
 from coisac_env.errors import InputError
-from coisac_env.physics import _kernels as _physics_kernels
 from coisac_env.physics.comm import channel_gains, comm_sinr, uav_rates
 from coisac_env.physics.geometry import codebook_directions, slot_geometry
 from coisac_env.physics.sensing import SensingCoefficients, sensing_coefficients, sensing_sinr, slot_mi
@@ -325,7 +324,7 @@ class Simulator:
     def _fast_buffers(self) -> dict:
         """Buffers and constants of :func:`coisac_env._step_kernels.slot_physics`."""
         sc = self.scenario
-        e, m, k, b = self.n_envs, sc.num_bs, sc.num_uavs, sc.num_beams
+        e, m, k = self.n_envs, sc.num_bs, sc.num_uavs
         arr = sc.array
         subsets = _cached_subsets(m, k, float(sc.p_comm_max_w))
         mek = (e, m, k)
@@ -364,24 +363,22 @@ class Simulator:
             self._sinr_buf,
         )  # fmt: skip
         buf["result"] = (buf["gains"], coef, buf["comm"], self._sense_buf, self._sinr_buf)
-        # the batch sizes from which pick() would thread a loop (then the Python path runs)
-        buf["threaded_from"] = min(
-            _allocation_kernels.PARALLEL_FROM, -(-_physics_kernels.PARALLEL_FROM // max(m * k * b, m * m * b, 1))
-        )
         return buf
 
     def _fast_slot(self, delta: np.ndarray):
         """(gains, coef, comm, sense, sensing SINR) of the current slot in one compiled call,
-        or None where the Python path runs (a replay, the MI shield, or a batch that the thread
-        policy would split over threads)."""
+        or None where the Python path runs (a replay, the MI shield). Batches of
+        ``_allocation_kernels.PARALLEL_FROM`` environments or more split over threads when the
+        thread policy allows (:func:`coisac_env._kernel_calls.pick`)."""
         if self.replay is not None or self.mi_shield:
             return None
         if self._fast is None or self._fast["power"] != self.power:
             self._fast = self._fast_buffers()
         f = self._fast
-        if self.n_envs >= f["threaded_from"] and _kernel_calls.num_threads() > 1:
-            return None
-        _kernels.slot_physics(self.pos, self.bs, *f["consts"], delta, *f["after_delta"])
+        kernel = _kernel_calls.pick(
+            _kernels.slot_physics, _kernels.slot_physics_parallel, self.n_envs, _allocation_kernels.PARALLEL_FROM
+        )
+        kernel(self.pos, self.bs, *f["consts"], delta, *f["after_delta"])
         return f["result"]
 
     # --- one slot ------------------------------------------------------------------------
