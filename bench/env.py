@@ -7,7 +7,9 @@ One CoISAC-v0 env (env.step directly, optimized and uniform power) and the batch
 the best of ``--repeat`` runs, in wall-clock time and in this process's CPU time (on a shared
 machine the CPU-time figure is the steadier one for one env; it counts every thread, and the
 batched figures use numba's threads, so there wall clock is the figure to read).
-``--breakdown`` also times the parts of one step (the compiled kernels are warmed up first).
+``--breakdown`` also times the parts of one step in CPU time on one thread (the compiled
+kernels are warmed up first): the one-call slot, the numpy part of the physics after it, the
+whole ``Simulator.step`` and the env's action mapping, reward and observation.
 """
 
 from __future__ import annotations
@@ -61,39 +63,48 @@ def bench_vec(n_envs: int, power: str, steps: int, repeat: int = 1) -> tuple[flo
 
 
 def breakdown(n_envs: int, repeat: int = 3) -> dict[str, float]:
-    """Microseconds per call of each part of a step for ``n_envs`` environments mid-episode."""
-    from coisac_env.physics.comm import channel_gains, comm_sinr, uav_rates
-    from coisac_env.physics.geometry import slot_geometry
-    from coisac_env.physics.sensing import sensing_coefficients, sensing_sinr, slot_mi
+    """Microseconds per call of each part of a step for ``n_envs`` environments mid-episode
+    (the serial one-call slot: timed with one thread)."""
+    from coisac_env import _kernel_calls
+    from coisac_env.gym_env import action_to_controls, step_rewards
+    from coisac_env.physics.comm import comm_sinr, uav_rates
+    from coisac_env.physics.sensing import slot_mi
 
     vec = coisac_env.make_vec(n_envs)
     vec.reset()
     rng = np.random.default_rng(0)
+    acts = rng.uniform(-1, 1, size=(n_envs, vec.action_space.shape[0]))
     for _ in range(10):
-        vec.step(rng.uniform(-1, 1, size=(n_envs, vec.action_space.shape[0])).astype(np.float32))
+        vec.step(acts.astype(np.float32))
     sim, sc = vec.sim, vec.sim.scenario
     delta = np.full(n_envs, 0.3)
-    geo = slot_geometry(sim.pos, sc)
-    gains = channel_gains(sim.pos, sc, geo)
-    coef = sensing_coefficients(sim.pos, sc, sim._codebook, geo)
-    comm, sense = sim._comm(gains), sim._sensing(coef, delta)
+    slot = sim.slot.copy()
+    gains, coef, comm, sense, sinr_s = sim._fast_slot(delta)
+    vel, _ = action_to_controls(acts, sc)
+    res = sim.step(vel, delta)
+
+    def whole_step():
+        sim.slot[:] = slot
+        sim.step(vel, delta)
+
     parts = {
-        "geometry (slot_geometry)": lambda: slot_geometry(sim.pos, sc),
-        "channel_gains": lambda: channel_gains(sim.pos, sc, geo),
-        "sensing_coefficients": lambda: sensing_coefficients(sim.pos, sc, sim._codebook, geo),
-        "comm allocator": lambda: sim._comm(gains),
-        "sensing allocator": lambda: sim._sensing(coef, delta),
-        "rates and MI": lambda: (
+        "one-call slot (compiled)": lambda: sim._fast_slot(delta),
+        "comm SINR, rates, MI (numpy)": lambda: (
             uav_rates(comm_sinr(gains, comm, sc.noise_uav_w), delta),
-            slot_mi(sensing_sinr(coef, sense), delta),
+            slot_mi(sinr_s, delta),
         ),
+        "Simulator.step (all of it)": whole_step,
+        "action mapping": lambda: action_to_controls(acts, sc),
+        "reward": lambda: step_rewards(res, sim, vec.rate_scale, vec.separation_penalty, vec.mi_penalty),
+        "observation": lambda: vec.layout.build(sim),
     }
     number = max(1, 2000 // n_envs)
     out = {}
-    for name, run in parts.items():
-        run()
-        best = min(_timed(lambda run=run: [run() for _ in range(number)])[0] for _ in range(repeat))
-        out[name] = best / number * 1e6
+    with _kernel_calls.serial():
+        for name, run in parts.items():
+            run()
+            best = min(_timed(lambda run=run: [run() for _ in range(number)])[1] for _ in range(repeat))
+            out[name] = best / number * 1e6
     return out
 
 
@@ -118,7 +129,7 @@ def main(argv: list[str] | None = None) -> dict[str, float]:
         print(f"batched VecEnv, {args.n_envs} envs, power={power:9s}: {wall:9.0f} env-steps/s  (CPU time: {cpu:9.0f})")
     if args.breakdown:
         one, many = breakdown(1), breakdown(args.n_envs)
-        print(f"\nparts of a step, wall-clock us per call: {'1 env':>10s} {f'{args.n_envs} envs':>12s}")
+        print(f"\nparts of a step, CPU us per call, one thread: {'1 env':>10s} {f'{args.n_envs} envs':>12s}")
         for name in one:
             print(f"  {name:38s} {one[name]:10.1f} {many[name]:12.1f}")
         out.update({f"part_1_{k}": v for k, v in one.items()})
