@@ -378,7 +378,8 @@ class Simulator:
         kernel = _kernel_calls.pick(
             _kernels.slot_physics, _kernels.slot_physics_parallel, self.n_envs, _allocation_kernels.PARALLEL_FROM
         )
-        kernel(self.pos, self.bs, *f["consts"], delta, *f["after_delta"])
+        pos = np.ascontiguousarray(self.pos, dtype=np.float64)  # no copy: it always is
+        kernel(pos, self.bs, *f["consts"], delta, *f["after_delta"])
         return f["result"]
 
     # --- one slot ------------------------------------------------------------------------

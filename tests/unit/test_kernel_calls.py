@@ -94,6 +94,7 @@ def test_a_busy_second_core_turns_threads_off():
     )
     env = {**os.environ, "PYTHONPATH": os.getcwd()}
     env.pop("COISAC_NUM_THREADS", None)
+    env.pop("NUMBA_NUM_THREADS", None)
     cores = len(os.sched_getaffinity(0))
     if cores < 2:
         pytest.skip("one core: nothing to thread")
