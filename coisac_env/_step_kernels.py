@@ -13,7 +13,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit, prange
+from numba import njit
 
 from coisac_env import _allocation_kernels as _alloc
 from coisac_env.physics import _kernels as _phys
@@ -244,49 +244,6 @@ def slot_physics(
         for e in range(sense.shape[0]):
             sense[e] = budget[e] / sense.shape[2]
     _phys.sensing_sinr_table(signal, cross, sense, noise_bs, sinr_s)
-
-
-@njit(cache=True, parallel=True)
-def slot_physics_parallel(
-    pos, bs, alt, phase_half, nx_f, ny_f, nx, ny, inv_np, beta0, weights, radar_gain,
-    p_comm, noise_uav, subsets, starts, comm_iters, optimized, delta, budget_num, delta_floor, noise_bs, rounds,
-    phi, omega, dist, phases, sq, beta, inv_d2, gains, signal, cross, comm, comm_val, budget, sense, sense_val,
-    sinr_s,
-):  # fmt: skip
-    """:func:`slot_physics` with the environments split over threads: one parallel loop per
-    slot (one barrier, not one per kernel). Each environment runs :func:`slot_physics` as a
-    batch of one on its own scratch (every loop there treats the environments independently,
-    so the numbers are the serial ones) and copies its gains, sensing coefficients, powers
-    and sensing SINRs out; phi, omega, dist, phases, sq, beta and inv_d2 are not written."""
-    e_, m_, k_ = pos.shape[0], phi.shape[1], phi.shape[2]
-    b_ = signal.shape[2]
-    for e in prange(e_):
-        pos1 = np.empty((1, k_, 2))
-        pos1[0] = pos[e]
-        bs1 = np.empty((1, m_, 2))
-        bs1[0] = bs[e]
-        delta1 = np.empty(1)
-        delta1[0] = delta[e]
-        phi1, omega1, dist1 = np.empty((1, m_, k_)), np.empty((1, m_, k_)), np.empty((1, m_, k_))
-        sq1, beta1, inv1 = np.empty((1, m_, k_)), np.empty((1, m_, k_)), np.empty((1, m_, k_))
-        phases1 = np.empty((8, m_ * k_))
-        gains1 = np.empty((1, m_, k_, k_))
-        signal1, cross1 = np.empty((1, m_, b_)), np.empty((1, m_, m_, b_))
-        comm1, sense1, sinr1 = np.empty((1, m_, k_)), np.empty((1, m_, b_)), np.empty((1, m_, b_))
-        cval1, budget1, sval1 = np.empty(1), np.empty(1), np.empty(1)
-        slot_physics(
-            pos1, bs1, alt, phase_half, nx_f, ny_f, nx, ny, inv_np, beta0, weights, radar_gain,
-            p_comm, noise_uav, subsets, starts, comm_iters, optimized, delta1, budget_num, delta_floor, noise_bs,
-            rounds, phi1, omega1, dist1, phases1, sq1, beta1, inv1, gains1, signal1, cross1, comm1, cval1, budget1,
-            sense1, sval1, sinr1,
-        )  # fmt: skip
-        gains[e] = gains1[0]
-        signal[e] = signal1[0]
-        cross[e] = cross1[0]
-        comm[e] = comm1[0]
-        sense[e] = sense1[0]
-        sinr_s[e] = sinr1[0]
-        comm_val[e], budget[e], sense_val[e] = cval1[0], budget1[0], sval1[0]
 
 
 @njit(cache=True)

@@ -49,6 +49,7 @@ from coisac_env.allocation import (
     uniform_sensing_power,
 )
 from coisac_env.errors import InputError
+from coisac_env.physics import _kernels as _physics_kernels
 from coisac_env.physics.comm import channel_gains, comm_sinr, uav_rates
 from coisac_env.physics.geometry import codebook_directions, slot_geometry
 from coisac_env.physics.sensing import SensingCoefficients, sensing_coefficients, sensing_sinr, slot_mi
@@ -363,23 +364,28 @@ class Simulator:
             self._sinr_buf,
         )  # fmt: skip
         buf["result"] = (buf["gains"], coef, buf["comm"], self._sense_buf, self._sinr_buf)
+        # the batch sizes from which pick() would thread a loop (then the Python path runs)
+        b = sc.num_beams
+        buf["threaded_from"] = min(
+            _allocation_kernels.PARALLEL_FROM, -(-_physics_kernels.PARALLEL_FROM // max(m * k * b, m * m * b, 1))
+        )
         return buf
 
     def _fast_slot(self, delta: np.ndarray):
         """(gains, coef, comm, sense, sensing SINR) of the current slot in one compiled call,
-        or None where the Python path runs (a replay, the MI shield). Batches of
-        ``_allocation_kernels.PARALLEL_FROM`` environments or more split over threads when the
-        thread policy allows (:func:`coisac_env._kernel_calls.pick`)."""
+        or None where the Python path runs: a replay, the MI shield, or a batch that the thread
+        policy would split over threads (there each kernel's threaded variant is faster than
+        one parallel loop over the environments running the whole slot: measured 24k against
+        14k env-steps/s at 256 envs, two threads)."""
         if self.replay is not None or self.mi_shield:
             return None
         if self._fast is None or self._fast["power"] != self.power:
             self._fast = self._fast_buffers()
         f = self._fast
-        kernel = _kernel_calls.pick(
-            _kernels.slot_physics, _kernels.slot_physics_parallel, self.n_envs, _allocation_kernels.PARALLEL_FROM
-        )
+        if self.n_envs >= f["threaded_from"] and _kernel_calls.num_threads() > 1:
+            return None
         pos = np.ascontiguousarray(self.pos, dtype=np.float64)  # no copy: it always is
-        kernel(pos, self.bs, *f["consts"], delta, *f["after_delta"])
+        _kernels.slot_physics(pos, self.bs, *f["consts"], delta, *f["after_delta"])
         return f["result"]
 
     # --- one slot ------------------------------------------------------------------------

@@ -127,14 +127,11 @@ def test_transitions_equal_the_recorded_ones(name):
     np.testing.assert_array_equal(values, ref[f"{name}.values"])
 
 
-@pytest.mark.parametrize(
-    "n_envs, power, threads", [(1, "optimized", 1), (3, "uniform", 1), (20, "optimized", 1), (70, "uniform", 1),
-                               (20, "optimized", 2), (70, "uniform", 2)]
-)  # fmt: skip
-def test_one_call_slot_equals_the_python_path(n_envs, power, threads, monkeypatch):
-    """The compiled one-call slot (Simulator._fast_slot; with two threads its parallel variant)
-    against the functions of coisac_env.physics and coisac_env.allocation it stands for, bit
-    for bit, over an episode with random actions and a BS layout per environment."""
+@pytest.mark.parametrize("n_envs, power", [(1, "optimized"), (3, "uniform"), (20, "optimized"), (70, "uniform")])
+def test_one_call_slot_equals_the_python_path(n_envs, power, monkeypatch):
+    """The compiled one-call slot (Simulator._fast_slot) against the functions of
+    coisac_env.physics and coisac_env.allocation it stands for, bit for bit, over an episode
+    with random actions and a BS layout per environment (one thread: where the slot runs)."""
     from coisac_env import _kernel_calls
     from coisac_env.sim import Randomizer, Simulator
 
@@ -143,7 +140,7 @@ def test_one_call_slot_equals_the_python_path(n_envs, power, threads, monkeypatc
     for sim in sims:
         sim.reset(rngs=[np.random.default_rng(g) for g in range(n_envs)])
     rng = np.random.default_rng(n_envs)
-    with _kernel_calls.threads(threads):
+    with _kernel_calls.serial():
         assert sims[0]._fast_slot(np.full(n_envs, 0.5)) is not None
         for _ in range(sims[0].num_slots):
             vel = rng.uniform(-40, 40, size=(n_envs, 3, 2))
@@ -153,3 +150,15 @@ def test_one_call_slot_equals_the_python_path(n_envs, power, threads, monkeypatc
                 np.testing.assert_array_equal(x, y)
     for name in ("history_traj", "history_delta", "history_comm", "history_sense", "history_rate", "history_mi"):
         np.testing.assert_array_equal(getattr(sims[0], name), getattr(sims[1], name))
+
+
+def test_threaded_batches_take_the_python_path():
+    """With two threads allowed, a batch of 16 or more runs each kernel's threaded variant."""
+    from coisac_env import _kernel_calls
+    from coisac_env.sim import Simulator
+
+    sim = Simulator(get_scenario("paper-1"), 16)
+    with _kernel_calls.threads(2):
+        assert sim._fast_slot(np.full(16, 0.5)) is None
+    with _kernel_calls.serial():
+        assert sim._fast_slot(np.full(16, 0.5)) is not None
