@@ -15,6 +15,9 @@ import math
 import numpy as np
 from numba import njit
 
+from coisac_env import _allocation_kernels as _alloc
+from coisac_env.physics import _kernels as _phys
+
 _EPS = 1e-9
 
 
@@ -185,3 +188,111 @@ def observation(pos, end, bs, slot, mi_bits, last_rate, last_delta, consts, low,
         row[c + 2 * k_ + 2] = last_delta[e]
         for i in range(out.shape[1]):
             out[e, i] = min(max(row[i], low[i]), high[i])
+
+
+@njit(cache=True)
+def slot_physics(
+    pos, bs, alt, phase_half, nx_f, ny_f, nx, ny, inv_np, beta0, weights, radar_gain,
+    p_comm, noise_uav, subsets, starts, comm_iters, optimized, delta, budget_num, delta_floor, noise_bs, rounds,
+    phi, omega, dist, phases, sq, beta, inv_d2, gains, signal, cross, comm, comm_val, budget, sense, sense_val,
+    sinr_s,
+):  # fmt: skip
+    """One slot of every environment up to the sensing SINRs, in one call, serial loops: the
+    compiled loops that :meth:`coisac_env.sim.Simulator.step` reaches through
+    :func:`~coisac_env.physics.geometry.slot_geometry`,
+    :func:`~coisac_env.physics.comm.channel_gains`,
+    :func:`~coisac_env.physics.sensing.sensing_coefficients`, the optimized allocators of
+    :mod:`coisac_env.allocation` and :func:`~coisac_env.physics.sensing.sensing_sinr`, called
+    in the same order on the same numbers (the elementwise steps between them are the same
+    IEEE operations: D^2 = D D, beta = beta0 / D^2, 1 / D^2, the budget Q L P^s / max(delta,
+    floor)), so the results are bit for bit those of the Python path (tested).
+
+    Args:
+        pos: (E, K, 2) m; bs: (E, M, 2) m; alt: (K,) m; delta: (E,) in [0, 1].
+        phase_half, nx_f, ny_f, nx, ny, inv_np: the array (pi d / lambda, Nx, Ny as floats
+            and as integers, 1 / Np); beta0, radar_gain: the path and radar reference gains;
+            weights: (4, 2, B) the codebook's contraction weights.
+        p_comm, noise_uav, subsets, starts, comm_iters: the comm allocator's inputs
+            (:func:`coisac_env.allocation.optimize_comm_power`); budget_num (Q L P^s_max, W),
+            delta_floor, noise_bs, rounds: the sensing allocator's.
+        optimized: the optimized allocators, else the uniform powers
+            (:func:`~coisac_env.allocation.uniform_comm_power`, P^c_max / K, and
+            :func:`~coisac_env.allocation.uniform_sensing_power`, the budget / (Q L)).
+        phi, omega, dist, sq, beta, inv_d2: (E, M, K) scratch and outputs; phases: (8, E M K);
+            gains: (E, M, K, K); signal, sense, sinr_s: (E, M, B); cross: (E, M, M, B);
+            comm: (E, M, K) W; comm_val, budget, sense_val: (E,). All written.
+    """
+    _phys.cosines_table(pos, bs, alt, phi, omega, dist)
+    _phys.phases_table(phi.reshape(-1), omega.reshape(-1), phase_half, phase_half, nx_f, ny_f, phases)
+    d = dist.reshape(-1)
+    sq1, beta1, inv1 = sq.reshape(-1), beta.reshape(-1), inv_d2.reshape(-1)
+    for i in range(d.shape[0]):
+        sq1[i] = d[i] * d[i]
+        beta1[i] = beta0 / sq1[i]
+        inv1[i] = 1.0 / sq1[i]
+    _phys.pair_gain_table(phases, beta, nx, ny, inv_np, gains)
+    _phys.coefficient_table(phases, inv_d2, weights, nx, ny, inv_np, radar_gain, signal, cross)
+    if optimized:
+        _alloc.comm_allocate(gains, p_comm, noise_uav, subsets, starts, comm_iters, comm, comm_val)
+    else:
+        comm[:] = p_comm / comm.shape[2]
+    for e in range(delta.shape[0]):
+        budget[e] = budget_num / max(delta[e], delta_floor)
+    if optimized:
+        _alloc.sensing_allocate(signal, cross, noise_bs, budget, rounds, False, sense, sense_val)
+    else:
+        for e in range(sense.shape[0]):
+            sense[e] = budget[e] / sense.shape[2]
+    _phys.sensing_sinr_table(signal, cross, sense, noise_bs, sinr_s)
+
+
+@njit(cache=True)
+def local_observation(pos, end, bs, slot, mi_bits, last_rate, last_delta, consts, low, high, out):
+    """Every UAV's local observation (E, K, 2K + 2M + 7) float32 of :mod:`coisac_env.parallel_env`
+    (its table documents the entries); pos, end (E, K, 2) and bs (E, M, 2) in metres.
+
+    consts as :func:`observation` takes them (centre x, centre y, scale, max step, N,
+    R^MI_min, rate normalization). The entries are computed in float64 with the same
+    operations as the numpy formulation (differences of positions divided by the scale, the
+    distance to the end point as sqrt(dx^2 + dy^2)), clipped to [low, high], then rounded to
+    float32.
+    """
+    cx, cy, scale, step, n_slots, mi_min, rate_norm = (
+        consts[0],
+        consts[1],
+        consts[2],
+        consts[3],
+        consts[4],
+        consts[5],
+        consts[6],
+    )
+    e_, k_, m_ = pos.shape[0], pos.shape[1], bs.shape[1]
+    row = np.empty(out.shape[2])
+    for e in range(e_):
+        reach = (n_slots - 1 - slot[e]) * step
+        frac = slot[e] / (n_slots - 1)
+        mi_frac = max(mi_min - mi_bits[e], 0.0) / mi_min if mi_min > 0 else 0.0
+        for k in range(k_):
+            px, py = pos[e, k, 0], pos[e, k, 1]
+            row[0] = (px - cx) / scale
+            row[1] = (py - cy) / scale
+            dx, dy = end[e, k, 0] - px, end[e, k, 1] - py
+            row[2] = dx / scale
+            row[3] = dy / scale
+            row[4] = math.sqrt(dx * dx + dy * dy) / max(reach, 1e-300) if reach > 0 else 0.0
+            c = 5
+            for j in range(k_):
+                if j != k:
+                    row[c] = (pos[e, j, 0] - px) / scale
+                    row[c + 1] = (pos[e, j, 1] - py) / scale
+                    c += 2
+            for m in range(m_):
+                row[c] = (bs[e, m, 0] - px) / scale
+                row[c + 1] = (bs[e, m, 1] - py) / scale
+                c += 2
+            row[c] = frac
+            row[c + 1] = mi_frac
+            row[c + 2] = last_rate[e, k] / rate_norm
+            row[c + 3] = last_delta[e]
+            for i in range(out.shape[2]):
+                out[e, k, i] = min(max(row[i], low[i]), high[i])

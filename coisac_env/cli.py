@@ -21,17 +21,26 @@ from coisac_env.validate import safe_text
 
 __all__ = ["main", "build_parser", "scenario_from_args", "add_scenario_args", "add_out_args", "fail", "Parser"]
 
-#: Entry-point group of command modules: each entry is ``module:register`` where
-#: ``register(subparsers)`` adds that module's subcommands. Other packages add commands by
-#: declaring entries in this group (``[project.entry-points."coisac.commands"]``).
+#: Entry-point group of the ``coisac`` commands: each entry is ``command = "module:register"``,
+#: where ``register(subparsers)`` adds that command (and possibly siblings). Other packages add
+#: commands by declaring entries in this group (``[project.entry-points."coisac.commands"]``).
 ENTRY_POINT_GROUP = "coisac.commands"
 
-#: The toolkit's own command modules, in help order. ``pyproject.toml`` declares the same
-#: entries (a test checks); they are listed here too so a source checkout whose installed
-#: metadata is missing or older still has every command.
-EXTENSIONS = (
-    "optimizer.cli", "train.cli", "eval.cli", "optimizer.bound_cli", "eval.sweep_cli", "eval.benchmark_cli",
-)  # fmt: skip
+#: The commands of this module: they load no extension (``coisac scenario list`` starts in
+#: well under a second, without cvxpy, torch or numba).
+CORE_COMMANDS = ("evaluate", "scenario", "plan")
+#: The toolkit's own commands and the module that adds each, in help order, so that a command
+#: loads only its own module (``coisac train`` does not import the optimizer's cvxpy).
+#: ``pyproject.toml`` declares the same entry points (tests/unit/test_packaging.py checks); they
+#: are listed here too so that a source checkout whose installed metadata is missing or older
+#: still has every command. Tests check that every entry names the module that registers it.
+COMMAND_MODULES = {
+    "optimize": "optimizer.cli", "schemes": "optimizer.cli", "bound": "optimizer.bound_cli",
+    "train": "train.cli", "plot": "eval.cli", "compare": "eval.cli", "demo": "eval.cli",
+    "sweep": "eval.sweep_cli", "paper-figures": "eval.sweep_cli", "benchmark": "eval.benchmark_cli",
+}  # fmt: skip
+#: The toolkit's command modules, in help order.
+EXTENSIONS = tuple(dict.fromkeys(COMMAND_MODULES.values()))
 
 EXIT_BAD_INPUT = 2
 
@@ -213,7 +222,18 @@ def _num(value: float | None) -> str:
     return "non-finite" if value is None else f"{value:.4f}"
 
 
-def build_parser() -> argparse.ArgumentParser:
+def _extensions_for(command: str | None) -> tuple[str, ...]:
+    """The extension modules to load for ``command`` (None: all of them)."""
+    if command in CORE_COMMANDS:
+        return ()
+    if command in COMMAND_MODULES and COMMAND_MODULES[command] in EXTENSIONS:
+        return (COMMAND_MODULES[command],)
+    return EXTENSIONS
+
+
+def build_parser(command: str | None = None) -> argparse.ArgumentParser:
+    """The ``coisac`` parser; with ``command``, only the extension module that adds it is loaded
+    (see :data:`COMMAND_MODULES`), else every one."""
     parser = Parser(
         prog="coisac", description="Cooperative ISAC for low-altitude UAV networks: physics, optimizer, RL."
     )
@@ -249,25 +269,29 @@ def build_parser() -> argparse.ArgumentParser:
     add_out_args(q, "write here (atomically, a regular file); default: print JSON", metavar="PLAN.json")
     q.set_defaults(func=cmd_plan_straight)
 
-    for register in command_registrars():
+    for register in command_registrars(command):
         register(sub)
     return parser
 
 
-def command_registrars() -> list[Callable[[Any], None]]:
-    """The ``register(subparsers)`` functions of every command module: the toolkit's own
-    (:data:`EXTENSIONS`), then those other packages declare in :data:`ENTRY_POINT_GROUP`.
+def command_registrars(command: str | None = None) -> list[Callable[[Any], None]]:
+    """The ``register(subparsers)`` functions to run for ``command`` (None: every command):
+    the toolkit's own modules (:func:`_extensions_for`), then the entry points other packages
+    declare in :data:`ENTRY_POINT_GROUP` (only the one named ``command`` when it is theirs).
 
     A plugin that fails to import is reported on stderr and skipped, so one broken add-on
     cannot take the whole CLI down; our own modules failing to import is a bug and raises.
     """
     from importlib.metadata import entry_points
 
-    registrars = [importlib.import_module(name).register for name in EXTENSIONS]
+    registrars = [importlib.import_module(name).register for name in _extensions_for(command)]
+    if command in CORE_COMMANDS or command in COMMAND_MODULES:
+        return registrars  # ours: no plugin needs loading
     ours = {f"{name}:register" for name in EXTENSIONS}
-    for ep in entry_points(group=ENTRY_POINT_GROUP):
-        if ep.value in ours:
-            continue
+    plugins = [ep for ep in entry_points(group=ENTRY_POINT_GROUP) if ep.value not in ours]
+    if any(ep.name == command for ep in plugins):
+        plugins = [ep for ep in plugins if ep.name == command]
+    for ep in plugins:
         try:
             registrars.append(ep.load())
         except Exception as exc:  # a third-party plugin: report, do not crash every command
@@ -283,7 +307,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     arguments are parsed is bad input too; raised later, inside a command, it is a bug and
     surfaces as a traceback (the library turns malformed input into ``InputError`` itself).
     """
-    parser = build_parser()
+    words = sys.argv[1:] if argv is None else list(argv)
+    command = next((w for w in words if isinstance(w, str) and not w.startswith("-")), None)
+    parser = build_parser(command)
     try:
         args = parser.parse_args(argv)
     except SystemExit as exc:  # --help (0) or a usage error (2, already printed on one line)

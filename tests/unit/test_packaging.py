@@ -55,7 +55,7 @@ def test_version_flag(capsys):
 
 def test_entry_points_declare_the_builtin_commands():
     declared = PYPROJECT["project"]["entry-points"][cli.ENTRY_POINT_GROUP]
-    assert sorted(declared.values()) == sorted(f"{name}:register" for name in cli.EXTENSIONS)
+    assert declared == {command: f"{module}:register" for command, module in cli.COMMAND_MODULES.items()}
 
 
 def test_plugin_commands_are_added_and_broken_plugins_skipped(monkeypatch, capsys, tmp_path):
@@ -74,10 +74,12 @@ def test_plugin_commands_are_added_and_broken_plugins_skipped(monkeypatch, capsy
     import importlib.metadata
 
     monkeypatch.setattr(importlib.metadata, "entry_points", lambda group=None: [e for e in eps if e.group == group])
-    assert cli.main(["hello"]) == 0
+    assert cli.main(["hello"]) == 0  # only the plugin named "hello" is loaded for it
     captured = capsys.readouterr()
-    assert "hello from a plugin" in captured.out
-    assert "skipping command plugin broken" in captured.err
+    assert "hello from a plugin" in captured.out and "broken" not in captured.err
+    assert cli.main(["no-such-command"]) == 2  # every plugin loaded to list the choices
+    captured = capsys.readouterr()
+    assert "skipping command plugin broken" in captured.err and "hello" in captured.err
     assert cli.main(["scenario", "list"]) == 0  # the rest of the CLI still works
 
 
