@@ -37,9 +37,13 @@ from coisac_env.errors import InputError
 from coisac_env.scenario import Scenario
 
 __all__ = ["ALGOS", "LearnedModel", "ModelFile", "expected_sizes", "find_run_config", "load_model", "read_model_file",
-           "read_run_config", "resume_model"]  # fmt: skip
+           "read_run_config", "resume_model", "legacy_algo", "MAPPO_CRITIC"]  # fmt: skip
 
-ALGOS = ("ppo", "mappo")
+ALGOS = ("ppo", "ippo", "mappo")
+#: What MAPPO's value net reads, as ``config.json`` records it (``"critic": "state"``). A run
+#: folder with ``"algo": "mappo"`` and no such entry is of the time when ``mappo`` named the
+#: parameter-shared PPO with a local critic: it loads (and resumes) as ``ippo``.
+MAPPO_CRITIC = "state"
 #: Members a model.zip may hold that this loader reads (others are ignored, never executed).
 POLICY_MEMBER, OPTIMIZER_MEMBER, DATA_MEMBER = "policy.pth", "policy.optimizer.pth", "data"
 #: A model file larger than this, or unpacking to more, is refused before it is read (ours are
@@ -172,6 +176,7 @@ def read_run_config(path: str | Path) -> dict[str, Any]:
         raise InputError(f"{where}: expected a JSON object")
     if cfg.get("algo") not in ALGOS:
         raise InputError(f"{where}: algo must be one of {', '.join(ALGOS)}, got {cfg.get('algo')!r}")
+    cfg = legacy_algo(cfg)
     for key in ("scenario", "hyperparameters", "env_kwargs"):
         if not isinstance(cfg.get(key, {}), dict):
             raise InputError(f"{where}: {key} must be an object, got {cfg.get(key)!r}")
@@ -183,6 +188,14 @@ def read_run_config(path: str | Path) -> dict[str, Any]:
     except InputError as exc:
         raise InputError(f"{where}: {exc}") from None
     return {**cfg, "scenario": scenario, "hyperparameters": hp, "env_kwargs": dict(cfg.get("env_kwargs", {}))}
+
+
+def legacy_algo(cfg: dict[str, Any]) -> dict[str, Any]:
+    """``cfg`` with a pre-issue-14 ``"algo": "mappo"`` (no ``"critic"`` entry: the parameter-shared
+    PPO with a local critic) renamed ``ippo``; other configurations unchanged."""
+    if cfg.get("algo") == "mappo" and cfg.get("critic") != MAPPO_CRITIC:
+        return {**cfg, "algo": "ippo", "legacy_algo": "mappo"}
+    return cfg
 
 
 # --- sizes ---------------------------------------------------------------------------------------
@@ -199,18 +212,23 @@ def _spaces(algo: str, scenario: Scenario, env_kwargs: dict[str, Any]):
     if algo == "ppo":
         layout = ObservationLayout(scenario)
         return spaces.Box(layout.low, layout.high, dtype=np.float32), spaces.Box(-1.0, 1.0, (2 * k + 1,), np.float32)
+    vote = env_kwargs.get("scheduler", "vote") == "vote"
+    if algo == "mappo":
+        from agents.mappo import mappo_spaces
+
+        return mappo_spaces(scenario, vote=vote)
     base = local_observation_space(scenario)
     low = np.concatenate([base.low, np.zeros(k, dtype=np.float32)])
     high = np.concatenate([base.high, np.ones(k, dtype=np.float32)])
-    vote = env_kwargs.get("scheduler", "vote") == "vote"
     return spaces.Box(low, high, dtype=np.float32), spaces.Box(-1.0, 1.0, (3 if vote else 2,), np.float32)
 
 
 def expected_sizes(algo: str, scenario: Scenario, env_kwargs: dict[str, Any] | None = None) -> tuple[int, int]:
     """(observation size, action size) of ``algo``'s policy on ``scenario``.
 
-    ``ppo``: (6K + 2M + 3, 2K + 1) (CoISAC-v0's spaces); ``mappo``: (2K + 2M + 7 + K, 3), or 2
-    actions when the run's ``scheduler`` is not ``"vote"``.
+    ``ppo``: (6K + 2M + 3, 2K + 1) (CoISAC-v0's spaces); ``ippo``: (2K + 2M + 7 + K, 3), or 2
+    actions when the run's ``scheduler`` is not ``"vote"``; ``mappo``: as ``ippo`` with the
+    global state (6K + 2M + 3) appended to the input.
     """
     obs, act = _spaces(algo, scenario, dict(env_kwargs or {}))
     return int(obs.shape[0]), int(act.shape[0])
@@ -221,7 +239,7 @@ class LearnedModel:
     """A loaded policy and what it was trained for.
 
     Attributes:
-        algo: ``ppo`` or ``mappo``.
+        algo: ``ppo``, ``ippo`` or ``mappo``.
         model: anything with SB3's ``predict(obs, deterministic=True)`` (an SB3
             ``ActorCriticPolicy`` from the safe loader, a whole PPO from SB3's loader).
         obs_size, action_size: the sizes the policy takes and gives.
@@ -281,7 +299,7 @@ def load_model(path: str | Path, name: str = "policy", trust: bool = False) -> L
     Args:
         path: ``model.zip``, ``best_model.zip`` or ``checkpoints/model_<steps>.zip`` of a run.
         name: the policy's label, in messages (and, with ``trust`` and no config.json, the
-            algorithm: ``mappo*`` -> mappo).
+            algorithm: see :func:`_guess_algo`).
         trust: use SB3's own loader, which unpickles the file and so runs any code in it
             (only for files you made yourself; then a config.json is optional).
 
@@ -304,7 +322,13 @@ def load_model(path: str | Path, name: str = "policy", trust: bool = False) -> L
 
     sc, algo, env_kwargs = cfg["scenario"], cfg["algo"], _env_kwargs(cfg)
     obs_space, act_space = _spaces(algo, sc, env_kwargs)
-    policy = ActorCriticPolicy(obs_space, act_space, lambda _: 0.0, **_policy_kwargs(cfg["hyperparameters"]))
+    kwargs = _policy_kwargs(cfg["hyperparameters"])
+    if algo == "mappo":
+        from agents.mappo import CentralCriticPolicy, actor_dim
+
+        policy = CentralCriticPolicy(obs_space, act_space, lambda _: 0.0, actor_dim=actor_dim(sc), **kwargs)
+    else:
+        policy = ActorCriticPolicy(obs_space, act_space, lambda _: 0.0, **kwargs)
     _check_shapes(mf.policy, policy.state_dict(), f"policy {name}: {str(path)!r}", algo, sc)
     policy.load_state_dict(mf.policy, strict=True)
     policy.set_training_mode(False)
@@ -317,6 +341,17 @@ def _first_line(exc: BaseException) -> str:
     return (text.splitlines()[0] if text else type(exc).__name__)[:200]
 
 
+def _guess_algo(model: Any, name: str) -> str:
+    """The algorithm of a model without its config.json: ``mappo`` for a centralized-critic
+    network, else ``ippo`` for a label starting with ``ippo`` or ``mappo`` (a multi-agent
+    model of the old naming), else ``ppo``."""
+    from agents.mappo import CentralCriticPolicy
+
+    if isinstance(getattr(model, "policy", None), CentralCriticPolicy):
+        return "mappo"
+    return "ippo" if name.startswith(("ippo", "mappo")) else "ppo"
+
+
 def _load_trusted(path: Path, name: str, cfg: dict[str, Any] | None) -> LearnedModel:
     from agents.ppo import load_ppo
 
@@ -326,7 +361,7 @@ def _load_trusted(path: Path, name: str, cfg: dict[str, Any] | None) -> LearnedM
         raise InputError(
             f"policy {name}: {str(path)!r}: SB3 cannot load it ({str(exc).splitlines()[0][:200]})"
         ) from None
-    algo = cfg["algo"] if cfg else ("mappo" if name.startswith("mappo") else "ppo")
+    algo = cfg["algo"] if cfg else _guess_algo(model, name)
     trained = (cfg["scenario"].num_uavs, cfg["scenario"].num_bs) if cfg else None
     obs = int(np.prod(model.observation_space.shape))
     act = int(np.prod(model.action_space.shape))
@@ -356,7 +391,12 @@ def resume_model(path: str | Path, env: Any, algo: str, scenario: Scenario, hp: 
         model.tensorboard_log = model.tensorboard_log and str(tensorboard_log)
         return model
     mf = read_model_file(path, with_optimizer=True)
-    model = make_ppo(env, seed=seed, tensorboard_log=tensorboard_log, **hp)
+    if algo == "mappo":
+        from agents.mappo import make_mappo
+
+        model = make_mappo(env, scenario, seed=seed, tensorboard_log=tensorboard_log, **hp)
+    else:
+        model = make_ppo(env, seed=seed, tensorboard_log=tensorboard_log, **hp)
     _check_shapes(mf.policy, model.policy.state_dict(), f"--resume: {str(path)!r}", algo, scenario)
     model.policy.load_state_dict(mf.policy, strict=True)
     try:

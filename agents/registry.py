@@ -10,8 +10,9 @@ spec                      policy
 ``static``,               the optimizer's benchmark schemes (``static``, ``uniform-power``,
 ``uniform-power``, ...    ``uniform-time``, ``best-server``), also through AOSCAPolicy
 ``greedy``, ``straight``  the heuristics of :mod:`agents.heuristics`
-``NAME=PATH.zip``         a trained SB3 model, rebuilt from the run's ``config.json`` beside
-                          it without running code from the file (:mod:`agents.model_file`);
+``NAME=PATH.zip``         a trained SB3 model (a ``ppo``, ``ippo`` or ``mappo`` run), rebuilt
+                          from the run's ``config.json`` beside it without running code
+                          from the file (:mod:`agents.model_file`);
                           with ``trust_model`` SB3's unpickling loader (dangerous)
 ``NAME=PLAN.json``        a fixed plan file (replayed as is, for one scenario)
 ========================  =====================================================================
@@ -83,7 +84,8 @@ class FilePlanPolicy:
 
 
 def load_learned(name: str, path: str | Path, trust_model: bool = False):
-    """A trained model file as a reactive policy (PPO or shared-policy MAPPO).
+    """A trained model file as a reactive policy (PPO, parameter-shared IPPO, or MAPPO; a run of
+    the old ``mappo``, whose critic was local, is IPPO: :func:`agents.model_file.legacy_algo`).
 
     The model is rebuilt from its run's ``config.json`` without running code from the file
     (:func:`agents.model_file.load_model`); ``trust_model`` selects SB3's loader, which
@@ -97,7 +99,11 @@ def load_learned(name: str, path: str | Path, trust_model: bool = False):
         raise InputError(f"policy {name}: {str(path)!r}: no such file")
     learned = load_model(path, name=name, trust=trust_model)
     if learned.algo == "mappo":
-        from agents.mappo import SharedPolicy
+        from agents.mappo import MAPPOPolicy
+
+        policy = MAPPOPolicy(learned.model, name=name, learned=learned)
+    elif learned.algo == "ippo":
+        from agents.ippo import SharedPolicy
 
         policy = SharedPolicy(learned.model, name=name, learned=learned)
     else:

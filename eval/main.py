@@ -22,6 +22,7 @@ from typing import Any
 
 from coisac_env.errors import InputError
 from coisac_env.scenario import parse_pairs
+from train.main import TRAIN_ENV_DEFAULTS
 
 __all__ = ["add_compare_args", "add_demo_args", "compare_main", "demo_main"]
 
@@ -156,8 +157,8 @@ def add_demo_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--episodes", type=int, default=1, help="evaluation episodes per policy")
 
 
-#: Env options of the demo's PPO: the MI shield keeps the budget met while the policy learns.
-DEMO_ENV_OPTIONS: dict[str, Any] = {"mi_shield": True}
+#: Env options of the demo's PPO: those of every ``coisac train`` run (the MI shield on).
+DEMO_ENV_OPTIONS: dict[str, Any] = dict(TRAIN_ENV_DEFAULTS)
 #: AO-SCA options of the demo: a modest iteration cap keeps the solve to about a minute.
 DEMO_AOSCA_OPTIONS: dict[str, Any] = {"max_iter": 10}
 

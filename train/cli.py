@@ -15,8 +15,8 @@ def cmd_train(args: argparse.Namespace) -> int:
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    from train.main import add_train_args
+    from train.main import add_train_args, parser_kwargs
 
-    p = sub.add_parser("train", help="train PPO or parameter-sharing MAPPO on a scenario (runs/NAME)")
+    p = sub.add_parser("train", help="train PPO, IPPO or MAPPO on a scenario (runs/NAME)", **parser_kwargs())
     add_train_args(p)
     p.set_defaults(func=cmd_train)

@@ -22,12 +22,14 @@ def read_progress(path: str | Path) -> dict[str, list[float]]:
 
 
 def _agents_per_step(progress: str | Path) -> int:
-    """K for a MAPPO run (its timesteps count agent steps, K per env step), else 1."""
+    """K for a run of the old ``mappo`` (config.json without ``critic``: its timesteps count
+    agent steps, K per env step), else 1 (runs since issue 14 count env steps for every algorithm)."""
     cfg = Path(progress).parent / "config.json"
     if not cfg.is_file():
         return 1
     data = json.loads(cfg.read_text())
-    return len(data.get("scenario", {}).get("start_m", [0])) if data.get("algo") == "mappo" else 1
+    legacy = data.get("algo") == "mappo" and "critic" not in data
+    return len(data.get("scenario", {}).get("start_m", [0])) if legacy else 1
 
 
 def plot_runs(

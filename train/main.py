@@ -1,4 +1,15 @@
-"""``coisac train``: PPO or parameter-sharing multi-agent PPO on a scenario, with everything saved.
+"""``coisac train``: PPO, IPPO or MAPPO on a scenario, optionally pretrained on plans, with everything saved.
+
+Algorithms (``--algo``): ``ppo`` (one SB3 PPO on CoISAC-v0, all UAVs and delta in one
+action), ``ippo`` (one parameter-shared policy for every UAV on its local observation, local
+critic: :mod:`agents.ippo`), ``mappo`` (the same actor, centralized critic on the global
+state: :mod:`agents.mappo`). ``--timesteps``, ``--eval-every``, ``--checkpoint-every`` and
+every step count written (``progress.csv``, ``state.json``, checkpoint names) are env steps
+(slots of one mission) for all three; a multi-agent update sees K agent samples per env step.
+
+``--pretrain PLAN.json ...`` clones the plans' behaviour first (:mod:`agents.bc`: replay,
+supervised regression of the Gaussian mean and the value), records ``bc.json`` and a
+``progress.csv`` row at step 0, then PPO fine-tunes.
 
 A run folder (``--out runs/NAME``) holds:
 
@@ -16,7 +27,7 @@ A run folder (``--out runs/NAME``) holds:
   :meth:`Plan.evaluate`: sum rate, radar MI, budget met, violations, ratio to a reference
   plan's sum rate) and ``learning_curve.png`` drawn from it at the end;
 * ``eval_plan.json``: the last evaluation's episode plan; ``tb/``: TensorBoard logs when
-  tensorboard is installed.
+  tensorboard is installed; ``bc.json``: the pretraining's figures (with ``--pretrain``).
 
 :func:`main` takes an ``argparse.Namespace`` or a list of CLI words, so tests run it in-process.
 """
@@ -43,7 +54,14 @@ from coisac_env.errors import InputError
 from coisac_env.plan import Plan, read_plan, write_json_atomic, write_plan, write_text_atomic
 from coisac_env.scenario import Scenario, parse_pairs
 
-__all__ = ["TrainConfig", "main", "build_parser", "add_train_args", "train", "PROGRESS_FIELDS"]
+__all__ = ["TrainConfig", "main", "build_parser", "add_train_args", "train", "PROGRESS_FIELDS", "TRAIN_ENV_DEFAULTS",
+           "agents_per_step", "env_options_help"]  # fmt: skip
+
+#: What each algorithm's value net reads (recorded in config.json; see :data:`agents.model_file.MAPPO_CRITIC`).
+CRITICS = {"ppo": "obs", "ippo": "local", "mappo": "state"}
+#: Env options every ``coisac train`` and ``coisac demo`` run gets unless ``--env-opt`` says
+#: otherwise: the MI shield keeps the budget met while the policy learns.
+TRAIN_ENV_DEFAULTS: dict[str, Any] = {"mi_shield": True}
 
 PROGRESS_FIELDS = (
     "timesteps", "wall_s", "sum_rate", "radar_mi", "mi_min", "budget_met", "violations", "feasible", "ratio",
@@ -58,9 +76,10 @@ class TrainConfig:
     Attributes:
         scenario: the scenario object (MODEL.md form).
         scenario_name: the ``--scenario`` argument, for the record.
-        algo: ``ppo`` (single agent on CoISAC-v0) or ``mappo`` (one shared policy over the UAV
-            agents of the parallel env, through :mod:`coisac_env.vec`).
-        timesteps: total env steps (agent steps for mappo).
+        algo: ``ppo`` (single agent on CoISAC-v0), ``ippo`` (one shared policy over the UAV
+            agents of the parallel env, local critic) or ``mappo`` (the same with a critic on
+            the global state).
+        timesteps: total env steps (for every algorithm: a multi-agent step is K agent samples).
         seed: seeds the model, the envs and the evaluations.
         out: the run folder.
         n_envs: parallel envs in the training VecEnv.
@@ -73,6 +92,10 @@ class TrainConfig:
         reference_sum_rate: that sum rate (filled in by :func:`train`).
         max_minutes: stop training after this much wall time (0: no limit); the run then ends
             as usual (final evaluation, model.zip, learning curve).
+        pretrain: plan files to clone before PPO (:mod:`agents.bc`); empty for none.
+        pretrain_epochs: passes over the cloned pairs.
+        critic: what the value net reads (:data:`CRITICS`, set from ``algo``); its presence in
+            config.json also marks step counts in env steps.
 
     Every field is checked on construction (before any file is touched): bad values raise
     :class:`InputError` naming the option.
@@ -93,12 +116,16 @@ class TrainConfig:
     reference_plan: str = ""
     reference_sum_rate: float | None = None
     max_minutes: float = 0.0
+    pretrain: list[str] = field(default_factory=list)
+    pretrain_epochs: int = 300
+    critic: str = ""
 
     def __post_init__(self) -> None:
         if self.algo not in ALGOS:
             raise InputError(f"--algo: expected one of {', '.join(ALGOS)}, got {self.algo!r}")
+        self.critic = CRITICS[self.algo]
         for name, low in (("timesteps", 1), ("n_envs", 1), ("eval_episodes", 1), ("eval_every", 0),
-                          ("checkpoint_every", 0), ("seed", 0)):  # fmt: skip
+                          ("checkpoint_every", 0), ("seed", 0), ("pretrain_epochs", 1)):  # fmt: skip
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < low:
                 raise InputError(f"--{name.replace('_', '-')}: expected an integer >= {low}, got {value!r}")
@@ -112,12 +139,19 @@ class TrainConfig:
         except InputError as exc:
             raise InputError(f"--hp: {exc}") from None
         check_training_env_options(self.algo, self.env_kwargs)
+        if not isinstance(self.pretrain, list) or not all(isinstance(p, str) and p for p in self.pretrain):
+            raise InputError(f"--pretrain: expected plan file names, got {self.pretrain!r}")
+
+
+def agents_per_step(algo: str, scenario: Scenario) -> int:
+    """SB3 samples per env step: K for the multi-agent algorithms (one per UAV), else 1."""
+    return scenario.num_uavs if algo in ("ippo", "mappo") else 1
 
 
 def check_training_env_options(algo: str, options: dict[str, Any]) -> None:
     """``--env-opt`` checked by name and value (:func:`coisac_env.gym_env.check_env_options`),
     plus ``vec`` (``batched`` or ``dummy``, ppo) and ``scheduler`` (``vote`` or a delta in
-    [0, 1], mappo); ``scenario`` and ``render_mode`` are not env options of a run."""
+    [0, 1], ippo and mappo); ``scenario`` and ``render_mode`` are not env options of a run."""
     from coisac_env.gym_env import check_env_options
 
     for name in ("scenario", "render_mode"):
@@ -144,14 +178,19 @@ def make_training_env(cfg: TrainConfig, scenario: Scenario):
 
     ``ppo``: :func:`coisac_env.make_vec` (one batched simulator for all envs), or SB3's
     ``DummyVecEnv`` of CoISAC-v0 envs with ``env_kwargs["vec"] = "dummy"``.
-    ``mappo``: the parameter-sharing adapter over the UAV agents (:mod:`agents.mappo`).
+    ``ippo``: the parameter-sharing adapter over the UAV agents (:mod:`agents.ippo`);
+    ``mappo``: the same with the global state in every slot's input (:mod:`agents.mappo`).
     """
     kw = dict(cfg.env_kwargs)
     vec = kw.pop("vec", "batched")
+    if cfg.algo == "ippo":
+        from agents import ippo
+
+        return ippo.make_shared_vec_env(scenario, cfg.n_envs, seed=cfg.seed, **kw)
     if cfg.algo == "mappo":
         from agents import mappo
 
-        return mappo.make_shared_vec_env(scenario, cfg.n_envs, seed=cfg.seed, **kw)
+        return mappo.make_mappo_vec_env(scenario, cfg.n_envs, seed=cfg.seed, **kw)
     if vec == "batched":
         from stable_baselines3.common.vec_env import VecMonitor
 
@@ -174,10 +213,14 @@ def make_policy(cfg: TrainConfig, model: Any, scenario: Scenario):
     kw = {k: v for k, v in cfg.env_kwargs.items() if k not in ("vec", "randomize")}
     if cfg.algo == "ppo":
         policy = SB3Policy(model, name="ppo")
-    else:
-        from agents.mappo import SharedPolicy
+    elif cfg.algo == "ippo":
+        from agents.ippo import SharedPolicy
 
-        policy = SharedPolicy(model, name="mappo")
+        policy = SharedPolicy(model, name="ippo")
+    else:
+        from agents.mappo import MAPPOPolicy
+
+        policy = MAPPOPolicy(model, name="mappo")
     policy.env_kwargs = kw
     return policy
 
@@ -232,8 +275,12 @@ def _save_model(model: Any, path: Path) -> None:
 
 
 def _make_callback(cfg: TrainConfig, scenario: Scenario, out: Path, start_wall: float, total: int):
+    """The training callback; every step count it sees or writes is in env steps (SB3's
+    ``num_timesteps`` divided by :func:`agents_per_step`)."""
     from stable_baselines3.common.callbacks import BaseCallback
     from tqdm.auto import tqdm
+
+    per_step = agents_per_step(cfg.algo, scenario)
 
     class TrainCallback(BaseCallback):
         """Progress bar, periodic evaluation (progress.csv, best model) and checkpoints."""
@@ -246,8 +293,12 @@ def _make_callback(cfg: TrainConfig, scenario: Scenario, out: Path, start_wall: 
             self.best = -math.inf
             self.last_row: dict[str, Any] | None = None
 
+        @property
+        def env_steps(self) -> int:
+            return int(self.model.num_timesteps) // per_step
+
         def _on_training_start(self) -> None:
-            now = self.num_timesteps
+            now = self.env_steps
             self.bar = tqdm(total=total, initial=now, unit="step", desc=f"train {cfg.algo}", dynamic_ncols=True,
                             mininterval=2.0, disable=os.environ.get("COISAC_NO_PROGRESS") == "1")  # fmt: skip
             self.next_eval = now + cfg.eval_every if cfg.eval_every else math.inf
@@ -261,15 +312,16 @@ def _make_callback(cfg: TrainConfig, scenario: Scenario, out: Path, start_wall: 
                     self.best = -math.inf  # unreadable: the next good evaluation replaces it
 
         def _on_step(self) -> bool:
-            self.bar.update(self.training_env.num_envs)
+            self.bar.update(self.training_env.num_envs // per_step)
+            steps = self.env_steps
             stop = bool(cfg.max_minutes) and time.time() - start_wall > 60.0 * cfg.max_minutes
-            if self.num_timesteps >= self.next_eval:
+            if steps >= self.next_eval:
                 # the last step's evaluation is the final one, after learn() (the model's last update)
-                if self.num_timesteps < total and not stop:
+                if steps < total and not stop:
                     self.evaluate()
                 self.next_eval += cfg.eval_every
-            if self.num_timesteps >= self.next_ckpt:
-                _save_model(self.model, out / "checkpoints" / f"model_{self.num_timesteps}.zip")
+            if steps >= self.next_ckpt:
+                _save_model(self.model, out / "checkpoints" / f"model_{steps}.zip")
                 self.next_ckpt += cfg.checkpoint_every
             return not stop
 
@@ -280,8 +332,9 @@ def _make_callback(cfg: TrainConfig, scenario: Scenario, out: Path, start_wall: 
             budget = all(not any(v.constraint == "radar_mi" for v in ev.violations) for ev in evs)
             viol = float(np.mean([sum(v.constraint != "radar_mi" for v in ev.violations) for ev in evs]))
             rewards = [info["r"] for info in self.model.ep_info_buffer] if self.model.ep_info_buffer else []
+            steps = self.env_steps
             row = {
-                "timesteps": self.num_timesteps,
+                "timesteps": steps,
                 "wall_s": round(time.time() - start_wall, 2),
                 "sum_rate": rate,
                 "radar_mi": float(np.mean([ev.radar_mi for ev in evs])),
@@ -298,9 +351,11 @@ def _make_callback(cfg: TrainConfig, scenario: Scenario, out: Path, start_wall: 
                 self.best = rate
                 _save_model(self.model, out / "best_model.zip")
                 write_plan(out / "best_plan.json", plans[0])
-                write_json_atomic(out / "best.json", {"timesteps": self.num_timesteps, "sum_rate": rate})
+                write_json_atomic(out / "best.json", {"timesteps": steps, "sum_rate": rate})
             ratio = f" ({100 * row['ratio']:.1f}% of ref)" if row["ratio"] else ""
-            self.bar.set_postfix_str(f"rate {rate:.1f}{ratio} MI {row['radar_mi']:.1f} viol {viol:g}", refresh=False)
+            if self.bar is not None:
+                self.bar.set_postfix_str(f"rate {rate:.1f}{ratio} MI {row['radar_mi']:.1f} viol {viol:g}",
+                                         refresh=False)  # fmt: skip
             self.last_row = row
             return row
 
@@ -333,7 +388,7 @@ def _latest_checkpoint(out: Path) -> Path | None:
 
 #: The files a run writes: a new (not resumed) run in the same folder starts without them.
 RUN_FILES = ("progress.csv", "best.json", "best_model.zip", "best_plan.json", "eval_plan.json", "model.zip",
-             "state.json", "learning_curve.png")  # fmt: skip
+             "state.json", "learning_curve.png", "bc.json")  # fmt: skip
 
 
 def _clear_run(out: Path) -> None:
@@ -358,7 +413,11 @@ def _check_resume(cfg: TrainConfig, out: Path) -> Path:
     cfg_file = out / "config.json"
     if not cfg_file.is_file():
         raise InputError(f"--resume: {str(out)!r} has no config.json (not a run folder); drop --resume to start one")
-    read_run_config(cfg_file)  # readable and well formed (a truncated file is refused here)
+    if read_run_config(cfg_file).get("legacy_algo"):  # readable and well formed (a truncated file is refused here)
+        raise InputError(
+            f"--resume: {str(out)!r} is a run of the old 'mappo' (now 'ippo', a local critic), whose steps count "
+            "agent steps; it cannot be continued, start a new run (its model still loads for compare as ippo)"
+        )
     saved = json.loads(cfg_file.read_text())
     for key in ("scenario", "algo", "hyperparameters", "env_kwargs", "n_envs"):
         if saved.get(key) != asdict(cfg)[key]:
@@ -379,15 +438,17 @@ def train(cfg: TrainConfig, resume: bool = False, trust_model: bool = False) -> 
     checkpoints) are removed first, so that ``progress.csv`` is this run's alone. With
     ``resume``, the run continues from its newest checkpoint (an error when there is none, or
     when ``config.json`` is unreadable or differs); the checkpoint is loaded without running
-    code from it (:func:`agents.model_file.resume_model`) unless ``trust_model``.
+    code from it (:func:`agents.model_file.resume_model`) unless ``trust_model``. With
+    ``cfg.pretrain`` (and not ``resume``) the fresh network is pretrained on the plans first
+    (:mod:`agents.bc`), ``bc.json`` records how, and the pretrained policy is evaluated at step 0.
 
     Returns:
-        ``{"out", "timesteps", "wall_s", "final": last evaluation row, "best": best.json or None}``.
+        ``{"out", "timesteps" (env steps), "wall_s", "final": last evaluation row, "best":
+        best.json or None, "bc": bc.json's content or None}``.
     """
     import torch
 
     from agents.model_file import resume_model
-    from agents.ppo import make_ppo
 
     torch.set_num_threads(int(os.environ.get("COISAC_TORCH_THREADS", "1")))
     out = Path(cfg.out)
@@ -398,6 +459,11 @@ def train(cfg: TrainConfig, resume: bool = False, trust_model: bool = False) -> 
         if ref.scenario != scenario:
             raise InputError(f"--reference: {cfg.reference_plan!r} is a plan for another scenario")
         cfg.reference_sum_rate = ref.evaluate().sum_rate
+    plans = None
+    if cfg.pretrain and not resume:
+        from agents.bc import read_plans
+
+        plans = read_plans(cfg.pretrain, scenario)  # every file checked before anything is written
     loaded = _check_resume(cfg, out) if resume else None
     try:
         out.mkdir(parents=True, exist_ok=True)
@@ -410,20 +476,27 @@ def train(cfg: TrainConfig, resume: bool = False, trust_model: bool = False) -> 
     env = make_training_env(cfg, scenario)
     tb = out / "tb"
     start = time.time()
+    per_step = agents_per_step(cfg.algo, scenario)
     if loaded is not None:
         model = resume_model(loaded, env, cfg.algo, scenario, cfg.hyperparameters, cfg.seed, tb, trust=trust_model)
         # rows past the checkpoint (an interrupted run's) are redone: drop them
         progress = out / "progress.csv"
         rows = _read_progress(progress)
-        if any(int(r["timesteps"]) > model.num_timesteps for r in rows):
-            _write_progress(progress, [r for r in rows if int(r["timesteps"]) <= model.num_timesteps])
+        done = int(model.num_timesteps) // per_step
+        if any(int(r["timesteps"]) > done for r in rows):
+            _write_progress(progress, [r for r in rows if int(r["timesteps"]) <= done])
     else:
-        model = make_ppo(env, seed=cfg.seed, tensorboard_log=tb, **cfg.hyperparameters)
-    done = int(model.num_timesteps)
-    remaining = max(0, cfg.timesteps - done)
+        model = make_model(cfg, env, scenario, tb)
     callback = _make_callback(cfg, scenario, out, start, cfg.timesteps)
+    bc = None
+    if plans is not None:
+        bc = _pretrain(cfg, model, plans, out)
+        callback.init_callback(model)
+        callback.evaluate()  # the cloned policy, at step 0
+    done = int(model.num_timesteps) // per_step
+    remaining = max(0, cfg.timesteps - done)
     if remaining > 0:
-        model.learn(total_timesteps=remaining, callback=callback, reset_num_timesteps=loaded is None,
+        model.learn(total_timesteps=remaining * per_step, callback=callback, reset_num_timesteps=loaded is None,
                     tb_log_name=cfg.algo, progress_bar=False)  # fmt: skip
     else:
         callback.init_callback(model)
@@ -431,25 +504,95 @@ def train(cfg: TrainConfig, resume: bool = False, trust_model: bool = False) -> 
     final = callback.evaluate()  # always end on an evaluation of the final model
     callback._on_training_end()
     _save_model(model, out / "model.zip")
-    write_json_atomic(out / "state.json", {"timesteps": int(model.num_timesteps)})
+    steps = int(model.num_timesteps) // per_step
+    write_json_atomic(out / "state.json", {"timesteps": steps})
     env.close()
     from train.curves import plot_progress
 
     plot_progress(out / "progress.csv", out / "learning_curve.png", title=f"{cfg.algo} on {cfg.scenario_name}")
     best = json.loads((out / "best.json").read_text()) if (out / "best.json").is_file() else None
-    return {"out": str(out), "timesteps": int(model.num_timesteps), "wall_s": time.time() - start,
-            "final": final, "best": best}  # fmt: skip
+    return {"out": str(out), "timesteps": steps, "wall_s": time.time() - start, "final": final, "best": best,
+            "bc": bc}  # fmt: skip
+
+
+def make_model(cfg: TrainConfig, env: Any, scenario: Scenario, tensorboard_log: Path | None = None):
+    """A fresh SB3 PPO of ``cfg.algo`` on ``env``: MAPPO's centralized-critic network
+    (:func:`agents.mappo.make_mappo`), else the plain ``MlpPolicy`` (:func:`agents.ppo.make_ppo`)."""
+    if cfg.algo == "mappo":
+        from agents.mappo import make_mappo
+
+        return make_mappo(env, scenario, seed=cfg.seed, tensorboard_log=tensorboard_log, **cfg.hyperparameters)
+    from agents.ppo import make_ppo
+
+    return make_ppo(env, seed=cfg.seed, tensorboard_log=tensorboard_log, **cfg.hyperparameters)
+
+
+def _pretrain(cfg: TrainConfig, model: Any, plans: list[Plan], out: Path) -> dict[str, Any]:
+    """Behaviour cloning of ``plans`` into ``model.policy`` (:mod:`agents.bc`); writes ``bc.json``."""
+    from agents.bc import demonstrations, pretrain
+
+    start = time.time()
+    demo = demonstrations(plans, cfg.algo, cfg.env_kwargs, gamma=float(cfg.hyperparameters["gamma"]))
+    stats = pretrain(model.policy, demo, epochs=cfg.pretrain_epochs, seed=cfg.seed)
+    record = {
+        "plans": list(cfg.pretrain), "plan_sum_rate": demo.plan_sum_rate, "replayed_sum_rate": demo.replayed_sum_rate,
+        "max_deviation_m": demo.max_deviation_m, **stats, "wall_s": round(time.time() - start, 2),
+    }  # fmt: skip
+    write_json_atomic(out / "bc.json", record)
+    return record
 
 
 # --- command line --------------------------------------------------------------------------------
+
+
+#: One line per env option in ``train --help`` (options without a line here show their default only).
+_ENV_OPTION_NOTES = {
+    "mi_min_bits": "radar-MI budget in bits (null: the scenario's; --mi-min sets the scenario's)",
+    "power": "inner power allocator: optimized or uniform",
+    "mi_shield": "raise delta when the MI budget needs it",
+    "randomize": "redraw start and end points at every reset (true/false)",
+    "replay": "a plan (JSON object) whose delta and powers the env replays",
+    "replay_mode": "powers (motion from the actions) or full (the plan's trajectory too)",
+    "rate_scale": "reward per bit/s/Hz of sum rate (null: 1 / (10 K))",
+    "separation_penalty": "reward penalty per D_min of separation shortfall",
+    "mi_penalty": "reward penalty for missing the whole MI budget",
+}
+
+
+def env_options_help() -> str:
+    """The ``--env-opt`` names with their defaults in a run (the env's, or :data:`TRAIN_ENV_DEFAULTS`)."""
+    import inspect
+
+    from coisac_env.gym_env import ENV_OPTIONS, CoISACEnv
+
+    params = inspect.signature(CoISACEnv.__init__).parameters
+    rows = []
+    for name in ENV_OPTIONS:
+        if name in ("scenario", "render_mode"):
+            continue
+        default = TRAIN_ENV_DEFAULTS.get(name, params[name].default if name in params else None)
+        note = _ENV_OPTION_NOTES.get(name, "")
+        env_default = params[name].default if name in params else None
+        if name in TRAIN_ENV_DEFAULTS and TRAIN_ENV_DEFAULTS[name] != env_default:
+            note += f" (on in train and demo; the env's own default is {json.dumps(env_default)})"
+        rows.append((f"{name}={json.dumps(default)}", note))
+    rows.append(('vec="batched"', "ppo only: batched (one simulator for all envs) or dummy (SB3 DummyVecEnv)"))
+    rows.append(('scheduler="vote"', "ippo and mappo only: vote (each UAV votes, delta = (mean + 1) / 2) or a "
+                 "constant delta in [0, 1]"))  # fmt: skip
+    width = max(len(r[0]) for r in rows)
+    return "env options (--env-opt KEY=VALUE, JSON values) and their defaults in a run:\n" + "\n".join(
+        f"  {key:<{width}s}  {note}".rstrip() for key, note in rows
+    )
 
 
 def add_train_args(p: argparse.ArgumentParser) -> None:
     from coisac_env.cli import add_scenario_args
 
     add_scenario_args(p)
-    p.add_argument("--algo", choices=ALGOS, default="ppo", help="ppo (single agent) or mappo (shared UAV policy)")
-    p.add_argument("--timesteps", type=int, default=50_000, help="total env steps")
+    p.add_argument("--algo", choices=ALGOS, default="ppo",
+                   help="ppo (one policy for all UAVs and delta), ippo (one shared UAV policy, local critic) or "
+                        "mappo (shared UAV policy, critic on the global state)")  # fmt: skip
+    p.add_argument("--timesteps", type=int, default=50_000, help="total env steps (slots), for every algorithm")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out", required=True, metavar="runs/NAME", help="run folder")
     p.add_argument("--n-envs", type=int, default=8, help="parallel envs")
@@ -459,7 +602,12 @@ def add_train_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--hp", action="append", default=[], metavar="KEY=VALUE",
                    help="PPO hyperparameter override (JSON value), e.g. learning_rate=1e-4; repeatable")  # fmt: skip
     p.add_argument("--env-opt", action="append", default=[], metavar="KEY=VALUE",
-                   help="env constructor option (JSON value); repeatable")  # fmt: skip
+                   help="env constructor option (JSON value); repeatable; the options and their defaults are "
+                        "listed below")  # fmt: skip
+    p.add_argument("--pretrain", nargs="+", default=[], metavar="PLAN.json",
+                   help="behaviour cloning first: replay these coisac-plan/1 files (e.g. coisac optimize's), fit the "
+                        "policy's mean action and value to them, then fine-tune with PPO")  # fmt: skip
+    p.add_argument("--pretrain-epochs", type=int, default=300, help="passes over the cloned pairs (with --pretrain)")
     p.add_argument("--reference", default="", metavar="PLAN.json",
                    help="plan (e.g. AO-SCA's) whose sum rate progress.csv's ratio divides by")  # fmt: skip
     p.add_argument("--max-minutes", type=float, default=0.0, help="stop after this much wall time (0: no limit)")
@@ -469,8 +617,14 @@ def add_train_args(p: argparse.ArgumentParser) -> None:
                         "code in the file (only for files you made; default: weights only)")  # fmt: skip
 
 
+def parser_kwargs() -> dict[str, Any]:
+    """``description``, ``epilog`` (:func:`env_options_help`) and the formatter of the train parser."""
+    return {"description": __doc__.splitlines()[0], "epilog": env_options_help(),
+            "formatter_class": argparse.RawDescriptionHelpFormatter}  # fmt: skip
+
+
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="coisac train", description=__doc__.splitlines()[0])
+    p = argparse.ArgumentParser(prog="coisac train", **parser_kwargs())
     add_train_args(p)
     return p
 
@@ -484,8 +638,9 @@ def config_from_args(args: argparse.Namespace) -> TrainConfig:
         scenario=sc.to_dict(), scenario_name=args.scenario, algo=args.algo, timesteps=args.timesteps,
         seed=args.seed, out=args.out, n_envs=args.n_envs, eval_every=args.eval_every,
         eval_episodes=args.eval_episodes, checkpoint_every=args.checkpoint_every, hyperparameters=hp,
-        env_kwargs=parse_pairs(args.env_opt, "--env-opt"), reference_plan=args.reference,
-        max_minutes=args.max_minutes,
+        env_kwargs={**TRAIN_ENV_DEFAULTS, **parse_pairs(args.env_opt, "--env-opt")}, reference_plan=args.reference,
+        max_minutes=args.max_minutes, pretrain=list(getattr(args, "pretrain", []) or []),
+        pretrain_epochs=getattr(args, "pretrain_epochs", 300),
     )  # fmt: skip
 
 
@@ -496,6 +651,10 @@ def main(args: argparse.Namespace | Sequence[str] | None = None) -> dict[str, An
     result = train(config_from_args(args), resume=args.resume, trust_model=getattr(args, "trust_model", False))
     f = result["final"]
     ratio = f" = {100 * f['ratio']:.1f}% of the reference" if f.get("ratio") else ""
+    bc = result.get("bc")
+    if bc:
+        print(f"pretrained on {len(bc['plans'])} plan(s), {bc['pairs']} pairs: action MSE "
+              f"{bc['action_mse_before']:.4f} -> {bc['action_mse_after']:.4f} ({bc['wall_s']:.0f} s)")  # fmt: skip
     print(f"trained {result['timesteps']} steps in {result['wall_s']:.0f} s -> {result['out']}")
     print(f"final: sum rate {f['sum_rate']:.2f}{ratio}, radar MI {f['radar_mi']:.2f} (budget {f['mi_min']:g}), "
           f"budget {'met' if f['budget_met'] else 'MISSED'}, violations {f['violations']:g}")  # fmt: skip

@@ -99,17 +99,20 @@ def test_replay_reproduces_a_plan_policy():
     assert ep.scheme == "greedy" and ep.evaluate().sum_rate == pytest.approx(plan.evaluate().sum_rate, rel=1e-12)
 
 
-def test_mappo_trains_and_its_episode_is_the_parallel_envs(tmp_path, monkeypatch):
+@pytest.mark.parametrize(("algo", "policy_class"), [("ippo", "SharedPolicy"), ("mappo", "MAPPOPolicy")])
+def test_multi_agent_trains_and_its_episode_is_the_parallel_envs(tmp_path, monkeypatch, algo, policy_class):
     monkeypatch.setenv("COISAC_NO_PROGRESS", "1")
     from agents.registry import load_learned
     from train.main import main
 
-    out = tmp_path / "mappo"
-    result = main([*SMALL, *TINY, "--algo", "mappo", "--timesteps", "192", "--eval-every", "0",
+    out = tmp_path / algo
+    result = main([*SMALL, *TINY, "--algo", algo, "--timesteps", "192", "--eval-every", "0",
                    "--checkpoint-every", "0", "--out", str(out)])  # fmt: skip
-    assert result["timesteps"] >= 192 and (out / "model.zip").is_file()
-    policy = load_learned("mappo", out / "model.zip")
-    assert type(policy).__name__ == "SharedPolicy"
+    # env steps: 2 games x 64 steps per rollout = 128 env steps (384 agent samples), so 2 rollouts
+    assert result["timesteps"] == 256 and (out / "model.zip").is_file()
+    assert json.loads((out / "state.json").read_text())["timesteps"] == 256
+    policy = load_learned(algo, out / "model.zip")
+    assert type(policy).__name__ == policy_class
     plan, _ = run_episode(policy, small(), episode=10_000)
     with open(out / "progress.csv") as fh:
         last = list(csv.DictReader(fh))[-1]
