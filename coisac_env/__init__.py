@@ -34,7 +34,9 @@ def _register() -> None:
 
     if "CoISAC-v0" not in gymnasium.registry:
         # The horizon is the env's own termination after N steps: no TimeLimit.
-        gymnasium.register(id="CoISAC-v0", entry_point="coisac_env.gym_env:CoISACEnv")
+        # gym.make_vec(..., vectorization_mode="vector_entry_point"): the batched simulator
+        gymnasium.register(id="CoISAC-v0", entry_point="coisac_env.gym_env:CoISACEnv",
+                           vector_entry_point="coisac_env.vector:CoISACVectorEnv")  # fmt: skip
     if "CoISAC-v0" not in pettingzoo.parallel_registry:  # pettingzoo.make("parallel", "CoISAC-v0")
         pettingzoo.register("parallel", "CoISAC-v0", entry_point="coisac_env.parallel_env:CoISACParallelEnv")
 

@@ -25,6 +25,7 @@ __all__ = [
     "action_array",
     "action_to_controls",
     "check_env_options",
+    "check_reset_options",
     "controls_to_action",
     "make_simulator",
     "resolve_scenario",
@@ -94,6 +95,19 @@ def check_env_options(options: Mapping[str, Any], extra: tuple[str, ...] = ()) -
     for name in ("separation_penalty", "mi_penalty"):
         if name in o:
             _weight(name, o[name])
+
+
+def check_reset_options(options: Any, where: str = "reset") -> None:
+    """None or an empty dict; anything else raises :class:`InputError` naming the option: no view
+    of the simulator takes reset options (the scenario, the budget and the randomization are
+    constructor options)."""
+    if options is None or (isinstance(options, dict) and not options):
+        return
+    if not isinstance(options, dict):
+        raise InputError(f"{where}: options must be a dict or None, got {type(options).__name__}")
+    name = next(iter(options))
+    raise InputError(f"{where}: options[{name!r}]={_short(options[name])}: CoISAC takes no reset options (the "
+                     "scenario, the budget and the randomization are constructor options)")  # fmt: skip
 
 
 def resolve_scenario(scenario: str | Scenario) -> Scenario:
@@ -405,6 +419,7 @@ class CoISACEnv(gym.Env):
         return self.sim.episode_scenario(0)
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+        check_reset_options(options)  # before anything changes
         super().reset(seed=seed)
         self.sim.reset(rngs=self.np_random)
         self._last = None

@@ -30,6 +30,19 @@ divided by the same scale):
 
 Scheduler: action ``Box(-1, 1, (1,))`` with delta = (a + 1) / 2; observation: CoISAC-v0's.
 
+Global state
+------------
+
+``state()`` is the mission's global state as one vector, ``state_space`` its
+``Box((6K + 2M + 3,), float32)``: exactly CoISAC-v0's observation of the same simulator
+(every UAV's position, end point and reach ratio, the BS positions, the slot fraction, the
+remaining MI fraction, every UAV's last log2(1 + gamma) / 20 and the last delta; the table in
+:class:`coisac_env.gym_env.CoISACEnv`), which is also the scheduler's observation. Every
+local observation is a function of it (tested), so a critic on the state (MAPPO,
+:mod:`agents.mappo`) sees everything any agent sees. It is defined at any time after
+``reset`` (after the last step it describes the finished mission: slot fraction past 1 is
+clipped to 1, MI and last rates as they ended).
+
 Actions
 -------
 
@@ -42,6 +55,7 @@ changes: the episode goes on as if that call had not been made.
 
 from __future__ import annotations
 
+import warnings
 from collections.abc import Mapping
 from typing import Any
 
@@ -161,6 +175,7 @@ class CoISACParallelEnv(ParallelEnv):
         self._observation_spaces[SCHEDULER] = spaces.Box(self.layout.low, self.layout.high, dtype=np.float32)
         self._action_spaces = {a: spaces.Box(-1.0, 1.0, shape=(2,), dtype=np.float32) for a in self.uav_agents}
         self._action_spaces[SCHEDULER] = spaces.Box(-1.0, 1.0, shape=(1,), dtype=np.float32)
+        self.state_space = spaces.Box(self.layout.low, self.layout.high, dtype=np.float32)
         self._rng = np.random.default_rng()
         self._last = None
 
@@ -177,6 +192,15 @@ class CoISACParallelEnv(ParallelEnv):
         return obs
 
     def reset(self, seed: int | None = None, options: dict[str, Any] | None = None):
+        if options is not None and not isinstance(options, Mapping):
+            raise InputError(f"reset: options must be a dict or None, got {type(options).__name__}")
+        if options:
+            # PettingZoo's own conformance tests (parallel_api_test, api_test) reset with
+            # options={"options": 1} and require that to work, so this view warns instead of
+            # raising InputError as the Gymnasium and SB3 views do (check_reset_options)
+            warnings.warn(f"reset: options {sorted(map(str, options))} ignored: CoISAC takes no reset options "
+                          "(the scenario, the budget and the randomization are constructor options)",
+                          UserWarning, stacklevel=2)  # fmt: skip
         if seed is not None:
             self._rng = np.random.default_rng(seed)
         self.sim.reset(rngs=self._rng)
@@ -236,6 +260,7 @@ class CoISACParallelEnv(ParallelEnv):
         return obs, rewards, terms, truncs, infos
 
     def state(self) -> np.ndarray:
+        """(6K + 2M + 3,) float32 global state, in ``state_space`` (see the module docstring)."""
         return self.layout.build(self.sim)[0]
 
     def episode_plan(self, scheme: str = "env") -> Plan:

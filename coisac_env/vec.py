@@ -20,6 +20,18 @@ envs go on as if that call had not been made.
 Both follow SB3's auto-reset semantics: when an episode ends, the returned observation is
 the first of the next episode and ``infos[i]["terminal_observation"]`` holds the last one
 (``"TimeLimit.truncated"`` is False: episodes end by termination after N steps).
+
+SB3's ``VecEnv`` contract (as ``DummyVecEnv`` keeps it):
+
+* ``reset_infos[i]`` is env i's reset info after ``reset()`` and after each auto-reset
+  (CoISAC-v0's reset info: ``mi_bits``, ``mi_remaining_bits``, ``episode_sum_rate``).
+* ``indices``: ``env_method("episode_plan", indices=...)`` (and ``"episode_scenario"``)
+  answers for each selected env (its game, for the parameter-sharing env); other methods
+  are not per-environment and raise :class:`InputError` rather than running once per index.
+  ``get_attr`` gives the shared attribute for every selected env; ``set_attr`` sets a shared
+  attribute, so it must select every env (else :class:`InputError`).
+* Reset options (``set_options``): none are taken; a non-empty one raises
+  :class:`InputError` at the next ``reset()``, before anything changes.
 """
 
 from __future__ import annotations
@@ -38,6 +50,7 @@ from coisac_env.gym_env import (
     action_array,
     action_to_controls,
     check_env_options,
+    check_reset_options,
     make_simulator,
     resolve_scenario,
     step_rewards,
@@ -76,13 +89,38 @@ class _BatchedBase(VecEnv):
     def _game_seeds(self) -> list[int | None]:
         raise NotImplementedError
 
+    #: Methods ``env_method`` answers per environment: name -> f(self, game, *args, **kwargs).
+    PER_ENV_METHODS = {
+        "episode_plan": lambda self, game, *a, **kw: self.episode_plan(game, *a, **kw),
+        "episode_scenario": lambda self, game: self.sim.episode_scenario(game),
+    }
+
+    def _game(self, i: int) -> int:
+        """The game (simulator row) of VecEnv slot ``i``."""
+        return i
+
+    def _reset_info(self, i: int) -> dict[str, Any]:
+        """CoISAC-v0's reset info of slot ``i``'s game."""
+        g = self._game(i)
+        return {"mi_bits": float(self.sim.mi_bits[g]), "mi_remaining_bits": float(self.sim.mi_remaining()[g]),
+                "episode_sum_rate": float(self.sim.total_rate[g])}  # fmt: skip
+
     def _reset_sim(self) -> None:
+        for i, options in enumerate(self._options):
+            check_reset_options(options, where=f"reset: env {i}")
         for g, seed in enumerate(self._game_seeds()):
             if seed is not None:
                 self._rngs[g] = np.random.default_rng(seed)
         self.sim.reset(rngs=self._rngs)
         self._reset_seeds()
         self._reset_options()
+        self.reset_infos = [self._reset_info(i) for i in range(self.num_envs)]
+
+    def _auto_reset(self, games_done: np.ndarray, slots_done: np.ndarray) -> None:
+        """Reset the finished games and refresh their slots' ``reset_infos``."""
+        self.sim.reset(mask=games_done, rngs=self._rngs)
+        for i in np.flatnonzero(slots_done):
+            self.reset_infos[i] = self._reset_info(int(i))
 
     def _advance(self, vel: np.ndarray, delta: np.ndarray):
         res = self.sim.step(vel, delta)
@@ -119,10 +157,18 @@ class _BatchedBase(VecEnv):
         return [getattr(self, attr_name, None) for _ in self._get_indices(indices)]
 
     def set_attr(self, attr_name: str, value: Any, indices=None) -> None:
+        chosen = set(self._get_indices(indices))
+        if chosen != set(range(self.num_envs)):
+            raise InputError(f"set_attr: {attr_name!r} is shared by every env of this VecEnv (one simulator); "
+                             f"it cannot be set for envs {sorted(chosen)} alone")  # fmt: skip
         setattr(self, attr_name, value)
 
     def env_method(self, method_name: str, *method_args, indices=None, **method_kwargs) -> list[Any]:
-        return [getattr(self, method_name)(*method_args, **method_kwargs) for _ in self._get_indices(indices)]
+        method = self.PER_ENV_METHODS.get(method_name)
+        if method is None:
+            raise InputError(f"env_method: {method_name!r} is not a per-environment method of this VecEnv "
+                             f"(known: {', '.join(self.PER_ENV_METHODS)})")  # fmt: skip
+        return [method(self, self._game(i), *method_args, **method_kwargs) for i in self._get_indices(indices)]
 
     def env_is_wrapped(self, wrapper_class: type[gym.Wrapper], indices=None) -> list[bool]:
         return [False for _ in self._get_indices(indices)]
@@ -184,7 +230,7 @@ class CoISACVecEnv(_BatchedBase):
             for i in np.flatnonzero(done):
                 infos[i]["terminal_observation"] = obs[i].copy()
                 infos[i]["TimeLimit.truncated"] = False
-            self.sim.reset(mask=done, rngs=self._rngs)
+            self._auto_reset(done, done)
             obs = self.layout.build(self.sim)
         return obs, reward, done, infos
 
@@ -230,6 +276,9 @@ class SharedUAVVecEnv(_BatchedBase):
         )
         self.k = k
         self._ids = np.broadcast_to(np.eye(k, dtype=np.float32), (n_games, k, k))
+
+    def _game(self, i: int) -> int:
+        return i // self.k
 
     def _game_seeds(self) -> list[int | None]:
         # the seed of game g is the seed given to its first UAV slot
@@ -278,6 +327,6 @@ class SharedUAVVecEnv(_BatchedBase):
                 infos[i]["TimeLimit.truncated"] = False
                 infos[i]["episode_sum_rate"] = float(self.sim.total_rate[i // k])
                 infos[i]["mi_bits"] = float(self.sim.mi_bits[i // k])
-            self.sim.reset(mask=res.done, rngs=self._rngs)
+            self._auto_reset(res.done, done)
             obs = self._obs()
         return obs, rewards, done, infos
