@@ -23,9 +23,13 @@ the share of episodes meeting the budget and the share with no violation at all.
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import io
 import math
+import threading
+import time
+import warnings
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -44,6 +48,8 @@ __all__ = [
     "write_results",
     "save_figures",
     "run_comparison",
+    "quiet_solvers",
+    "heartbeat",
     "SUMMARY_FIELDS",
     "EPISODE_FIELDS",
 ]
@@ -139,20 +145,23 @@ def summarize(rows: Iterable[Mapping[str, Any]]) -> list[dict[str, Any]]:
 
 
 def format_table(summary: Sequence[Mapping[str, Any]], reference: str | None = "aosca") -> str:
-    """The summary as a fixed-width text table."""
+    """The summary as a fixed-width text table (the policy column as wide as the longest name,
+    at least 14; the ratio column as wide as its heading)."""
     ratio_head = f"/{reference}" if reference else "ratio"
+    w = max([14, *(len(str(r["policy"])) for r in summary)])
+    rw = max(8, len(ratio_head))
     head = (
-        f"{'policy':<14s} {'eps':>4s} {'sum rate':>10s} {'± std':>8s} {'radar MI':>9s} {'budget':>7s} "
-        f"{'viol.':>6s} {'feasible':>8s} {'ms/slot':>9s} {ratio_head:>8s} {'/bound':>7s}"
+        f"{'policy':<{w}s} {'eps':>4s} {'sum rate':>10s} {'± std':>8s} {'radar MI':>9s} {'budget':>7s} "
+        f"{'viol.':>6s} {'feasible':>8s} {'ms/slot':>9s} {ratio_head:>{rw}s} {'/bound':>7s}"
     )
     lines = [head, "-" * len(head)]
     for r in summary:
         ratio = "-" if r["ratio"] is None else f"{100 * r['ratio']:7.1f}%"
         to_bound = "-" if r.get("bound_ratio") is None else f"{100 * r['bound_ratio']:6.1f}%"
         lines.append(
-            f"{r['policy']:<14s} {r['episodes']:>4d} {r['sum_rate']:>10.2f} {r['sum_rate_std']:>8.2f} "
+            f"{r['policy']:<{w}s} {r['episodes']:>4d} {r['sum_rate']:>10.2f} {r['sum_rate_std']:>8.2f} "
             f"{r['radar_mi']:>9.2f} {100 * r['budget_met_share']:>6.0f}% {r['violations']:>6.2f} "
-            f"{100 * r['feasible_share']:>7.0f}% {r['decision_ms_per_slot']:>9.3f} {ratio:>8s} {to_bound:>7s}"
+            f"{100 * r['feasible_share']:>7.0f}% {r['decision_ms_per_slot']:>9.3f} {ratio:>{rw}s} {to_bound:>7s}"
         )
     return "\n".join(lines)
 
@@ -214,6 +223,43 @@ def save_figures(out: str | Path, episodes: Sequence[Episode], max_scenarios: in
     return paths
 
 
+@contextlib.contextmanager
+def quiet_solvers():
+    """Silence the ``RuntimeWarning`` s cvxpy emits while the oracle solves (its inaccuracies are
+    recorded in the solve's status; the warnings only clutter the comparison's output)."""
+    with warnings.catch_warnings():
+        warnings.filterwarnings("ignore", category=RuntimeWarning, module=r"cvxpy(\.|$)")
+        yield
+
+
+#: Seconds between the "still working" lines of a long solve.
+HEARTBEAT_S = 15.0
+
+
+@contextlib.contextmanager
+def heartbeat(progress: Callable[[str], None] | None, label: str, every_s: float | None = None):
+    """While the block runs, call ``progress(f"{label}: still working ({t} s)")`` every ``every_s``
+    seconds (default :data:`HEARTBEAT_S`; nothing without ``progress``)."""
+    every_s = HEARTBEAT_S if every_s is None else every_s
+    if progress is None:
+        yield
+        return
+    stop = threading.Event()
+    start = time.perf_counter()
+
+    def beat() -> None:
+        while not stop.wait(every_s):
+            progress(f"{label}: still working ({time.perf_counter() - start:.0f} s)")
+
+    thread = threading.Thread(target=beat, daemon=True)
+    thread.start()
+    try:
+        yield
+    finally:
+        stop.set()
+        thread.join()
+
+
 #: ``rollout(policy, scenario, episode) -> (plan, decision_time_s)``
 Rollout = Callable[[Any, Scenario, int], tuple[Plan, float]]
 
@@ -243,7 +289,8 @@ def run_comparison(
         reference: the policy whose sum rate is the ratio's denominator (None: no ratio).
         config: recorded in ``results.json``.
         figures: draw ``compare_<scenario>.png``.
-        progress: called with a short message after each episode.
+        progress: called with a short message before a plan policy computes its plan (an
+            AO-SCA solve can take minutes), every :data:`HEARTBEAT_S` s while it does, and after each episode.
         bound: scenario -> its upper bound on the sum rate (None: no ``bound_ratio``).
 
     Returns:
@@ -267,7 +314,11 @@ def run_comparison(
             for e in range(episodes):
                 deterministic = not hasattr(policy, "act")
                 if cached is None or not deterministic:
-                    cached = rollout(policy, sc, e)
+                    label = f"{sc_name} {pol_name}"
+                    if progress and deterministic:
+                        progress(f"{label}: computing its plan (an AO-SCA solve takes minutes unless cached) ...")
+                    with quiet_solvers(), heartbeat(progress, label):
+                        cached = rollout(policy, sc, e)
                 plan, seconds = cached
                 if plan.scheme != pol_name:
                     plan = Plan(plan.scenario, plan.trajectory, plan.delta, plan.comm_power, plan.sensing_power,
@@ -276,7 +327,12 @@ def run_comparison(
                 if progress:
                     progress(f"{sc_name} {pol_name} episode {e}")
     refs = {ep.scenario: ep.plan for ep in eps if reference is not None and ep.policy == reference and ep.episode == 0}
-    bounds = {name: (bound(sc) if bound is not None else None) for name, sc in scenarios.items()}
+    bounds: dict[str, float | None] = {}
+    for name, sc in scenarios.items():
+        if bound is not None and progress:
+            progress(f"{name}: upper bound ...")
+        with quiet_solvers(), heartbeat(progress, f"{name} upper bound"):
+            bounds[name] = bound(sc) if bound is not None else None
     rows = []
     for ep in eps:
         path = None

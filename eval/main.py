@@ -15,6 +15,7 @@ from __future__ import annotations
 import argparse
 import json
 import re
+import sys
 import time
 from collections.abc import Sequence
 from pathlib import Path
@@ -103,6 +104,7 @@ def compare_main(args: argparse.Namespace | Sequence[str]) -> tuple[list[dict], 
     summary, rows = run_comparison(
         scenarios, policies, args.episodes, args.out, run_episode, reference=reference, config=config,
         figures=not args.no_figures, bound=None if getattr(args, "no_bound", False) else quick_bound,
+        progress=_progress,
     )  # fmt: skip
     label = f"{len(scenarios)} random scenarios (seeds {args.seeds})" if args.randomize else args.scenario
     print(f"comparison on {label}, R_min = {base.mi_min_bits:g} bits, {args.episodes} episode(s) per policy "
@@ -116,6 +118,11 @@ def compare_main(args: argparse.Namespace | Sequence[str]) -> tuple[list[dict], 
         + ("" if args.no_figures else ", compare_*.png")
     )
     return summary, rows
+
+
+def _progress(message: str) -> None:
+    """Progress of a comparison, on stderr (the table goes to stdout)."""
+    print(f"  {message}", file=sys.stderr, flush=True)
 
 
 def quick_bound(scenario) -> float | None:

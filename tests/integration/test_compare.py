@@ -174,3 +174,37 @@ def test_compare_with_aosca_reference(aosca_small, tmp_path, capsys):
         assert coisac(["evaluate", str(out / row["plan"]), "--json"]) == 0
         ev = json.loads(capsys.readouterr().out)
         assert row["sum_rate"] == pytest.approx(ev["sum_rate"], rel=1e-12)
+
+
+def test_compare_reports_progress_while_the_oracle_solves_and_fits_long_names(monkeypatch):
+    """Progress lines before and during a plan policy's solve, cvxpy's RuntimeWarnings silenced,
+    and a policy column as wide as the longest label."""
+    import time
+    import warnings
+
+    from agents.rollout import run_episode
+    from coisac_env.plan import straight_plan
+    from eval import compare
+
+    class SlowPlan:
+        name = "a-rather-long-policy-label"
+
+        def plan(self, scenario):
+            # a RuntimeWarning attributed to a cvxpy module, as cvxpy's own are
+            exec("import warnings; warnings.warn('dense', RuntimeWarning)", {"__name__": "cvxpy.expressions.leaf"})
+            time.sleep(0.35)
+            return straight_plan(scenario)
+
+    monkeypatch.setattr(compare, "HEARTBEAT_S", 0.1)
+    messages: list[str] = []
+    sc = get_scenario("paper-1", **{"num_slots": 6, "mi_min_bits": 5.0, "codebook.q": 3, "codebook.l": 4})
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        summary, _ = compare.run_comparison({"s": sc}, {SlowPlan.name: SlowPlan()}, 1, None, run_episode,
+                                            reference=None, progress=messages.append)  # fmt: skip
+        warnings.warn("not cvxpy's", RuntimeWarning, stacklevel=1)  # others still show
+    assert [str(w.message) for w in caught if issubclass(w.category, RuntimeWarning)] == ["not cvxpy's"]
+    assert messages[0].startswith("s a-rather-long-policy-label: computing its plan")
+    assert any("still working" in m for m in messages) and messages[-1].endswith("episode 0")
+    table = compare.format_table(summary, reference=None).splitlines()
+    assert table[2].startswith("a-rather-long-policy-label ") and len({len(line) for line in table}) == 1
