@@ -162,3 +162,30 @@ def test_a_new_run_in_the_same_folder_starts_over(tmp_path, monkeypatch):
     with open(out / "progress.csv") as fh:
         assert len(list(csv.DictReader(fh))) == 1
     assert [p.name for p in (out / "checkpoints").iterdir()] == ["model_128.zip"]
+
+
+def test_help_lists_every_env_option_with_its_default(capsys):
+    import inspect
+
+    from coisac_env.gym_env import ENV_OPTIONS, CoISACEnv
+
+    assert coisac(["train", "--help"]) == 0
+    text = capsys.readouterr().out
+    params = inspect.signature(CoISACEnv.__init__).parameters
+    for name in ENV_OPTIONS:
+        if name in ("scenario", "render_mode"):
+            continue
+        default = True if name == "mi_shield" else params[name].default
+        assert f"  {name}={json.dumps(default)} " in text, name
+    assert '  vec="batched" ' in text and '  scheduler="vote" ' in text
+    assert "ippo" in text and "mappo" in text
+
+
+def test_the_shield_default_is_the_same_in_train_and_demo():
+    from eval.main import DEMO_ENV_OPTIONS
+    from train.main import build_parser, config_from_args
+
+    cfg = config_from_args(build_parser().parse_args([*SMALL, "--out", "x"]))
+    assert cfg.env_kwargs == {"mi_shield": True} and DEMO_ENV_OPTIONS == {"mi_shield": True}
+    off = config_from_args(build_parser().parse_args([*SMALL, "--out", "x", "--env-opt", "mi_shield=false"]))
+    assert off.env_kwargs == {"mi_shield": False}
