@@ -6,14 +6,23 @@ before PPO fine-tunes the network:
 1. :func:`demonstrations` replays every ``coisac-plan/1`` file (read by
    :func:`coisac_env.plan.read_plan`: JSON, never unpickled) through the env the algorithm
    learns on, with the run's env options: at slot n the action is the one that moves every
-   UAV to the plan's q[n+1] with the plan's delta[n]
-   (:func:`coisac_env.gym_env.controls_to_action`; zero velocity on the last slot, whose
-   motion the env ignores). It records the env's observation before each step (what the
+   UAV to the plan's q[n+1] with the plan's delta[n] (:func:`tracking_action`, which is
+   :func:`coisac_env.gym_env.controls_to_action` for the plan's feasible moves; zero velocity
+   on the last slot, whose motion the env ignores). It records the env's observation before each step (what the
    policy will see when it acts), that action, and the discounted return that followed
    (sum_{t >= n} gamma^{t-n} r_t with the env's rewards). For ``ppo`` a pair is CoISAC-v0's
    (observation, action); for ``ippo`` and ``mappo`` every UAV gives one pair per slot:
    (local observation + one-hot id [+ global state for mappo], (vx, vy, vote)) with
    vote = 2 delta - 1 (the mean vote then gives the plan's delta).
+
+   One replay visits only the plan's own states, and a clone's small errors compound over
+   N slots into states it never saw (covariate shift; on paper-1 a clone fitted to 4e-4 mean
+   squared error still drifted 60 m from the plan). So ``noisy_replays`` more replays inject
+   Gaussian noise (std ``noise``, in units of V_max tau per axis) into the *executed*
+   velocities and label every state they visit with the *tracking* action: the velocity
+   toward the plan's q[n+1] from where the UAV actually is (scaled back to the unit disc),
+   with the plan's delta. This is DART (Laskey et al., "DART: Noise Injection for Robust
+   Imitation Learning", CoRL 2017) with the plan as the supervisor.
 2. :func:`pretrain` fits the policy's Gaussian mean to the actions and its value head to the
    returns by mean-squared error (Adam, mini-batches), leaving the log standard deviation
    as the hyperparameters set it, so PPO starts from the cloned behaviour with a value
@@ -37,7 +46,7 @@ from coisac_env.errors import InputError
 from coisac_env.plan import Plan, read_plan
 from coisac_env.scenario import Scenario
 
-__all__ = ["Demonstrations", "demonstrations", "read_plans", "pretrain"]
+__all__ = ["Demonstrations", "demonstrations", "read_plans", "pretrain", "tracking_action"]
 
 
 @dataclass
@@ -94,14 +103,30 @@ def _discounted(rewards: Sequence[float], gamma: float) -> np.ndarray:
     return out
 
 
-def _targets(plan: Plan, n: int) -> tuple[np.ndarray, float]:
-    """The plan's next positions (K, 2) after slot n (its own on the last slot) and delta[n]."""
+def tracking_action(plan: Plan, n: int, pos: np.ndarray) -> np.ndarray:
+    """(2K + 1,) float32 CoISAC-v0 action at slot n from positions ``pos`` (K, 2) m: each UAV's
+    velocity toward the plan's q[n+1] (its own position on the last slot) in units of V_max,
+    scaled back to the unit disc when farther than one move; then 2 delta[n] - 1."""
     traj = np.asarray(plan.trajectory, dtype=float)
-    return traj[min(n + 1, len(traj) - 1)], float(plan.delta[n])
+    step = (traj[min(n + 1, len(traj) - 1)] - pos) / plan.scenario.max_step_m
+    if n == len(traj) - 1:
+        step = np.zeros_like(step)
+    norm = np.linalg.norm(step, axis=-1, keepdims=True)
+    step = step / np.maximum(norm, 1.0)
+    return np.concatenate([step.ravel(), [2.0 * float(plan.delta[n]) - 1.0]]).astype(np.float32)
 
 
-def _replay_single(plan: Plan, env_kwargs: dict[str, Any], gamma: float):
-    from coisac_env.gym_env import CoISACEnv, controls_to_action
+def _noisy(action: np.ndarray, k: int, noise: float, rng: np.random.Generator | None) -> np.ndarray:
+    """``action`` with N(0, noise) added to its 2K velocity entries (delta untouched), clipped to [-1, 1]."""
+    if rng is None or noise == 0:
+        return action
+    out = action.copy()
+    out[: 2 * k] = np.clip(out[: 2 * k] + rng.normal(0.0, noise, 2 * k), -1.0, 1.0)
+    return out
+
+
+def _replay_single(plan: Plan, env_kwargs: dict[str, Any], gamma: float, noise: float = 0.0, rng=None):
+    from coisac_env.gym_env import CoISACEnv
 
     env = CoISACEnv(scenario=plan.scenario, **env_kwargs)
     obs, _ = env.reset(seed=0)
@@ -109,18 +134,17 @@ def _replay_single(plan: Plan, env_kwargs: dict[str, Any], gamma: float):
     xs, acts, rewards, dev = [], [], [], 0.0
     for n in range(sc.num_slots):
         dev = max(dev, float(np.max(np.linalg.norm(env.sim.pos[0] - plan.trajectory[n], axis=-1))))
-        nxt, delta = _targets(plan, n)
-        action = controls_to_action(env.sim.pos[0], nxt, np.asarray(delta), sc)
+        action = tracking_action(plan, n, env.sim.pos[0])
         xs.append(obs)
         acts.append(action)
-        obs, reward, _, _, _ = env.step(action)
+        obs, reward, _, _, _ = env.step(_noisy(action, sc.num_uavs, noise, rng))
         rewards.append(reward)
     return np.stack(xs), np.stack(acts), _discounted(rewards, gamma), float(env.sim.total_rate[0]), dev
 
 
-def _replay_agents(plan: Plan, env_kwargs: dict[str, Any], gamma: float, with_state: bool):
+def _replay_agents(plan: Plan, env_kwargs: dict[str, Any], gamma: float, with_state: bool, noise: float = 0.0,
+                   rng=None):  # fmt: skip
     from agents.ippo import agent_batch
-    from coisac_env.gym_env import controls_to_action
     from coisac_env.parallel_env import CoISACParallelEnv
 
     kw = dict(env_kwargs)
@@ -132,8 +156,7 @@ def _replay_agents(plan: Plan, env_kwargs: dict[str, Any], gamma: float, with_st
     xs, acts, rewards, dev = [], [], [], 0.0
     for n in range(sc.num_slots):
         dev = max(dev, float(np.max(np.linalg.norm(env.sim.pos[0] - plan.trajectory[n], axis=-1))))
-        nxt, delta = _targets(plan, n)
-        flat = controls_to_action(env.sim.pos[0], nxt, np.asarray(delta), sc)  # (2K + 1,)
+        flat = tracking_action(plan, n, env.sim.pos[0])  # (2K + 1,)
         vel = flat[:-1].reshape(len(uavs), 2)
         if scheduler == "vote":
             per_agent = np.concatenate([vel, np.full((len(uavs), 1), flat[-1])], axis=1)
@@ -143,7 +166,8 @@ def _replay_agents(plan: Plan, env_kwargs: dict[str, Any], gamma: float, with_st
             sched = 2.0 * float(scheduler) - 1.0
         xs.append(agent_batch(obs, uavs, env.state() if with_state else None))
         acts.append(per_agent)
-        actions = {a: per_agent[i, :2] for i, a in enumerate(uavs)}
+        executed = _noisy(flat, len(uavs), noise, rng)[:-1].reshape(len(uavs), 2)
+        actions = {a: executed[i] for i, a in enumerate(uavs)}
         actions["scheduler"] = np.array([sched], dtype=np.float32)
         obs, rew, _, _, _ = env.step(actions)
         rewards.append(rew[uavs[0]])
@@ -153,7 +177,8 @@ def _replay_agents(plan: Plan, env_kwargs: dict[str, Any], gamma: float, with_st
 
 
 def demonstrations(plans: Sequence[Plan], algo: str, env_kwargs: dict[str, Any] | None = None,
-                   gamma: float = 0.995) -> Demonstrations:  # fmt: skip
+                   gamma: float = 0.995, noisy_replays: int = 0, noise: float = 0.2,
+                   seed: int = 0) -> Demonstrations:  # fmt: skip
     """Replay ``plans`` through ``algo``'s env (see the module docstring).
 
     Args:
@@ -162,23 +187,44 @@ def demonstrations(plans: Sequence[Plan], algo: str, env_kwargs: dict[str, Any] 
         env_kwargs: the run's env options (``vec`` and ``randomize`` are dropped: a plan is
             replayed on its own scenario; ``scheduler`` for the multi-agent algorithms).
         gamma: the discount of the returns (the run's PPO ``gamma``).
+        noisy_replays: further replays per plan with noise in the executed velocities, every
+            visited state labelled with the tracking action (DART; module docstring).
+        noise: the noise's standard deviation per velocity entry (units of V_max).
+        seed: seeds the noise.
+
+    Returns:
+        The pairs of the clean replays first, then those of the noisy ones (plan by plan);
+        the per-plan figures are the clean replay's.
     """
+    for name, value, low in (("noisy_replays", noisy_replays, 0), ("seed", seed, 0)):
+        if isinstance(value, bool) or not isinstance(value, int) or value < low:
+            raise InputError(f"--pretrain-{name.replace('_', '-')}: expected an integer >= {low}, got {value!r}")
+    ok = isinstance(noise, (int, float)) and not isinstance(noise, bool) and 0.0 <= float(noise) <= 1.0
+    if not ok:
+        raise InputError(f"--pretrain-noise: expected a number in [0, 1], got {noise!r}")
     kw = {k: v for k, v in dict(env_kwargs or {}).items() if k not in ("vec", "randomize")}
     if algo == "ppo":
         kw.pop("scheduler", None)
     parts = []
     demo = Demonstrations(np.empty(0), np.empty(0), np.empty(0))
-    for plan in plans:
+    if algo not in ("ppo", "ippo", "mappo"):
+        raise InputError(f"algo: expected ppo, ippo or mappo, got {algo!r}")
+    rng = np.random.default_rng(seed)
+
+    def replay(plan: Plan, noise_std: float = 0.0, gen=None):
         if algo == "ppo":
-            part = _replay_single(plan, kw, gamma)
-        elif algo in ("ippo", "mappo"):
-            part = _replay_agents(plan, kw, gamma, with_state=algo == "mappo")
-        else:
-            raise InputError(f"algo: expected ppo, ippo or mappo, got {algo!r}")
+            return _replay_single(plan, kw, gamma, noise_std, gen)
+        return _replay_agents(plan, kw, gamma, algo == "mappo", noise_std, gen)
+
+    noisy = []
+    for plan in plans:
+        part = replay(plan)
         parts.append(part[:3])
         demo.replayed_sum_rate.append(part[3])
         demo.plan_sum_rate.append(float(plan.evaluate().sum_rate))
         demo.max_deviation_m.append(part[4])
+        noisy += [replay(plan, float(noise), rng)[:3] for _ in range(noisy_replays)]
+    parts += noisy
     demo.obs = np.concatenate([p[0] for p in parts]).astype(np.float32)
     demo.actions = np.concatenate([p[1] for p in parts]).astype(np.float32)
     demo.returns = np.concatenate([p[2] for p in parts]).astype(np.float64)

@@ -94,6 +94,8 @@ class TrainConfig:
             as usual (final evaluation, model.zip, learning curve).
         pretrain: plan files to clone before PPO (:mod:`agents.bc`); empty for none.
         pretrain_epochs: passes over the cloned pairs.
+        pretrain_replays: noisy replays per plan (DART, :func:`agents.bc.demonstrations`).
+        pretrain_noise: their velocity noise's standard deviation (units of V_max).
         critic: what the value net reads (:data:`CRITICS`, set from ``algo``); its presence in
             config.json also marks step counts in env steps.
 
@@ -118,6 +120,8 @@ class TrainConfig:
     max_minutes: float = 0.0
     pretrain: list[str] = field(default_factory=list)
     pretrain_epochs: int = 300
+    pretrain_replays: int = 20
+    pretrain_noise: float = 0.2
     critic: str = ""
 
     def __post_init__(self) -> None:
@@ -125,7 +129,8 @@ class TrainConfig:
             raise InputError(f"--algo: expected one of {', '.join(ALGOS)}, got {self.algo!r}")
         self.critic = CRITICS[self.algo]
         for name, low in (("timesteps", 1), ("n_envs", 1), ("eval_episodes", 1), ("eval_every", 0),
-                          ("checkpoint_every", 0), ("seed", 0), ("pretrain_epochs", 1)):  # fmt: skip
+                          ("checkpoint_every", 0), ("seed", 0), ("pretrain_epochs", 1),
+                          ("pretrain_replays", 0)):  # fmt: skip
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < low:
                 raise InputError(f"--{name.replace('_', '-')}: expected an integer >= {low}, got {value!r}")
@@ -139,6 +144,9 @@ class TrainConfig:
         except InputError as exc:
             raise InputError(f"--hp: {exc}") from None
         check_training_env_options(self.algo, self.env_kwargs)
+        noise = self.pretrain_noise
+        if isinstance(noise, bool) or not isinstance(noise, (int, float)) or not 0.0 <= noise <= 1.0:
+            raise InputError(f"--pretrain-noise: expected a number in [0, 1], got {noise!r}")
         if not isinstance(self.pretrain, list) or not all(isinstance(p, str) and p for p in self.pretrain):
             raise InputError(f"--pretrain: expected plan file names, got {self.pretrain!r}")
 
@@ -532,10 +540,12 @@ def _pretrain(cfg: TrainConfig, model: Any, plans: list[Plan], out: Path) -> dic
     from agents.bc import demonstrations, pretrain
 
     start = time.time()
-    demo = demonstrations(plans, cfg.algo, cfg.env_kwargs, gamma=float(cfg.hyperparameters["gamma"]))
+    demo = demonstrations(plans, cfg.algo, cfg.env_kwargs, gamma=float(cfg.hyperparameters["gamma"]),
+                          noisy_replays=cfg.pretrain_replays, noise=cfg.pretrain_noise, seed=cfg.seed)  # fmt: skip
     stats = pretrain(model.policy, demo, epochs=cfg.pretrain_epochs, seed=cfg.seed)
     record = {
-        "plans": list(cfg.pretrain), "plan_sum_rate": demo.plan_sum_rate, "replayed_sum_rate": demo.replayed_sum_rate,
+        "plans": list(cfg.pretrain), "noisy_replays": cfg.pretrain_replays, "noise": cfg.pretrain_noise,
+        "plan_sum_rate": demo.plan_sum_rate, "replayed_sum_rate": demo.replayed_sum_rate,
         "max_deviation_m": demo.max_deviation_m, **stats, "wall_s": round(time.time() - start, 2),
     }  # fmt: skip
     write_json_atomic(out / "bc.json", record)
@@ -608,6 +618,11 @@ def add_train_args(p: argparse.ArgumentParser) -> None:
                    help="behaviour cloning first: replay these coisac-plan/1 files (e.g. coisac optimize's), fit the "
                         "policy's mean action and value to them, then fine-tune with PPO")  # fmt: skip
     p.add_argument("--pretrain-epochs", type=int, default=300, help="passes over the cloned pairs (with --pretrain)")
+    p.add_argument("--pretrain-replays", type=int, default=20,
+                   help="noisy replays per plan, each visited state labelled with the action back onto the plan "
+                        "(DART; 0: the plain replay only)")  # fmt: skip
+    p.add_argument("--pretrain-noise", type=float, default=0.2,
+                   help="velocity noise of the noisy replays, standard deviation in units of V_max")  # fmt: skip
     p.add_argument("--reference", default="", metavar="PLAN.json",
                    help="plan (e.g. AO-SCA's) whose sum rate progress.csv's ratio divides by")  # fmt: skip
     p.add_argument("--max-minutes", type=float, default=0.0, help="stop after this much wall time (0: no limit)")
@@ -640,7 +655,8 @@ def config_from_args(args: argparse.Namespace) -> TrainConfig:
         eval_episodes=args.eval_episodes, checkpoint_every=args.checkpoint_every, hyperparameters=hp,
         env_kwargs={**TRAIN_ENV_DEFAULTS, **parse_pairs(args.env_opt, "--env-opt")}, reference_plan=args.reference,
         max_minutes=args.max_minutes, pretrain=list(getattr(args, "pretrain", []) or []),
-        pretrain_epochs=getattr(args, "pretrain_epochs", 300),
+        pretrain_epochs=getattr(args, "pretrain_epochs", 300), pretrain_replays=getattr(args, "pretrain_replays", 20),
+        pretrain_noise=getattr(args, "pretrain_noise", 0.2),
     )  # fmt: skip
 
 

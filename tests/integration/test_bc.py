@@ -60,6 +60,32 @@ def test_pairs_are_the_plans_moves(plan, algo):
     assert demo.plan_sum_rate[0] == pytest.approx(plan.evaluate().sum_rate, rel=1e-12)
 
 
+def test_noisy_replays_label_the_way_back_to_the_plan(plan):
+    """DART: the noisy replays leave the plan, and each visited state's label is the move from
+    the UAVs' actual positions (read back from the observation) toward the plan's next point."""
+    from coisac_env.gym_env import ObservationLayout
+
+    sc = plan.scenario
+    k, n = sc.num_uavs, sc.num_slots
+    demo = demonstrations([plan], "ppo", {"mi_shield": True}, noisy_replays=3, noise=0.3, seed=1)
+    assert demo.obs.shape == (4 * n, 27)
+    layout = ObservationLayout(sc)
+    pos = demo.obs[:, : 2 * k].reshape(-1, k, 2).astype(float) * layout.scale + layout.centre
+    slot = np.tile(np.arange(n), 4)
+    traj = np.asarray(plan.trajectory)
+    off = np.linalg.norm(pos - traj[slot], axis=-1).max(axis=-1)
+    assert off[:n].max() < 1e-3 and off[n:].max() > 5.0  # the clean replay is on the plan, the noisy ones not
+    for i in np.flatnonzero(slot < n - 1):
+        want = (traj[slot[i] + 1] - pos[i]) / sc.max_step_m
+        want /= np.maximum(np.linalg.norm(want, axis=-1, keepdims=True), 1.0)
+        np.testing.assert_allclose(demo.actions[i, : 2 * k], want.ravel(), atol=1e-4)
+    np.testing.assert_allclose(demo.actions[:, -1], np.tile(2 * np.asarray(plan.delta) - 1, 4), atol=1e-6)
+    again = demonstrations([plan], "ppo", {"mi_shield": True}, noisy_replays=3, noise=0.3, seed=1)
+    np.testing.assert_array_equal(again.obs, demo.obs)  # seeded
+    with pytest.raises(InputError, match="noise"):
+        demonstrations([plan], "ppo", noisy_replays=1, noise=2.0)
+
+
 def test_the_cloned_policy_flies_the_plan(plan):
     torch.manual_seed(0)
     sc = plan.scenario
@@ -98,13 +124,13 @@ def test_train_pretrain_records_and_starts_from_the_clone(plan, tmp_path, monkey
     result = main([*SMALL, *TINY, "--timesteps", "128", "--eval-every", "0", "--checkpoint-every", "0",
                    "--pretrain", str(path), "--out", str(out)])  # fmt: skip
     bc = json.loads((out / "bc.json").read_text())
-    assert bc["pairs"] == 8 and bc["plans"] == [str(path)] and result["bc"]["pairs"] == 8
+    assert bc["pairs"] == 8 * 21 and bc["plans"] == [str(path)] and result["bc"]["pairs"] == 8 * 21  # + 20 noisy
     assert json.loads((out / "config.json").read_text())["pretrain"] == [str(path)]
     with open(out / "progress.csv") as fh:
         rows = list(csv.DictReader(fh))
     assert [int(r["timesteps"]) for r in rows] == [0, 128]
     assert float(rows[0]["sum_rate"]) == pytest.approx(bc["replayed_sum_rate"][0], rel=0.05)
-    assert "pretrained on 1 plan(s), 8 pairs" in capsys.readouterr().out
+    assert "pretrained on 1 plan(s), 168 pairs" in capsys.readouterr().out
 
 
 def test_train_pretrain_refuses_bad_plans(tmp_path, capsys):
