@@ -239,7 +239,7 @@ def _losses(policy: Any, obs, actions, returns) -> tuple[Any, Any]:
     return torch.mean((mean - actions) ** 2), torch.mean((values - returns) ** 2)
 
 
-def pretrain(policy: Any, demo: Demonstrations, epochs: int = 300, learning_rate: float = 1e-3,
+def pretrain(policy: Any, demo: Demonstrations, epochs: int = 1000, learning_rate: float = 1e-3,
              batch_size: int = 256, vf_coef: float = 0.5, seed: int = 0) -> dict[str, float]:  # fmt: skip
     """Fit ``policy`` (an SB3 ``ActorCriticPolicy``) to ``demo`` by supervised regression.
 

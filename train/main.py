@@ -119,7 +119,7 @@ class TrainConfig:
     reference_sum_rate: float | None = None
     max_minutes: float = 0.0
     pretrain: list[str] = field(default_factory=list)
-    pretrain_epochs: int = 300
+    pretrain_epochs: int = 1000
     pretrain_replays: int = 20
     pretrain_noise: float = 0.2
     critic: str = ""
@@ -617,7 +617,7 @@ def add_train_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--pretrain", nargs="+", default=[], metavar="PLAN.json",
                    help="behaviour cloning first: replay these coisac-plan/1 files (e.g. coisac optimize's), fit the "
                         "policy's mean action and value to them, then fine-tune with PPO")  # fmt: skip
-    p.add_argument("--pretrain-epochs", type=int, default=300, help="passes over the cloned pairs (with --pretrain)")
+    p.add_argument("--pretrain-epochs", type=int, default=1000, help="passes over the cloned pairs (with --pretrain)")
     p.add_argument("--pretrain-replays", type=int, default=20,
                    help="noisy replays per plan, each visited state labelled with the action back onto the plan "
                         "(DART; 0: the plain replay only)")  # fmt: skip
@@ -655,7 +655,7 @@ def config_from_args(args: argparse.Namespace) -> TrainConfig:
         eval_episodes=args.eval_episodes, checkpoint_every=args.checkpoint_every, hyperparameters=hp,
         env_kwargs={**TRAIN_ENV_DEFAULTS, **parse_pairs(args.env_opt, "--env-opt")}, reference_plan=args.reference,
         max_minutes=args.max_minutes, pretrain=list(getattr(args, "pretrain", []) or []),
-        pretrain_epochs=getattr(args, "pretrain_epochs", 300), pretrain_replays=getattr(args, "pretrain_replays", 20),
+        pretrain_epochs=getattr(args, "pretrain_epochs", 1000), pretrain_replays=getattr(args, "pretrain_replays", 20),
         pretrain_noise=getattr(args, "pretrain_noise", 0.2),
     )  # fmt: skip
 
