@@ -99,11 +99,11 @@ class _BatchedBase(VecEnv):
         """The game (simulator row) of VecEnv slot ``i``."""
         return i
 
-    def _reset_info(self, i: int) -> dict[str, Any]:
-        """CoISAC-v0's reset info of slot ``i``'s game."""
-        g = self._game(i)
-        return {"mi_bits": float(self.sim.mi_bits[g]), "mi_remaining_bits": float(self.sim.mi_remaining()[g]),
-                "episode_sum_rate": float(self.sim.total_rate[g])}  # fmt: skip
+    def _reset_infos(self, slots: Sequence[int]) -> list[dict[str, Any]]:
+        """CoISAC-v0's reset info of each slot's game."""
+        mi, left, total = self.sim.mi_bits.tolist(), self.sim.mi_remaining().tolist(), self.sim.total_rate.tolist()
+        games = [self._game(int(i)) for i in slots]
+        return [{"mi_bits": mi[g], "mi_remaining_bits": left[g], "episode_sum_rate": total[g]} for g in games]
 
     def _reset_sim(self) -> None:
         for i, options in enumerate(self._options):
@@ -114,13 +114,14 @@ class _BatchedBase(VecEnv):
         self.sim.reset(rngs=self._rngs)
         self._reset_seeds()
         self._reset_options()
-        self.reset_infos = [self._reset_info(i) for i in range(self.num_envs)]
+        self.reset_infos = self._reset_infos(range(self.num_envs))
 
     def _auto_reset(self, games_done: np.ndarray, slots_done: np.ndarray) -> None:
         """Reset the finished games and refresh their slots' ``reset_infos``."""
         self.sim.reset(mask=games_done, rngs=self._rngs)
-        for i in np.flatnonzero(slots_done):
-            self.reset_infos[i] = self._reset_info(int(i))
+        slots = np.flatnonzero(slots_done)
+        for i, info in zip(slots, self._reset_infos(slots), strict=True):
+            self.reset_infos[i] = info
 
     def _advance(self, vel: np.ndarray, delta: np.ndarray):
         res = self.sim.step(vel, delta)
