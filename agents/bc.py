@@ -17,7 +17,7 @@ before PPO fine-tunes the network:
 
    One replay visits only the plan's own states, and a clone's small errors compound over
    N slots into states it never saw (covariate shift; on paper-1 a clone fitted to 4e-4 mean
-   squared error still drifted 60 m from the plan). So ``noisy_replays`` more replays inject
+   squared error still drifted 64 m from the plan). So ``noisy_replays`` more replays inject
    Gaussian noise (std ``noise``, in units of V_max tau per axis) into the *executed*
    velocities and label every state they visit with the *tracking* action: the velocity
    toward the plan's q[n+1] from where the UAV actually is (scaled back to the unit disc),
