@@ -70,7 +70,7 @@ def plot_runs(
         axes[0].axhline(100, color="black", ls=":", lw=1)
     axes[1].set_ylabel("radar MI (bits); dashed: budget")
     axes[2].set_ylabel("violations (count)")
-    axes[2].set_xlabel("env steps (slots simulated; MAPPO's agent steps / K)")
+    axes[2].set_xlabel("env steps (slots simulated)")
     for ax in axes:
         ax.grid(alpha=0.3)
     axes[0].legend(fontsize=8)

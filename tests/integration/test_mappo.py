@@ -178,3 +178,19 @@ def test_split_extractor_checks_its_sizes():
 
     with pytest.raises(InputError, match="actor_dim"):
         SplitMlpExtractor(10, 10, [8], torch.nn.Tanh)
+
+
+def test_learning_curves_convert_only_old_mappo_runs_to_env_steps(tmp_path):
+    from train.curves import _agents_per_step
+
+    sc = small().to_dict()
+    cases = {
+        "old": ({"algo": "mappo", "scenario": sc}, 3),
+        "new": ({"algo": "mappo", "critic": "state", "scenario": sc}, 1),
+        "ippo": ({"algo": "ippo", "critic": "local", "scenario": sc}, 1),
+        "ppo": ({"algo": "ppo", "scenario": sc}, 1),
+    }
+    for name, (cfg, k) in cases.items():
+        (tmp_path / name).mkdir()
+        (tmp_path / name / "config.json").write_text(json.dumps(cfg))
+        assert _agents_per_step(tmp_path / name / "progress.csv") == k, name
