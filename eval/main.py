@@ -15,6 +15,7 @@ from __future__ import annotations
 import argparse
 import json
 import re
+import sys
 import time
 from collections.abc import Sequence
 from pathlib import Path
@@ -22,6 +23,7 @@ from typing import Any
 
 from coisac_env.errors import InputError
 from coisac_env.scenario import parse_pairs
+from train.main import TRAIN_ENV_DEFAULTS
 
 __all__ = ["add_compare_args", "add_demo_args", "compare_main", "demo_main"]
 
@@ -102,6 +104,7 @@ def compare_main(args: argparse.Namespace | Sequence[str]) -> tuple[list[dict], 
     summary, rows = run_comparison(
         scenarios, policies, args.episodes, args.out, run_episode, reference=reference, config=config,
         figures=not args.no_figures, bound=None if getattr(args, "no_bound", False) else quick_bound,
+        progress=_progress,
     )  # fmt: skip
     label = f"{len(scenarios)} random scenarios (seeds {args.seeds})" if args.randomize else args.scenario
     print(f"comparison on {label}, R_min = {base.mi_min_bits:g} bits, {args.episodes} episode(s) per policy "
@@ -115,6 +118,11 @@ def compare_main(args: argparse.Namespace | Sequence[str]) -> tuple[list[dict], 
         + ("" if args.no_figures else ", compare_*.png")
     )
     return summary, rows
+
+
+def _progress(message: str) -> None:
+    """Progress of a comparison, on stderr (the table goes to stdout)."""
+    print(f"  {message}", file=sys.stderr, flush=True)
 
 
 def quick_bound(scenario) -> float | None:
@@ -156,8 +164,8 @@ def add_demo_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--episodes", type=int, default=1, help="evaluation episodes per policy")
 
 
-#: Env options of the demo's PPO: the MI shield keeps the budget met while the policy learns.
-DEMO_ENV_OPTIONS: dict[str, Any] = {"mi_shield": True}
+#: Env options of the demo's PPO: those of every ``coisac train`` run (the MI shield on).
+DEMO_ENV_OPTIONS: dict[str, Any] = dict(TRAIN_ENV_DEFAULTS)
 #: AO-SCA options of the demo: a modest iteration cap keeps the solve to about a minute.
 DEMO_AOSCA_OPTIONS: dict[str, Any] = {"max_iter": 10}
 

@@ -22,12 +22,14 @@ def read_progress(path: str | Path) -> dict[str, list[float]]:
 
 
 def _agents_per_step(progress: str | Path) -> int:
-    """K for a MAPPO run (its timesteps count agent steps, K per env step), else 1."""
+    """K for a run of the old ``mappo`` (config.json without ``critic``: its timesteps count
+    agent steps, K per env step), else 1 (runs since issue 14 count env steps for every algorithm)."""
     cfg = Path(progress).parent / "config.json"
     if not cfg.is_file():
         return 1
     data = json.loads(cfg.read_text())
-    return len(data.get("scenario", {}).get("start_m", [0])) if data.get("algo") == "mappo" else 1
+    legacy = data.get("algo") == "mappo" and "critic" not in data
+    return len(data.get("scenario", {}).get("start_m", [0])) if legacy else 1
 
 
 def plot_runs(
@@ -68,7 +70,7 @@ def plot_runs(
         axes[0].axhline(100, color="black", ls=":", lw=1)
     axes[1].set_ylabel("radar MI (bits); dashed: budget")
     axes[2].set_ylabel("violations (count)")
-    axes[2].set_xlabel("env steps (slots simulated; MAPPO's agent steps / K)")
+    axes[2].set_xlabel("env steps (slots simulated)")
     for ax in axes:
         ax.grid(alpha=0.3)
     axes[0].legend(fontsize=8)
