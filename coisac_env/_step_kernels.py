@@ -67,26 +67,168 @@ def project_points(p, ca, ra, cb, rb, out):
 
 
 @njit(cache=True)
-def shielded_move(pos, vel, end, slot, num_slots, v_max, slot_s, step_max, nxt, shield):
+def _separation_residual(q, hreq):
+    """sum over pairs i < j of max(0, hreq[i, j] - ||q_i - q_j||) for one environment's (K, 2) positions."""
+    total = 0.0
+    for i in range(q.shape[0]):
+        for j in range(i + 1, q.shape[0]):
+            d = math.sqrt((q[i, 0] - q[j, 0]) ** 2 + (q[i, 1] - q[j, 1]) ** 2)
+            total += max(hreq[i, j] - d, 0.0)
+    return total
+
+
+@njit(cache=True)
+def _push_apart(q, pos, end, left, step_max, hreq, sweeps):
+    """Pairwise pushes and projections (in place on q (K, 2)) toward all horizontal pair
+    distances >= hreq while each UAV stays in its feasible set (see :func:`separate_positions`)."""
+    k_ = q.shape[0]
+    for _ in range(sweeps):
+        moved = False
+        for i in range(k_):
+            for j in range(i + 1, k_):
+                target = hreq[i, j] * (1.0 + 1e-9) + 1e-9
+                dx, dy = q[i, 0] - q[j, 0], q[i, 1] - q[j, 1]
+                d = math.sqrt(dx * dx + dy * dy)
+                if d >= hreq[i, j] or hreq[i, j] <= 0.0:
+                    continue
+                moved = True
+                if d < 1e-12:  # on top of each other: part along the line of the current positions
+                    dx, dy = pos[i, 0] - pos[j, 0], pos[i, 1] - pos[j, 1]
+                    d = math.sqrt(dx * dx + dy * dy)
+                    if d < 1e-12:
+                        dx, dy, d = 1.0, 0.0, 1.0
+                    d_now = 0.0
+                else:
+                    d_now = d
+                ux, uy = dx / d, dy / d
+                half = 0.5 * (target - d_now)
+                xi, yi = q[i, 0] + half * ux, q[i, 1] + half * uy
+                xj, yj = q[j, 0] - half * ux, q[j, 1] - half * uy
+                q[i, 0], q[i, 1] = project_point(xi, yi, pos[i, 0], pos[i, 1], step_max, end[i, 0], end[i, 1],
+                                                 left * step_max)  # fmt: skip
+                q[j, 0], q[j, 1] = project_point(xj, yj, pos[j, 0], pos[j, 1], step_max, end[j, 0], end[j, 1],
+                                                 left * step_max)  # fmt: skip
+        if not moved:
+            return
+
+
+@njit(cache=True)
+def separate_positions(q, pos, end, left, step_max, hreq, sweeps, work):
+    """Separation shield of one environment: q (K, 2) m, the reachability-shielded proposals,
+    changed in place so that every pair keeps a horizontal distance >= hreq[i, j] (the D_min
+    of the 3-D distance, sqrt(D_min^2 - (H_i - H_j)^2)) while UAV k stays in its feasible set
+    disc(pos_k, step_max) intersected with disc(end_k, left step_max).
+
+    Proposals that already keep every distance are returned unchanged (bitwise). Otherwise
+    ``sweeps`` rounds of pairwise pushes (each UAV of a close pair moved half the shortfall
+    apart along the pair's line, then projected back onto its feasible set) from the
+    proposals, and, if that leaves a shortfall, the same from the hold positions (each
+    current position projected onto its feasible set; these are separated and need no push
+    when the current positions are separated and every UAV may hover); the result with the
+    smaller residual shortfall is kept (the proposals' first). ``work``: (K, 2) scratch.
+
+    Returns:
+        The residual shortfall sum_{i<j} max(0, hreq - d_ij), m (0 when enforced).
+    """
+    if _separation_residual(q, hreq) <= 0.0:
+        return 0.0
+    k_ = q.shape[0]
+    for k in range(k_):
+        work[k, 0], work[k, 1] = project_point(
+            pos[k, 0], pos[k, 1], pos[k, 0], pos[k, 1], step_max, end[k, 0], end[k, 1], left * step_max
+        )
+    _push_apart(q, pos, end, left, step_max, hreq, sweeps)
+    res = _separation_residual(q, hreq)
+    if res <= 0.0:
+        return 0.0
+    _push_apart(work, pos, end, left, step_max, hreq, sweeps)
+    res_hold = _separation_residual(work, hreq)
+    if res_hold < res:
+        for k in range(k_):
+            q[k, 0], q[k, 1] = work[k, 0], work[k, 1]
+        return res_hold
+    return res
+
+
+@njit(cache=True)
+def _reach_step(px, py, x, y, ex, ey, n, num_slots, step_max):
+    """The reachability shield of one UAV at slot n: proposal (px, py) from (x, y), end (ex, ey)."""
+    if n + 1 == num_slots - 1:
+        return ex, ey
+    left = max(num_slots - 2 - n, 0)
+    return project_point(px, py, x, y, step_max, ex, ey, left * step_max)
+
+
+@njit(cache=True)
+def waypoint_paths(first, first_slot, end, waypoints, num_slots, step_max, hreq, separate, sweeps, out):
+    """The backup paths of the latest-safe MI shield (:meth:`coisac_env.sim.Simulator.step`).
+
+    Path c of environment e starts at first[e] (K, 2) in slot first_slot[e] and then follows
+    one deterministic rule: every UAV flies straight toward its waypoint waypoints[e, c, k]
+    (at most step_max per slot, stopping on it), through the reachability shield (and the
+    separation shield when ``separate``), exactly as :func:`shielded_move` moves UAVs, so
+    that the path from any of its points is its own continuation. A waypoint equal to NaN
+    means "hold": that UAV proposes its current position (hover until it must leave).
+
+    Args:
+        first: (E, K, 2) m; first_slot: (E,); end: (E, K, 2) m; waypoints: (E, C, K, 2) m.
+        out: (E, C, N, K, 2) written for slots first_slot[e] .. N - 1 (earlier rows untouched).
+    """
+    k_ = first.shape[1]
+    work = np.empty((k_, 2))
+    q = np.empty((k_, 2))
+    for e in range(first.shape[0]):
+        n0 = first_slot[e]
+        for c in range(waypoints.shape[1]):
+            for k in range(k_):
+                out[e, c, n0, k, 0], out[e, c, n0, k, 1] = first[e, k, 0], first[e, k, 1]
+            for n in range(n0, num_slots - 1):
+                for k in range(k_):
+                    x, y = out[e, c, n, k, 0], out[e, c, n, k, 1]
+                    wx, wy = waypoints[e, c, k, 0], waypoints[e, c, k, 1]
+                    if math.isnan(wx):
+                        px, py = x, y
+                    else:
+                        dx, dy = wx - x, wy - y
+                        d = math.sqrt(dx * dx + dy * dy)
+                        f = min(1.0, step_max / max(d, 1e-300))
+                        px, py = x + dx * f, y + dy * f
+                    q[k, 0], q[k, 1] = _reach_step(px, py, x, y, end[e, k, 0], end[e, k, 1], n, num_slots, step_max)
+                if separate and n + 1 < num_slots - 1:
+                    separate_positions(q, out[e, c, n], end[e], num_slots - 2 - n, step_max, hreq, sweeps, work)
+                for k in range(k_):
+                    out[e, c, n + 1, k, 0], out[e, c, n + 1, k, 1] = q[k, 0], q[k, 1]
+
+
+@njit(cache=True)
+def shielded_move(pos, vel, end, slot, num_slots, v_max, slot_s, step_max, hreq, separate, sweeps, nxt, shield):
     """Positions of the next slot for every environment (:meth:`coisac_env.sim.Simulator.step`).
 
     Each UAV's velocity (non-finite entries read as 0) is clipped to speed v_max; the proposal
     pos + vel slot_s is projected onto the disc of radius step_max around pos intersected with
     the disc of radius (N - 2 - n) step_max around the end point; the move into the last slot
-    lands on the end point. Environments on their last slot stay put.
+    lands on the end point. With ``separate``, the separation shield
+    (:func:`separate_positions`, ``sweeps`` rounds) then keeps every pair's horizontal distance
+    >= hreq (K, K) m, except on the move into the last slot (the end points, fixed). Environments
+    on their last slot stay put.
 
     Args:
         pos, vel, end: (E, K, 2) m, m/s, m; slot: (E,) n.
         nxt: (E, K, 2) written; shield: (E,) written, the total distance between the
             proposals and the shielded positions, m (0 for environments that do not move).
     """
+    k_ = pos.shape[1]
+    prop = np.empty((k_, 2))
+    work = np.empty((k_, 2))
+    q = np.empty((k_, 2))
     for e in range(pos.shape[0]):
         n = slot[e]
-        total = 0.0
-        for k in range(pos.shape[1]):
-            if n >= num_slots - 1:
+        if n >= num_slots - 1:
+            for k in range(k_):
                 nxt[e, k, 0], nxt[e, k, 1] = pos[e, k, 0], pos[e, k, 1]
-                continue
+            shield[e] = 0.0
+            continue
+        for k in range(k_):
             vx, vy = vel[e, k, 0], vel[e, k, 1]
             if not (math.isfinite(vx) and math.isfinite(vy)):
                 vx = vx if math.isfinite(vx) else 0.0
@@ -95,15 +237,15 @@ def shielded_move(pos, vel, end, slot, num_slots, v_max, slot_s, step_max, nxt, 
             f = min(1.0, v_max / max(speed, 1e-300))
             px = pos[e, k, 0] + vx * f * slot_s
             py = pos[e, k, 1] + vy * f * slot_s
-            if n + 1 == num_slots - 1:
-                qx, qy = end[e, k, 0], end[e, k, 1]
-            else:
-                left = max(num_slots - 2 - n, 0)
-                qx, qy = project_point(
-                    px, py, pos[e, k, 0], pos[e, k, 1], step_max, end[e, k, 0], end[e, k, 1], left * step_max
-                )
-            nxt[e, k, 0], nxt[e, k, 1] = qx, qy
-            total += math.sqrt((qx - px) ** 2 + (qy - py) ** 2)
+            prop[k, 0], prop[k, 1] = px, py
+            q[k, 0], q[k, 1] = _reach_step(px, py, pos[e, k, 0], pos[e, k, 1], end[e, k, 0], end[e, k, 1], n,
+                                           num_slots, step_max)  # fmt: skip
+        if separate and n + 1 < num_slots - 1:
+            separate_positions(q, pos[e], end[e], num_slots - 2 - n, step_max, hreq, sweeps, work)
+        total = 0.0
+        for k in range(k_):
+            nxt[e, k, 0], nxt[e, k, 1] = q[k, 0], q[k, 1]
+            total += math.sqrt((q[k, 0] - prop[k, 0]) ** 2 + (q[k, 1] - prop[k, 1]) ** 2)
         shield[e] = total
 
 

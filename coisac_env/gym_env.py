@@ -16,7 +16,7 @@ from coisac_env.allocation import POWER_MODES
 from coisac_env.errors import InputError
 from coisac_env.plan import Plan
 from coisac_env.scenario import Scenario, get_scenario
-from coisac_env.sim import REPLAY_MODES, Randomizer, Simulator, SlotResult
+from coisac_env.sim import REPLAY_MODES, Randomizer, Simulator, SlotResult, mi_shield_mode
 
 __all__ = [
     "CoISACEnv",
@@ -67,9 +67,9 @@ def check_env_options(options: Mapping[str, Any], extra: tuple[str, ...] = ()) -
     Raises:
         InputError: naming the option and its value, for an unknown name, a ``power``,
             ``replay_mode`` or ``render_mode`` not among the choices, a ``mi_shield`` that is
-            not a bool, a ``randomize`` that is neither a bool nor a
-            :class:`~coisac_env.sim.Randomizer`, or a ``mi_min_bits``, ``rate_scale``,
-            ``separation_penalty`` or ``mi_penalty`` that is not a finite number >= 0
+            neither a bool nor a mode of :data:`coisac_env.sim.MI_SHIELD_MODES`, a
+            ``randomize`` that is neither a bool nor a :class:`~coisac_env.sim.Randomizer`, or a
+            ``mi_min_bits``, ``rate_scale``, ``separation_penalty`` or ``mi_penalty`` that is not a finite number >= 0
             (``mi_min_bits`` and ``rate_scale`` may be None: the defaults).
     """
     for name, value in options.items():
@@ -82,8 +82,8 @@ def check_env_options(options: Mapping[str, Any], extra: tuple[str, ...] = ()) -
             raise InputError(f"{name}: expected one of {', '.join(choices)}, got {o[name]!r}")
     if o.get("render_mode") is not None and o["render_mode"] not in RENDER_MODES:
         raise InputError(f"render_mode: expected one of {', '.join(RENDER_MODES)} or None, got {o['render_mode']!r}")
-    if "mi_shield" in o and not isinstance(o["mi_shield"], (bool, np.bool_)):
-        raise InputError(f"mi_shield: expected true or false, got {o['mi_shield']!r}")
+    if "mi_shield" in o:
+        mi_shield_mode(o["mi_shield"])
     if "randomize" in o and not isinstance(o["randomize"], (bool, np.bool_, Randomizer)):
         raise InputError(f"randomize: expected true, false or a Randomizer, got {o['randomize']!r}")
     if o.get("replay") is not None and not isinstance(o["replay"], (Plan, Mapping)):

@@ -37,7 +37,7 @@ from typing import NamedTuple
 import numpy as np
 
 from coisac_env import _step_kernels as _kernels
-from coisac_env._kernel_calls import as_rows
+from coisac_env._kernel_calls import as_rows, serial
 from coisac_env.allocation import (
     POWER_MODES,
     optimize_comm_power,
@@ -58,9 +58,28 @@ __all__ = [
     "SlotResult",
     "project_two_discs",
     "REPLAY_MODES",
+    "MI_SHIELD_MODES",
+    "mi_shield_mode",
 ]
 
 REPLAY_MODES = ("powers", "full")
+#: The MI shield's modes: ``off``, ``latest`` (latest-safe, the default of ``mi_shield=True``)
+#: and ``paced`` (the earlier front-loaded pacing, kept for comparison).
+MI_SHIELD_MODES = ("off", "latest", "paced")
+
+
+def mi_shield_mode(value: bool | str) -> str:
+    """The MI shield mode of an ``mi_shield`` option: False -> ``off``, True -> ``latest``, or
+    one of :data:`MI_SHIELD_MODES` by name.
+
+    Raises:
+        InputError: for anything else, naming the value.
+    """
+    if isinstance(value, (bool, np.bool_)):
+        return "latest" if value else "off"
+    if isinstance(value, str) and value in MI_SHIELD_MODES:
+        return value
+    raise InputError(f"mi_shield: expected true, false or one of {', '.join(MI_SHIELD_MODES)}, got {value!r}")
 
 
 def project_two_discs(p: np.ndarray, ca: np.ndarray, ra: np.ndarray, cb: np.ndarray, rb: np.ndarray) -> np.ndarray:
@@ -167,7 +186,11 @@ class Simulator:
         n_envs: number of environments E.
         power: ``"optimized"`` or ``"uniform"`` inner allocator (:mod:`coisac_env.allocation`).
         mi_min_bits: the MI budget (default: the scenario's ``mi_min_bits``).
-        mi_shield: raise delta when needed so that the MI budget stays reachable (see :meth:`step`).
+        mi_shield: the MI shield (see :meth:`step`): False/``"off"``, True/``"latest"``
+            (latest-safe: raises delta only by what the rest of the mission could not provide),
+            ``"paced"`` (the earlier front-loaded pacing).
+        separation_shield: enforce D_min between the UAVs by projecting the proposed positions
+            (see :meth:`step`); on by default, like the reachability shield.
         replay: a :class:`~coisac_env.plan.Plan` whose delta and powers are used instead of the
             actions' delta and the allocator (the plan's scenario must match in N, K, M, B).
         replay_mode: ``"powers"`` (delta and powers from the plan, motion from the actions) or
@@ -185,6 +208,15 @@ class Simulator:
     """
 
     MI_SHIELD_PACE = 0.5
+    #: The latest-safe MI shield's backup rules (:meth:`_set_waypoints`): every UAV holds its
+    #: position, flies to its end point, or visits the BS nearest to its start-end segment
+    #: (each hovering there until it must leave for its end point).
+    BACKUPS = ("hold", "end", "visit")
+    #: Relative safety margin of the latest-safe shield (what the rest could provide is taken
+    #: as (1 - margin) times its computed value; rounding is many orders below it).
+    MI_SHIELD_MARGIN = 1e-9
+    #: Rounds of pairwise pushes of the separation shield.
+    SEPARATION_SWEEPS = 50
 
     def __init__(
         self,
@@ -192,12 +224,13 @@ class Simulator:
         n_envs: int = 1,
         power: str = "optimized",
         mi_min_bits: float | None = None,
-        mi_shield: bool = False,
+        mi_shield: bool | str = False,
         replay: Plan | None = None,
         replay_mode: str = "powers",
         randomizer: Randomizer | None = None,
         comm_iterations: int = 8,
         comm_starts: int = 2,
+        separation_shield: bool = True,
     ) -> None:
         if power not in POWER_MODES:
             raise InputError(f"power: expected one of {POWER_MODES}, got {power!r}")
@@ -212,7 +245,9 @@ class Simulator:
         self.mi_min_bits = float(scenario.mi_min_bits if mi_min_bits is None else mi_min_bits)
         if not (np.isfinite(self.mi_min_bits) and self.mi_min_bits >= 0):
             raise InputError(f"mi_min_bits: expected a finite number >= 0, got {mi_min_bits!r}")
-        self.mi_shield = bool(mi_shield)
+        self.mi_shield_mode = mi_shield_mode(mi_shield)
+        self.mi_shield = self.mi_shield_mode != "off"
+        self.separation_shield = bool(separation_shield)
         self.randomizer = randomizer
         self.comm_iterations = int(comm_iterations)
         self.comm_starts = int(comm_starts)
@@ -251,6 +286,12 @@ class Simulator:
         self.history_mi = np.zeros((e, n))
         self._rows = np.arange(e)
         self._altitudes = np.ascontiguousarray(scenario.altitudes, dtype=float)
+        # the separation shield's horizontal distances: sqrt(D_min^2 - (H_i - H_j)^2), 0 on the diagonal
+        dh2 = (self._altitudes[:, None] - self._altitudes[None, :]) ** 2
+        self._hreq = np.sqrt(np.maximum(scenario.d_min_m**2 - dh2, 0.0))
+        np.fill_diagonal(self._hreq, 0.0)
+        # the latest-safe MI shield's backup waypoints (E, C, K, 2), set at reset
+        self._waypoints = np.zeros((e, len(self.BACKUPS), k, 2))
         self.reset()
 
     # --- state ---------------------------------------------------------------------------
@@ -288,6 +329,7 @@ class Simulator:
         self.total_rate[idx] = 0.0
         self.last_rate[idx] = 0.0
         self.last_delta[idx] = 0.0
+        self._set_waypoints(idx)
         # history_* rows are not cleared: slots >= slot hold an earlier episode's values
 
     def mi_remaining(self) -> np.ndarray:
@@ -297,6 +339,71 @@ class Simulator:
     def moves_left(self) -> np.ndarray:
         """(E,) moves from the current slot to the last one, N - 1 - n."""
         return self.num_slots - 1 - self.slot
+
+    def _set_waypoints(self, idx: np.ndarray) -> None:
+        """The backup waypoints of environments ``idx`` (their start, end and BS points)."""
+        wp = self._waypoints
+        wp[idx, 0] = np.nan  # hold
+        wp[idx, 1] = self.end[idx]
+        # visit: the BS nearest to the segment start -> end of each UAV
+        a, b = self.start[idx][:, :, None, :], self.end[idx][:, :, None, :]  # (I, K, 1, 2)
+        v = self.bs[idx][:, None, :, :]  # (I, 1, M, 2)
+        ab = b - a
+        t = np.clip(np.sum((v - a) * ab, axis=-1) / np.maximum(np.sum(ab * ab, axis=-1), 1e-300), 0.0, 1.0)
+        dist = np.linalg.norm(a + t[..., None] * ab - v, axis=-1)  # (I, K, M)
+        nearest = np.argmin(dist, axis=-1)  # (I, K)
+        wp[idx, 2] = np.take_along_axis(self.bs[idx], nearest[..., None], axis=1)
+
+    def _unit_mi(self, pos: np.ndarray, bs: np.ndarray) -> np.ndarray:
+        """Radar MI at delta = 1 with uniform sensing powers, (P,) bits, at positions (P, K, 2)
+        with BS layouts (P, M, 2): a lower bound of what the shielded slot collects there."""
+        sc = self.scenario
+        if len(pos) == 0:
+            return np.zeros(0)
+        with serial():  # mid-size batches every step: numba's threads would mostly wait
+            geo = slot_geometry(pos, sc, bs)
+            coef = sensing_coefficients(pos, sc, self._codebook, geo)
+            ones = np.ones(len(pos))
+            return slot_mi(sensing_sinr(coef, uniform_sensing_power(ones, sc)), ones)
+
+    def _backup_mi(self, envs: np.ndarray, first: np.ndarray, first_slot: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """What each backup rule collects at delta = 1 (uniform powers) from ``first`` (I, K, 2)
+        in slot ``first_slot`` (I,) on: (I, C) bits (slots first_slot .. N-1), and the paths
+        (I, C, N, K, 2) (rows first_slot.. valid)."""
+        sc, n_slots = self.scenario, self.num_slots
+        paths = np.zeros((len(envs), len(self.BACKUPS), n_slots, sc.num_uavs, 2))
+        _kernels.waypoint_paths(
+            np.ascontiguousarray(first), first_slot, np.ascontiguousarray(self.end[envs]),
+            np.ascontiguousarray(self._waypoints[envs]), n_slots, sc.max_step_m, self._hreq,
+            self.separation_shield, self.SEPARATION_SWEEPS, paths,
+        )  # fmt: skip
+        c = len(self.BACKUPS)
+        slots = np.arange(n_slots)
+        valid = slots[None, None, :] >= first_slot[:, None, None]  # (I, 1, N)
+        # hovering repeats positions: evaluate each run of equal positions once
+        same = np.zeros((len(envs), c, n_slots), dtype=bool)
+        same[:, :, 1:] = np.all(paths[:, :, 1:] == paths[:, :, :-1], axis=(-2, -1))
+        fresh = valid & ~(same & (slots[None, None, :] > first_slot[:, None, None]))
+        ii, cc, jj = np.nonzero(fresh)
+        mu = np.zeros((len(envs), c, n_slots))
+        mu[ii, cc, jj] = self._unit_mi(paths[ii, cc, jj], self.bs[envs][ii])
+        # forward fill the repeated slots from the last fresh one
+        last = np.where(fresh, slots[None, None, :], 0)
+        np.maximum.accumulate(last, axis=-1, out=last)
+        filled = np.take_along_axis(mu, last, axis=-1)
+        total = np.where(np.broadcast_to(valid, filled.shape), filled, 0.0).sum(axis=-1)
+        return total, paths
+
+    def mi_backup_bits(self) -> np.ndarray:
+        """(E,) the most radar MI one of the backup rules (:data:`BACKUPS`) collects from the
+        current positions and slot to the end at delta = 1 (uniform powers), bits: with the
+        latest-safe shield, the budget is met whenever this is >= the remaining budget at the
+        start of the episode (and, with the separation shield, the backup paths need no
+        unresolved separation; see :meth:`step`)."""
+        envs = np.flatnonzero(self.slot < self.num_slots)
+        out = np.zeros(self.n_envs)
+        out[envs] = self._backup_mi(envs, self.pos[envs], self.slot[envs])[0].max(axis=1)
+        return out
 
     # --- powers --------------------------------------------------------------------------
     def _sensing(self, coef, delta, out=None):
@@ -327,7 +434,37 @@ class Simulator:
                 velocity entry does: one bad value never poisons the episode; the envs refuse
                 non-finite actions before they get here). Ignored in replay mode.
 
-        With ``mi_shield``, delta is raised, when needed, to collect at least this slot's share
+        The motion is shielded first (before the slot is evaluated: the latest-safe MI shield
+        looks at the next positions). The reachability shield projects each UAV's proposal (see
+        the module docstring); then, with ``separation_shield``, every pair of UAVs is kept at
+        a 3-D distance >= D_min: proposals that keep it are left as they are (bitwise); others
+        are moved by pairwise pushes, each followed by the projection of both UAVs back onto
+        their reachable discs (:func:`coisac_env._step_kernels.separate_positions`), and, if
+        that fails, by the same from the UAVs' hold positions. Guaranteed: start, end and speed
+        always hold, and D_min holds in slot n + 1 whenever the UAVs are D_min apart in slot n
+        and every one of them may hover (its end point stays reachable from where it is), and
+        in the last slot whenever the end points are (the scenario checks that). Not
+        guaranteed: when some UAVs must fly straight to their end points and those routes
+        come closer than D_min, no projection can keep both; the residual is reported in
+        ``separation_m``.
+
+        With ``mi_shield="latest"`` (or True), delta is raised only by what the rest of the
+        mission could not provide (latest-safe). Let V(q, n + 1) be the most MI one of the
+        backup rules (:data:`BACKUPS`: hold, fly to the end point, visit the nearest BS; each
+        a deterministic motion rule through the same shields) collects in slots n + 1 .. N-1
+        from the next positions q at delta = 1 with uniform sensing powers, and m1 the MI of
+        this slot at delta = 1 (the best of the allocator's powers and uniform powers). The
+        slot must collect need = remaining - (1 - 1e-9) V(q[n+1], n + 1), so delta >=
+        min(1, need / m1) (the slot MI is at least delta m1: concave in delta, MI(0) = 0).
+        If need > m1, the proposed motion cannot keep the budget reachable: the UAVs follow
+        the best backup rule instead for this move (the shield overrides their velocities) and
+        the slot collects what that backup's remainder does not. By induction the remaining
+        budget never exceeds V at the current positions, so the budget is met whenever it
+        was at most V(q^I, 0) at the start (:meth:`mi_backup_bits`; exact up to the margin
+        1e-9 and rounding), whatever the actions. A budget above that is pursued by the same
+        rule (delta = 1 and the best backup motion), without a guarantee.
+
+        With ``mi_shield="paced"``, delta is raised, when needed, to collect at least this slot's share
         of the remaining budget, need = remaining / ceil(MI_SHIELD_PACE (N - n)) with
         MI_SHIELD_PACE = 0.5: pacing that aims to finish the budget within the first half of
         the remaining slots, which leaves a margin for slots (typically late, far from the
@@ -356,6 +493,18 @@ class Simulator:
         geo = slot_geometry(self.pos, sc, self.bs)  # shared by the comm and the sensing gains
         gains = channel_gains(self.pos, sc, geo)  # (E, M, K, K)
         coef = sensing_coefficients(self.pos, sc, self._codebook, geo, self._coef_buf)  # (E, M, B), (E, M, J, B)
+        # motion to slot n + 1, shielded (environments on their last slot stay put)
+        if self.replay is not None and self.replay_mode == "full":
+            moving = (n < self.num_slots - 1)[:, None, None]
+            nxt = np.where(moving, self.replay.trajectory[np.minimum(n + 1, self.num_slots - 1)], self.pos)
+            shield_m = np.zeros(self.n_envs)
+        else:
+            vel = as_rows(velocity, np.shape(velocity), (self.n_envs, sc.num_uavs, 2))
+            nxt, shield_m = np.empty_like(self.pos), np.empty(self.n_envs)
+            _kernels.shielded_move(
+                self.pos, vel, self.end, n, self.num_slots, sc.v_max_mps, sc.slot_s, sc.max_step_m,
+                self._hreq, self.separation_shield, self.SEPARATION_SWEEPS, nxt, shield_m,
+            )  # fmt: skip
         raised = np.zeros(self.n_envs)
         if self.replay is not None:
             comm = self.replay.comm_power[n]
@@ -367,7 +516,14 @@ class Simulator:
                 sense1 = self._sensing(coef, ones)
                 m1 = slot_mi(sensing_sinr(coef, sense1), ones)
                 remaining = self.mi_remaining()
-                need = remaining / np.ceil(self.MI_SHIELD_PACE * (self.num_slots - n))
+                if self.mi_shield_mode == "paced":
+                    need = remaining / np.ceil(self.MI_SHIELD_PACE * (self.num_slots - n))
+                else:
+                    unif1 = uniform_sensing_power(ones, sc)
+                    mu1 = slot_mi(sensing_sinr(coef, unif1), ones)
+                    sense1 = np.where((mu1 > m1)[:, None, None], unif1, sense1)
+                    m1 = np.maximum(m1, mu1)
+                    need, nxt, shield_m = self._latest_safe_need(n, remaining, m1, nxt, shield_m)
                 req = np.where(m1 > 0, np.minimum(need / np.maximum(m1, 1e-300), 1.0), np.where(need > 0, 1.0, 0.0))
                 new = np.maximum(delta, req)
                 raised = new - delta
@@ -398,17 +554,6 @@ class Simulator:
         # separation at slot n
         separation = np.empty(self.n_envs)
         _kernels.separation_shortfall(self.pos, self._altitudes, sc.d_min_m, separation)
-        # motion to slot n + 1 (environments on their last slot stay put)
-        if self.replay is not None and self.replay_mode == "full":
-            moving = (n < self.num_slots - 1)[:, None, None]
-            nxt = np.where(moving, self.replay.trajectory[np.minimum(n + 1, self.num_slots - 1)], self.pos)
-            shield_m = np.zeros(self.n_envs)
-        else:
-            vel = as_rows(velocity, np.shape(velocity), (self.n_envs, sc.num_uavs, 2))
-            nxt, shield_m = np.empty_like(self.pos), np.empty(self.n_envs)
-            _kernels.shielded_move(
-                self.pos, vel, self.end, n, self.num_slots, sc.v_max_mps, sc.slot_s, sc.max_step_m, nxt, shield_m
-            )
         self.pos = nxt
         self.slot = n + 1
         done = self.slot >= self.num_slots
@@ -425,6 +570,32 @@ class Simulator:
             done=done,
             mi_shortfall_bits=shortfall,
         )
+
+    def _latest_safe_need(
+        self, n: np.ndarray, remaining: np.ndarray, m1: np.ndarray, nxt: np.ndarray, shield_m: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The latest-safe MI shield's need (E,) bits for slot n, and the next positions
+        (E, K, 2) and shield distances (E,), overridden by the best backup where the proposed
+        motion cannot keep the budget reachable (see :meth:`step`)."""
+        need = remaining.copy()
+        envs = np.flatnonzero((n < self.num_slots - 1) & (remaining > 0))
+        if len(envs) == 0:
+            return need, nxt, shield_m
+        keep = 1.0 - self.MI_SHIELD_MARGIN
+        later, _ = self._backup_mi(envs, nxt[envs], n[envs] + 1)
+        need[envs] = np.maximum(remaining[envs] - keep * later.max(axis=1), 0.0)
+        stuck = envs[need[envs] > m1[envs]]
+        if len(stuck):
+            nxt, shield_m = nxt.copy(), shield_m.copy()
+            own, paths = self._backup_mi(stuck, self.pos[stuck], n[stuck])
+            # the backups' MI from slot n + 1 on: drop this slot's (the same for every backup)
+            here = self._unit_mi(self.pos[stuck], self.bs[stuck])
+            best = np.argmax(own, axis=1)
+            step_to = paths[np.arange(len(stuck)), best, n[stuck] + 1]
+            shield_m[stuck] += np.linalg.norm(step_to - nxt[stuck], axis=-1).sum(axis=-1)
+            nxt[stuck] = step_to
+            need[stuck] = np.maximum(remaining[stuck] - keep * (own[np.arange(len(stuck)), best] - here), 0.0)
+        return need, nxt, shield_m
 
     # --- plans ---------------------------------------------------------------------------
     def episode_scenario(self, env: int = 0) -> Scenario:
@@ -468,6 +639,7 @@ class Simulator:
                     "radar_mi": float(self.mi_bits[env]),
                     "power": self.power,
                     "mi_shield": self.mi_shield,
+                    "mi_shield_mode": self.mi_shield_mode,
                 }
             },
         )

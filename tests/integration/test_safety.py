@@ -224,7 +224,7 @@ BAD_OPTIONS = [
     ({"mi_penalty": 10**400}, "mi_penalty: expected a finite number"),
     ({"power": "foo"}, "power: expected one of optimized, uniform, got 'foo'"),
     ({"replay_mode": 1}, "replay_mode: .*got 1"),
-    ({"mi_shield": "yes"}, "mi_shield: expected true or false, got 'yes'"),
+    ({"mi_shield": "yes"}, "mi_shield: expected true, false or one of off, latest, paced, got 'yes'"),
     ({"randomize": 1}, "randomize: .*got 1"),
     ({"bogus": 1}, "env option 'bogus'=1: unknown"),
 ]
