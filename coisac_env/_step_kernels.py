@@ -151,6 +151,79 @@ def separate_positions(q, pos, end, left, step_max, hreq, sweeps, work):
 
 
 @njit(cache=True)
+def _straight_path_safe(q, end, first_slot, num_slots, step_max, hreq, work):
+    """True when the straight-to-end backup from q (K, 2) in slot first_slot keeps every pair's
+    horizontal distance >= hreq in every slot first_slot .. N-1: each UAV flies straight to its
+    end point at full speed (step_max per slot) and hovers there. ``work``: (K, 2) scratch."""
+    k_ = q.shape[0]
+    for k in range(k_):
+        work[k, 0], work[k, 1] = q[k, 0], q[k, 1]
+    for n in range(first_slot, num_slots):
+        for i in range(k_):
+            for j in range(i + 1, k_):
+                d = math.sqrt((work[i, 0] - work[j, 0]) ** 2 + (work[i, 1] - work[j, 1]) ** 2)
+                if d < hreq[i, j]:
+                    return False
+        if n == num_slots - 1:
+            break
+        for k in range(k_):
+            work[k, 0], work[k, 1] = _toward(work[k, 0], work[k, 1], end[k, 0], end[k, 1], step_max)
+    return True
+
+
+@njit(cache=True)
+def _toward(x, y, tx, ty, step_max):
+    """One move of at most step_max from (x, y) straight toward (tx, ty), stopping on it."""
+    dx, dy = tx - x, ty - y
+    d = math.sqrt(dx * dx + dy * dy)
+    if d <= step_max:
+        return tx, ty
+    f = step_max / d
+    return x + dx * f, y + dy * f
+
+
+@njit(cache=True)
+def separation_shield(q, pos, end, slot, num_slots, step_max, hreq, sweeps, work, work2):
+    """The separation shield of one environment's move from slot n = ``slot`` (in place on
+    q (K, 2) m, the reachability-shielded proposals; pos, end (K, 2) m).
+
+    1. :func:`separate_positions` makes the next positions D_min apart where it can (a
+       proposal that already keeps every distance is not touched);
+    2. lookahead: the result is kept only if the straight-to-end backup from it (every UAV
+       straight to its end point at full speed, then hovering) keeps D_min in every later
+       slot (:func:`_straight_path_safe`); else the first safe point of q_t = b + t (q - b),
+       t = 1/2, 1/4, 1/8, 0, where b is the backup's own next step from pos, replaces it
+       (all q_t lie in the UAVs' reachable discs: b and q do). If the backup from the
+       current positions was safe, b is, so by induction D_min holds in every slot whenever
+       the backup from the start points is safe. If none is safe (the induction's start
+       failed), the step-1 result stays (best effort).
+
+    Returns:
+        The residual shortfall at slot n + 1, sum_{i<j} max(0, hreq - d_ij), m.
+    """
+    k_ = q.shape[0]
+    separate_positions(q, pos, end, num_slots - 2 - slot, step_max, hreq, sweeps, work)
+    if _straight_path_safe(q, end, slot + 1, num_slots, step_max, hreq, work):
+        return _separation_residual(q, hreq)
+    for k in range(k_):
+        work2[k, 0], work2[k, 1] = _toward(pos[k, 0], pos[k, 1], end[k, 0], end[k, 1], step_max)
+    t = 0.5
+    for _ in range(4):
+        if t < 0.1:
+            t = 0.0
+        cand = np.empty((k_, 2))
+        for k in range(k_):
+            cand[k, 0] = work2[k, 0] + t * (q[k, 0] - work2[k, 0])
+            cand[k, 1] = work2[k, 1] + t * (q[k, 1] - work2[k, 1])
+        if _straight_path_safe(cand, end, slot + 1, num_slots, step_max, hreq, work):
+            for k in range(k_):
+                q[k, 0], q[k, 1] = cand[k, 0], cand[k, 1]
+            return 0.0
+        t *= 0.5
+    return _separation_residual(q, hreq)
+
+
+@njit(cache=True)
 def _reach_step(px, py, x, y, ex, ey, n, num_slots, step_max):
     """The reachability shield of one UAV at slot n: proposal (px, py) from (x, y), end (ex, ey)."""
     if n + 1 == num_slots - 1:
@@ -175,7 +248,7 @@ def waypoint_paths(first, first_slot, end, waypoints, num_slots, step_max, hreq,
         out: (E, C, N, K, 2) written for slots first_slot[e] .. N - 1 (earlier rows untouched).
     """
     k_ = first.shape[1]
-    work = np.empty((k_, 2))
+    work, work2 = np.empty((k_, 2)), np.empty((k_, 2))
     q = np.empty((k_, 2))
     for e in range(first.shape[0]):
         n0 = first_slot[e]
@@ -195,7 +268,7 @@ def waypoint_paths(first, first_slot, end, waypoints, num_slots, step_max, hreq,
                         px, py = x + dx * f, y + dy * f
                     q[k, 0], q[k, 1] = _reach_step(px, py, x, y, end[e, k, 0], end[e, k, 1], n, num_slots, step_max)
                 if separate and n + 1 < num_slots - 1:
-                    separate_positions(q, out[e, c, n], end[e], num_slots - 2 - n, step_max, hreq, sweeps, work)
+                    separation_shield(q, out[e, c, n], end[e], n, num_slots, step_max, hreq, sweeps, work, work2)
                 for k in range(k_):
                     out[e, c, n + 1, k, 0], out[e, c, n + 1, k, 1] = q[k, 0], q[k, 1]
 
@@ -208,7 +281,7 @@ def shielded_move(pos, vel, end, slot, num_slots, v_max, slot_s, step_max, hreq,
     pos + vel slot_s is projected onto the disc of radius step_max around pos intersected with
     the disc of radius (N - 2 - n) step_max around the end point; the move into the last slot
     lands on the end point. With ``separate``, the separation shield
-    (:func:`separate_positions`, ``sweeps`` rounds) then keeps every pair's horizontal distance
+    (:func:`separation_shield`, ``sweeps`` rounds of pushes) then keeps every pair's horizontal distance
     >= hreq (K, K) m, except on the move into the last slot (the end points, fixed). Environments
     on their last slot stay put.
 
@@ -219,7 +292,7 @@ def shielded_move(pos, vel, end, slot, num_slots, v_max, slot_s, step_max, hreq,
     """
     k_ = pos.shape[1]
     prop = np.empty((k_, 2))
-    work = np.empty((k_, 2))
+    work, work2 = np.empty((k_, 2)), np.empty((k_, 2))
     q = np.empty((k_, 2))
     for e in range(pos.shape[0]):
         n = slot[e]
@@ -241,7 +314,7 @@ def shielded_move(pos, vel, end, slot, num_slots, v_max, slot_s, step_max, hreq,
             q[k, 0], q[k, 1] = _reach_step(px, py, pos[e, k, 0], pos[e, k, 1], end[e, k, 0], end[e, k, 1], n,
                                            num_slots, step_max)  # fmt: skip
         if separate and n + 1 < num_slots - 1:
-            separate_positions(q, pos[e], end[e], num_slots - 2 - n, step_max, hreq, sweeps, work)
+            separation_shield(q, pos[e], end[e], n, num_slots, step_max, hreq, sweeps, work, work2)
         total = 0.0
         for k in range(k_):
             nxt[e, k, 0], nxt[e, k, 1] = q[k, 0], q[k, 1]
