@@ -1,0 +1,510 @@
+"""A K/M/N-agnostic policy: per-UAV entity features, deep sets over the BSs and the other UAVs.
+
+The flat observation of CoISAC-v0 (6K + 2M + 3 numbers) fixes K and M. This policy sees the
+mission as sets instead, so the same weights act on any number of UAVs K, BSs M and slots N:
+
+* **UAV i itself** (:data:`UAV_FEATURES`): (q^F_i - q_i) / L, ||q^F_i - q_i|| / ((N-1-n) V_max tau)
+  (1: it must fly straight now), last slot's log2(1 + gamma_i) / 20; L = V_max tau (N - 1),
+  the mission's reach, is the length unit (so N and the slot length drop out);
+* **the BSs**, a set: (v_m - q_i) / L and ||v_m - q_i|| / L for every BS m, encoded by one
+  shared network and pooled (masked mean and max): invariant to the BS order and size;
+* **the other UAVs**, a set: (q_j - q_i) / L, ||q_j - q_i|| / D_min - 1 (clipped), pooled the same;
+* **globals** (:data:`GLOBAL_FEATURES`): time to go (N-1-n)/(N-1), budget to go
+  max(0, R^MI_min - MI) / R^MI_min, budget pace (budget to go over time to go, clipped), last delta.
+
+Per UAV, an MLP of [self, pooled BSs, pooled UAVs, globals] gives a latent z_i; a shared head
+maps z_i to UAV i's velocity (2, in units of V_max) and a delta vote; delta is the mean vote
+(the MI budget and delta are shared by all UAVs). The critic pools the z_i. So the actor is
+equivariant to permutations of the UAVs and invariant to the order of the BSs (tested).
+
+For SB3's PPO the sets are padded to ``k_max`` UAVs and ``m_max`` BSs with validity masks
+(:class:`SetLayout`); :class:`SetActorCriticPolicy` is an SB3 ``ActorCriticPolicy`` whose
+networks are those above; :class:`SetVecEnv` steps a batch of missions whose K, M, BS layout,
+start and end points and budget are redrawn at every reset (:class:`ScenarioSampler`,
+``--env-opt randomize={"k": [2, 3, 4], "m": [2, 3, 4]}``); :class:`SetPolicy` runs a trained
+network on any scenario (``run_episode``), unpadded.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import torch
+from gymnasium import spaces
+from stable_baselines3.common.policies import ActorCriticPolicy
+from stable_baselines3.common.vec_env import VecEnv
+from torch import nn
+
+from coisac_env.errors import InputError
+from coisac_env.scenario import Scenario
+from coisac_env.sim import Simulator
+
+__all__ = [
+    "GLOBAL_FEATURES",
+    "UAV_FEATURES",
+    "ScenarioSampler",
+    "SetLayout",
+    "SetNet",
+    "SetActorCriticPolicy",
+    "SetPolicy",
+    "SetVecEnv",
+    "set_features",
+    "check_set_env_options",
+    "make_set_ppo",
+]
+
+UAV_FEATURES = ("to_end_x", "to_end_y", "reach_used", "last_rate")
+GLOBAL_FEATURES = ("time_to_go", "budget_to_go", "budget_pace", "last_delta")
+#: Raw per-UAV inputs of the network: position / L (2), end / L (2), reach used, last rate.
+_UAV_RAW = 6
+#: Network sizes (hidden units of the entity encoders and of the per-UAV MLP).
+HIDDEN = 64
+RATE_NORM = 20.0
+
+
+def set_features(sim: Simulator) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The entity inputs of every environment of ``sim``.
+
+    Returns:
+        uav (E, K, 6): q_k / L (2), q^F_k / L (2), ||q^F_k - q_k|| / ((N-1-n) V_max tau) (0 on
+        the last slot), log2(1 + gamma_k) / 20 of the last slot; bs (E, M, 2): v_m / L;
+        glob (E, 4): :data:`GLOBAL_FEATURES`. L = V_max tau (N - 1), metres. Positions are
+        absolute here; the network only uses differences (translation invariant).
+    """
+    sc = sim.scenario
+    n_slots = sim.num_slots
+    length = sc.max_step_m * (n_slots - 1)
+    left = (n_slots - 1 - sim.slot).astype(float)  # (E,)
+    reach = left * sc.max_step_m
+    dist = np.linalg.norm(sim.end - sim.pos, axis=-1)  # (E, K)
+    used = np.where(reach[:, None] > 0, dist / np.maximum(reach[:, None], 1e-300), 0.0)
+    uav = np.concatenate(
+        [sim.pos / length, sim.end / length, np.clip(used, 0, 1)[..., None], (sim.last_rate / RATE_NORM)[..., None]],
+        axis=-1,
+    )
+    ttg = left / (n_slots - 1)
+    budget = sim.mi_remaining() / sim.mi_min_bits if sim.mi_min_bits > 0 else np.zeros(sim.n_envs)
+    pace = np.clip(budget / np.maximum(ttg, 1.0 / (n_slots - 1)), 0.0, 5.0) / 5.0
+    glob = np.stack([ttg, np.clip(budget, 0, 1), pace, sim.last_delta], axis=-1)
+    return uav.astype(np.float32), (sim.bs / length).astype(np.float32), glob.astype(np.float32)
+
+
+def _mlp(i: int, h: int, o: int) -> nn.Sequential:
+    return nn.Sequential(nn.Linear(i, h), nn.Tanh(), nn.Linear(h, o), nn.Tanh())
+
+
+def _pool(x: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+    """Masked mean and max over axis -2: x (..., S, H), mask (..., S) -> (..., 2H); zeros for empty sets."""
+    m = mask.unsqueeze(-1)
+    count = m.sum(-2).clamp(min=1.0)
+    mean = (x * m).sum(-2) / count
+    big = torch.where(m > 0, x, torch.full_like(x, -1e9)).max(-2).values
+    big = torch.where(m.sum(-2) > 0, big, torch.zeros_like(big))
+    return torch.cat([mean, big], -1)
+
+
+class SetNet(nn.Module):
+    """The entity networks: per-UAV latents z (B, K, H), velocity means (B, K, 2), delta (B,) and value (B,).
+
+    Args:
+        hidden: width H of every layer.
+        d_min_over_l: D_min / L of the training scenarios (the separation feature's unit).
+    """
+
+    def __init__(self, hidden: int = HIDDEN, d_min_over_l: float = 20.0 / 975.0) -> None:
+        super().__init__()
+        self.d_unit = float(d_min_over_l)
+        self.enc_self = _mlp(len(UAV_FEATURES), hidden, hidden)
+        self.enc_bs = _mlp(3, hidden, hidden)
+        self.enc_uav = _mlp(3, hidden, hidden)
+        self.body = _mlp(hidden + 4 * hidden + len(GLOBAL_FEATURES), hidden, hidden)
+        self.head_v = nn.Linear(hidden, 2)
+        self.head_d = nn.Linear(hidden, 1)
+        self.value = nn.Sequential(nn.Linear(2 * hidden + len(GLOBAL_FEATURES), hidden), nn.Tanh(),
+                                   nn.Linear(hidden, 1))  # fmt: skip
+        nn.init.normal_(self.head_v.weight, std=0.01)
+        nn.init.zeros_(self.head_v.bias)
+        nn.init.normal_(self.head_d.weight, std=0.01)
+        nn.init.constant_(self.head_d.bias, -1.0)  # delta actions start at -1: delta 0, the shield decides
+
+    def latents(self, uav, bs, glob, mask_u, mask_b) -> torch.Tensor:
+        """z (B, K, H) from uav (B, K, 6), bs (B, M, 2), glob (B, 4), masks (B, K), (B, M)."""
+        pos, end = uav[..., 0:2], uav[..., 2:4]
+        own = torch.cat([end - pos, uav[..., 4:6]], -1)
+        rel_b = bs.unsqueeze(-3) - pos.unsqueeze(-2)  # (B, K, M, 2)
+        rel_b = torch.cat([rel_b, rel_b.norm(dim=-1, keepdim=True)], -1)
+        rel_u = pos.unsqueeze(-3) - pos.unsqueeze(-2)  # (B, K, K, 2): [i, j] = q_j - q_i
+        sep = (rel_u.norm(dim=-1, keepdim=True) / self.d_unit - 1.0).clamp(-1.0, 4.0)
+        rel_u = torch.cat([rel_u, sep], -1)
+        k = uav.shape[-2]
+        others = mask_u.unsqueeze(-2) * (1.0 - torch.eye(k, dtype=uav.dtype, device=uav.device))  # (B, K, K)
+        h_b = _pool(self.enc_bs(rel_b), mask_b.unsqueeze(-2).expand(*rel_b.shape[:-1]))
+        h_u = _pool(self.enc_uav(rel_u), others)
+        g = glob.unsqueeze(-2).expand(*uav.shape[:-1], glob.shape[-1])
+        return self.body(torch.cat([self.enc_self(own), h_b, h_u, g], -1))
+
+    def forward(self, uav, bs, glob, mask_u, mask_b):
+        """(velocity means (B, K, 2), delta action (B,) in [-1, 1] units before clipping, value (B,))."""
+        z = self.latents(uav, bs, glob, mask_u, mask_b)
+        vel = self.head_v(z)
+        votes = self.head_d(z).squeeze(-1)
+        delta = (votes * mask_u).sum(-1) / mask_u.sum(-1).clamp(min=1.0)
+        pooled = _pool(z, mask_u)
+        value = self.value(torch.cat([pooled, glob], -1)).squeeze(-1)
+        return vel, delta, value
+
+
+@dataclass(frozen=True)
+class SetLayout:
+    """The padded flat observation (for SB3) of at most ``k_max`` UAVs and ``m_max`` BSs.
+
+    Layout: globals (4) | UAV rows k_max x (valid, 6 raw) | BS rows m_max x (valid, 2).
+    The action is (2 k_max + 1,): UAV k's velocity in units of V_max at 2k, 2k+1 (padding
+    UAVs' entries ignored), delta's action (a + 1) / 2 last, as in CoISAC-v0.
+    """
+
+    k_max: int = 4
+    m_max: int = 4
+
+    @property
+    def size(self) -> int:
+        return len(GLOBAL_FEATURES) + self.k_max * (1 + _UAV_RAW) + self.m_max * 3
+
+    def pack(self, uav: np.ndarray, bs: np.ndarray, glob: np.ndarray) -> np.ndarray:
+        """(E, size) float32 from :func:`set_features`' arrays."""
+        e, k, m = uav.shape[0], uav.shape[1], bs.shape[1]
+        if k > self.k_max or m > self.m_max:
+            raise InputError(f"set layout: K={k}, M={m} exceed k_max={self.k_max}, m_max={self.m_max}")
+        g = len(GLOBAL_FEATURES)
+        out = np.zeros((e, self.size), dtype=np.float32)
+        out[:, :g] = glob
+        u = out[:, g : g + self.k_max * (1 + _UAV_RAW)].reshape(e, self.k_max, 1 + _UAV_RAW)
+        u[:, :k, 0] = 1.0
+        u[:, :k, 1:] = uav
+        b = out[:, g + self.k_max * (1 + _UAV_RAW) :].reshape(e, self.m_max, 3)
+        b[:, :m, 0] = 1.0
+        b[:, :m, 1:] = bs
+        return out
+
+    def unpack(self, obs: torch.Tensor):
+        """(uav, bs, glob, mask_u, mask_b) tensors from packed observations (B, size)."""
+        g = len(GLOBAL_FEATURES)
+        glob = obs[:, :g]
+        u = obs[:, g : g + self.k_max * (1 + _UAV_RAW)].reshape(-1, self.k_max, 1 + _UAV_RAW)
+        b = obs[:, g + self.k_max * (1 + _UAV_RAW) :].reshape(-1, self.m_max, 3)
+        return u[..., 1:], b[..., 1:], glob, u[..., 0], b[..., 0]
+
+    def observation_space(self) -> spaces.Box:
+        return spaces.Box(-np.inf, np.inf, shape=(self.size,), dtype=np.float32)
+
+    def action_space(self) -> spaces.Box:
+        return spaces.Box(-1.0, 1.0, shape=(2 * self.k_max + 1,), dtype=np.float32)
+
+
+class _Extractor(nn.Module):
+    """SB3's mlp_extractor: latent_pi = packed (velocity means, delta, mask) and latent_vf = value input."""
+
+    def __init__(self, layout: SetLayout, net: SetNet) -> None:
+        super().__init__()
+        self.layout, self.net = layout, net
+        self.latent_dim_pi = 2 * layout.k_max + 1
+        self.latent_dim_vf = 1
+
+    def forward(self, obs):
+        return self.forward_actor(obs), self.forward_critic(obs)
+
+    def forward_actor(self, obs):
+        vel, delta, _ = self.net(*self.layout.unpack(obs))
+        return torch.cat([vel.flatten(1), delta.unsqueeze(-1)], -1)
+
+    def forward_critic(self, obs):
+        return self.net(*self.layout.unpack(obs))[2].unsqueeze(-1)
+
+
+class SetActorCriticPolicy(ActorCriticPolicy):
+    """SB3 ``ActorCriticPolicy`` over :class:`SetNet` (PPO's ``policy=``; ``policy_kwargs``:
+    ``k_max``, ``m_max``, ``hidden``, ``d_min_over_l``, ``log_std_init``).
+
+    The actor's means come straight from the set network (the action net and the value net
+    are identities); the Gaussian's log-std is one learned scalar per action index, so the
+    stochastic part of the padded policy is not permutation-equivariant, the deterministic
+    actions (evaluation) are.
+    """
+
+    def __init__(self, observation_space, action_space, lr_schedule, k_max: int = 4, m_max: int = 4,
+                 hidden: int = HIDDEN, d_min_over_l: float = 20.0 / 975.0, **kwargs: Any) -> None:  # fmt: skip
+        self.set_layout = SetLayout(k_max, m_max)
+        self.set_hidden, self.d_min_over_l = hidden, d_min_over_l
+        kwargs.pop("net_arch", None)
+        kwargs.setdefault("ortho_init", False)
+        super().__init__(observation_space, action_space, lr_schedule, net_arch=[], **kwargs)
+
+    def _build_mlp_extractor(self) -> None:
+        self.mlp_extractor = _Extractor(self.set_layout, SetNet(self.set_hidden, self.d_min_over_l))
+
+    def _build(self, lr_schedule) -> None:
+        super()._build(lr_schedule)
+        self.action_net = nn.Identity()
+        self.value_net = nn.Identity()
+        self.optimizer = self.optimizer_class(self.parameters(), lr=lr_schedule(1), **self.optimizer_kwargs)
+
+
+# --- scenarios and the training VecEnv ---------------------------------------------------------
+
+
+def _spread(rng: np.random.Generator, count: int, lo: float, hi: float, gap: float) -> np.ndarray:
+    """``count`` sorted values in [lo, hi] at least ``gap`` apart (rejection, then an even spread)."""
+    for _ in range(200):
+        v = np.sort(rng.uniform(lo, hi, size=count))
+        if count < 2 or np.min(np.diff(v)) >= gap:
+            return v
+    return np.linspace(lo, hi, count)
+
+
+@dataclass(frozen=True)
+class ScenarioSampler:
+    """Random missions around a base scenario: K UAVs, M BSs, BS layout, start/end points, budget.
+
+    Starts lie on the line x = 0 and ends on x = ``length_m`` (y spread over ``y_range_m``, at
+    least ``gap_m`` apart, ends in their own random order, so routes may cross); BSs uniform in
+    the box between; the budget R^MI_min uniform in ``mi_range`` bits. Every draw is a valid
+    :class:`Scenario` (checked by its validation); the base gives N, T, V_max, the arrays etc.
+    """
+
+    base: Scenario
+    k: tuple[int, ...] = (2, 3, 4)
+    m: tuple[int, ...] = (2, 3, 4)
+    mi_range: tuple[float, float] = (40.0, 120.0)
+    length_m: float = 500.0
+    y_range_m: tuple[float, float] = (-200.0, 250.0)
+    gap_m: float = 60.0
+    bs_box_m: tuple[float, float, float, float] = (100.0, 400.0, -150.0, 250.0)
+    crossing: bool = False
+    altitudes: tuple[float, ...] = field(default=())
+
+    def draw(self, rng: np.random.Generator) -> Scenario:
+        k = int(rng.choice(self.k))
+        m = int(rng.choice(self.m))
+        y0 = _spread(rng, k, *self.y_range_m, self.gap_m)
+        y1 = _spread(rng, k, *self.y_range_m, self.gap_m)
+        if self.crossing:
+            y1 = rng.permutation(y1)
+        x0, x1, ylo, yhi = self.bs_box_m
+        bs = np.stack([rng.uniform(x0, x1, size=m), rng.uniform(ylo, yhi, size=m)], -1)
+        alt = [float(self.base.altitudes[0])] * k
+        return self.base.with_overrides(
+            start_m=[[0.0, float(y)] for y in y0],
+            end_m=[[self.length_m, float(y)] for y in y1],
+            bs_positions_m=bs.tolist(),
+            altitude_m=alt,
+            mi_min_bits=float(rng.uniform(*self.mi_range)),
+        )
+
+
+def check_set_env_options(options: Mapping[str, Any]) -> dict[str, Any]:
+    """``--env-opt`` of ``--arch set``: ``randomize`` is False or an object with ``k`` and ``m``
+    (lists of sizes), optional ``mi`` ([low, high] bits) and ``crossing`` (bool); ``mi_shield``
+    (as the envs take it), ``power``. Returns the normalized options.
+
+    Raises:
+        InputError: naming the option and the value.
+    """
+    from coisac_env.gym_env import check_env_options
+
+    opts = dict(options)
+    rnd = opts.pop("randomize", False)
+    check_env_options({k: v for k, v in opts.items()})
+    if rnd is False or rnd is None:
+        return {**opts, "randomize": False}
+    if rnd is True:
+        rnd = {}
+    if not isinstance(rnd, Mapping):
+        raise InputError(f"randomize: expected false or an object {{k, m, mi, crossing}}, got {rnd!r}")
+    for key in rnd:
+        if key not in ("k", "m", "mi", "crossing"):
+            raise InputError(f"randomize.{key}: unknown (known: k, m, mi, crossing)")
+    out: dict[str, Any] = {}
+    for key, hi in (("k", 8), ("m", 8)):
+        v = rnd.get(key, [2, 3, 4])
+        ints = isinstance(v, list) and all(isinstance(x, int) and not isinstance(x, bool) for x in v)
+        ok = ints and bool(v) and all(1 <= x <= hi for x in v)
+        if not ok:
+            raise InputError(f"randomize.{key}: expected a list of integers in [1, {hi}], got {v!r}")
+        out[key] = v
+    mi = rnd.get("mi", [40.0, 120.0])
+    ok = isinstance(mi, list) and len(mi) == 2
+    ok = ok and all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in mi)
+    if not ok or not (0 <= mi[0] <= mi[1] and math.isfinite(mi[1])):
+        raise InputError(f"randomize.mi: expected [low, high] bits with 0 <= low <= high, got {mi!r}")
+    out["mi"] = [float(mi[0]), float(mi[1])]
+    cross = rnd.get("crossing", False)
+    if not isinstance(cross, bool):
+        raise InputError(f"randomize.crossing: expected true or false, got {cross!r}")
+    out["crossing"] = cross
+    return {**opts, "randomize": out}
+
+
+class SetVecEnv(VecEnv):
+    """SB3 VecEnv of ``n_envs`` missions with padded set observations (:class:`SetLayout`).
+
+    Each env has its own :class:`~coisac_env.sim.Simulator` (one mission each, since K and M
+    differ); with a sampler, every reset draws a new scenario. Rewards are CoISAC-v0's
+    (:func:`coisac_env.gym_env.step_rewards`, rate_scale 1 / (10 K)); infos carry
+    ``mi_slot_bits``, ``mi_bits``, ``sum_rate``, ``separation_m``, ``mi_shortfall_bits``.
+
+    Args:
+        n_envs: number of missions.
+        scenario: the scenario when ``sampler`` is None.
+        sampler: a :class:`ScenarioSampler` or None.
+        layout: the padding (K and M of every scenario must fit).
+        mi_shield, power: as for the envs; separation_penalty, mi_penalty: reward weights.
+    """
+
+    def __init__(self, n_envs: int, scenario: Scenario, sampler: ScenarioSampler | None = None,
+                 layout: SetLayout | None = None, mi_shield: bool | str = True, power: str = "optimized",
+                 separation_penalty: float = 1.0, mi_penalty: float = 50.0) -> None:  # fmt: skip
+        self.layout = layout or SetLayout()
+        self.render_mode = None
+        super().__init__(n_envs, self.layout.observation_space(), self.layout.action_space())
+        self.base, self.sampler = scenario, sampler
+        self.mi_shield, self.power = mi_shield, power
+        self.separation_penalty, self.mi_penalty = float(separation_penalty), float(mi_penalty)
+        self._rng = np.random.default_rng(0)
+        self.sims: list[Simulator] = [self._new_sim() for _ in range(n_envs)]
+        self._actions: np.ndarray | None = None
+
+    def _new_sim(self) -> Simulator:
+        sc = self.sampler.draw(self._rng) if self.sampler is not None else self.base
+        return Simulator(sc, power=self.power, mi_shield=self.mi_shield)
+
+    def _obs(self, i: int) -> np.ndarray:
+        return self.layout.pack(*set_features(self.sims[i]))[0]
+
+    def reset(self) -> np.ndarray:
+        self.sims = [self._new_sim() for _ in range(self.num_envs)]
+        return np.stack([self._obs(i) for i in range(self.num_envs)])
+
+    def step_async(self, actions: np.ndarray) -> None:
+        self._actions = np.asarray(actions, dtype=float)
+
+    def step_wait(self):
+        from coisac_env.gym_env import step_rewards
+
+        obs, rewards, dones, infos = [], np.zeros(self.num_envs, dtype=np.float32), np.zeros(self.num_envs, bool), []
+        for i, sim in enumerate(self.sims):
+            vel, delta = _controls(self._actions[i], sim.scenario)
+            res = sim.step(vel[None], np.array([delta]))
+            k = sim.scenario.num_uavs
+            rewards[i] = step_rewards(res, sim, 1.0 / (10.0 * k), self.separation_penalty, self.mi_penalty)[0]
+            info = {"sum_rate": float(res.sum_rate[0]), "mi_slot_bits": float(res.mi_bits[0]),
+                    "mi_bits": float(sim.mi_bits[0]), "separation_m": float(res.separation_m[0]),
+                    "mi_shortfall_bits": float(res.mi_shortfall_bits[0])}  # fmt: skip
+            if res.done[0]:
+                dones[i] = True
+                info["terminal_observation"] = self._obs(i)
+                info["TimeLimit.truncated"] = False
+                info["episode"] = {"r": float(sim.total_rate[0]), "l": sim.num_slots}
+                self.sims[i] = self._new_sim()
+            obs.append(self._obs(i))
+            infos.append(info)
+        return np.stack(obs), rewards, dones, infos
+
+    def seed(self, seed: int | None = None):
+        self._rng = np.random.default_rng(seed)
+        return [seed] * self.num_envs
+
+    def close(self) -> None:
+        pass
+
+    def get_attr(self, attr_name, indices=None):
+        return [getattr(self, attr_name) for _ in self._indices(indices)]
+
+    def set_attr(self, attr_name, value, indices=None):
+        setattr(self, attr_name, value)
+
+    def env_method(self, method_name, *args, indices=None, **kwargs):
+        raise AttributeError(f"SetVecEnv has no per-env method {method_name!r}")
+
+    def env_is_wrapped(self, wrapper_class, indices=None):
+        return [False for _ in self._indices(indices)]
+
+    def _indices(self, indices):
+        if indices is None:
+            return range(self.num_envs)
+        return [indices] if isinstance(indices, int) else indices
+
+
+def _controls(action: np.ndarray, scenario: Scenario) -> tuple[np.ndarray, float]:
+    """UAV velocities (K, 2) m/s and delta from one padded action (2 k_max + 1,), as CoISAC-v0 maps them."""
+    k = scenario.num_uavs
+    a = np.clip(np.nan_to_num(np.asarray(action, dtype=float)), -1.0, 1.0)
+    v = a[: 2 * k].reshape(k, 2)
+    v = v / np.maximum(np.linalg.norm(v, axis=-1, keepdims=True), 1.0) * scenario.v_max_mps
+    return v, 0.5 * (a[-1] + 1.0)
+
+
+# --- the trained policy on any scenario --------------------------------------------------------
+
+
+class SetPolicy:
+    """A :class:`SetNet` acting on any scenario (any K, M, N): ``run_episode`` and ``actions``.
+
+    Args:
+        net: the network (e.g. ``model.policy.mlp_extractor.net`` of a trained PPO).
+        name: label in tables and plan files.
+        env_kwargs: simulator options for its episodes (``mi_shield``, ``power``).
+    """
+
+    def __init__(self, net: SetNet, name: str = "set", env_kwargs: Mapping[str, Any] | None = None) -> None:
+        self.net = net.eval()
+        self.name = name
+        self.env_kwargs = dict(env_kwargs or {"mi_shield": True})
+
+    @torch.no_grad()
+    def actions(self, sim: Simulator) -> tuple[np.ndarray, np.ndarray]:
+        """Deterministic velocities (E, K, 2) m/s and delta (E,) for every environment of ``sim``."""
+        uav, bs, glob = (torch.as_tensor(x) for x in set_features(sim))
+        mask_u = torch.ones(uav.shape[:2])
+        mask_b = torch.ones(bs.shape[:2])
+        vel, delta, _ = self.net(uav, bs, glob, mask_u, mask_b)
+        v = np.clip(vel.numpy().astype(float), -1.0, 1.0)
+        v = v / np.maximum(np.linalg.norm(v, axis=-1, keepdims=True), 1.0) * sim.scenario.v_max_mps
+        return v, 0.5 * (np.clip(delta.numpy().astype(float), -1.0, 1.0) + 1.0)
+
+    def run_episode(self, scenario: Scenario, episode: int = 0, env_kwargs: Mapping[str, Any] | None = None):
+        """One episode on ``scenario``; returns (plan, decision time in seconds)."""
+        kw = {**self.env_kwargs, **dict(env_kwargs or {})}
+        sim = Simulator(scenario, power=kw.get("power", "optimized"), mi_shield=kw.get("mi_shield", True),
+                        mi_min_bits=kw.get("mi_min_bits"))  # fmt: skip
+        spent = 0.0
+        for _ in range(scenario.num_slots):
+            t = time.perf_counter()
+            vel, delta = self.actions(sim)
+            spent += time.perf_counter() - t
+            sim.step(vel, delta)
+        return sim.episode_plan(0, scheme=self.name), spent
+
+
+def make_set_ppo(env: VecEnv, seed: int | None = None, k_max: int = 4, m_max: int = 4,
+                 hp: Mapping[str, Any] | None = None, d_min_over_l: float = 20.0 / 975.0):  # fmt: skip
+    """A PPO with :class:`SetActorCriticPolicy` on ``env`` (hyperparameters of :mod:`agents.ppo`
+    except ``policy_kwargs``, which are the set policy's)."""
+    from stable_baselines3 import PPO
+
+    from agents.ppo import hyperparameters
+
+    kw = hyperparameters(**dict(hp or {}))
+    log_std = kw.pop("policy_kwargs").get("log_std_init", -0.5)
+    return PPO(SetActorCriticPolicy, env, seed=seed, device="cpu", verbose=0,
+               policy_kwargs={"k_max": k_max, "m_max": m_max, "log_std_init": log_std,
+                              "d_min_over_l": d_min_over_l}, **kw)  # fmt: skip
+
+
+def sizes_of(scenarios: Sequence[Scenario]) -> tuple[int, int]:
+    """(largest K, largest M) of ``scenarios``."""
+    return max(s.num_uavs for s in scenarios), max(s.num_bs for s in scenarios)
