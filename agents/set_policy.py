@@ -29,7 +29,7 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Mapping, Sequence
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -56,6 +56,8 @@ __all__ = [
     "set_features",
     "check_set_env_options",
     "make_set_ppo",
+    "set_sizes",
+    "set_training_env",
 ]
 
 UAV_FEATURES = ("to_end_x", "to_end_y", "reach_used", "last_rate")
@@ -408,7 +410,6 @@ class SetVecEnv(VecEnv):
                 dones[i] = True
                 info["terminal_observation"] = self._obs(i)
                 info["TimeLimit.truncated"] = False
-                info["episode"] = {"r": float(sim.total_rate[0]), "l": sim.num_slots}
                 self.sims[i] = self._new_sim()
             obs.append(self._obs(i))
             infos.append(info)
@@ -505,6 +506,29 @@ def make_set_ppo(env: VecEnv, seed: int | None = None, k_max: int = 4, m_max: in
                               "d_min_over_l": d_min_over_l}, **kw)  # fmt: skip
 
 
-def sizes_of(scenarios: Sequence[Scenario]) -> tuple[int, int]:
-    """(largest K, largest M) of ``scenarios``."""
-    return max(s.num_uavs for s in scenarios), max(s.num_bs for s in scenarios)
+def set_sizes(scenario: Scenario, env_kwargs: Mapping[str, Any]) -> tuple[int, int]:
+    """(k_max, m_max) of the padding: the largest K and M the training draws (or the scenario's)."""
+    rnd = env_kwargs.get("randomize") or {}
+    if rnd:
+        return max(rnd["k"]), max(rnd["m"])
+    return scenario.num_uavs, scenario.num_bs
+
+
+def set_training_env(n_envs: int, scenario: Scenario, env_kwargs: Mapping[str, Any], seed: int):
+    """The VecEnv of ``coisac train --arch set``: a :class:`SetVecEnv` (with a
+    :class:`ScenarioSampler` when ``randomize`` is an object, see :func:`check_set_env_options`)
+    in SB3's ``VecMonitor``; ``env_kwargs`` as that function returns them."""
+    from stable_baselines3.common.vec_env import VecMonitor
+
+    kw = dict(env_kwargs)
+    rnd = kw.pop("randomize", False)
+    sampler = None
+    if rnd:
+        sampler = ScenarioSampler(scenario, k=tuple(rnd["k"]), m=tuple(rnd["m"]), mi_range=tuple(rnd["mi"]),
+                                  crossing=rnd["crossing"])  # fmt: skip
+    unknown = set(kw) - {"mi_shield", "power", "separation_penalty", "mi_penalty"}
+    if unknown:
+        raise InputError(f"--env-opt: {', '.join(sorted(unknown))}: not options of --arch set")
+    env = SetVecEnv(n_envs, scenario, sampler, SetLayout(*set_sizes(scenario, env_kwargs)), **kw)
+    env.seed(seed)
+    return VecMonitor(env)

@@ -23,7 +23,9 @@ moves). An episode has exactly N steps, one per slot. Step n
    into the last slot lands exactly on q^F. The last step's velocities are ignored (no move).
 
 So every episode's trajectory meets the start, end and speed constraints whatever the
-actions. Separation (D_min) is not enforced, only measured (``separation_m``).
+actions. The separation shield (on by default) then keeps the UAVs D_min apart, guaranteed
+whenever flying straight to the end points from the start keeps them apart (see
+:meth:`Simulator.step`); any residual is measured (``separation_m``).
 
 The MI budget R^MI_min is part of the state (``mi_bits``, ``mi_min_bits``).
 """
@@ -437,16 +439,17 @@ class Simulator:
         The motion is shielded first (before the slot is evaluated: the latest-safe MI shield
         looks at the next positions). The reachability shield projects each UAV's proposal (see
         the module docstring); then, with ``separation_shield``, every pair of UAVs is kept at
-        a 3-D distance >= D_min: proposals that keep it are left as they are (bitwise); others
-        are moved by pairwise pushes, each followed by the projection of both UAVs back onto
-        their reachable discs (:func:`coisac_env._step_kernels.separate_positions`), and, if
-        that fails, by the same from the UAVs' hold positions. Guaranteed: start, end and speed
-        always hold, and D_min holds in slot n + 1 whenever the UAVs are D_min apart in slot n
-        and every one of them may hover (its end point stays reachable from where it is), and
-        in the last slot whenever the end points are (the scenario checks that). Not
-        guaranteed: when some UAVs must fly straight to their end points and those routes
-        come closer than D_min, no projection can keep both; the residual is reported in
-        ``separation_m``.
+        a 3-D distance >= D_min (:func:`coisac_env._step_kernels.separation_shield`): the next
+        positions are made D_min apart by pairwise pushes, each followed by the projection of
+        both UAVs back onto their reachable discs, and kept only if the straight-to-end backup
+        from them (every UAV straight to its end point at full speed, then hovering) keeps
+        D_min in every later slot; otherwise the UAVs move to the nearest safe blend toward
+        that backup's own next step. A proposal that keeps D_min now and along that backup is
+        left as it is (bitwise). Guaranteed: start, end and speed always hold, and D_min holds
+        in every slot whenever the straight-to-end backup from the start points keeps it (then
+        the backup's next step is always safe, by induction). Not guaranteed otherwise (routes
+        that must cross): the shield then does its best one step at a time and the residual
+        is reported in ``separation_m``.
 
         With ``mi_shield="latest"`` (or True), delta is raised only by what the rest of the
         mission could not provide (latest-safe). Let V(q, n + 1) be the most MI one of the

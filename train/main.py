@@ -73,6 +73,11 @@ class TrainConfig:
         reference_sum_rate: that sum rate (filled in by :func:`train`).
         max_minutes: stop training after this much wall time (0: no limit); the run then ends
             as usual (final evaluation, model.zip, learning curve).
+        arch: ``mlp`` (SB3's MlpPolicy on CoISAC-v0) or ``set`` (the K/M/N-agnostic set
+            policy of :mod:`agents.set_policy` on its :class:`~agents.set_policy.SetVecEnv`;
+            ppo only; ``--env-opt randomize={"k": [...], "m": [...]}`` draws K, M, BSs, budgets).
+        lagrangian: PPO-Lagrangian on the MI budget (``--algo ppo-lag``: ppo with these dual
+            settings, :class:`agents.lagrangian.LagrangianConfig`; empty: off).
 
     Every field is checked on construction (before any file is touched): bad values raise
     :class:`InputError` naming the option.
@@ -93,6 +98,8 @@ class TrainConfig:
     reference_plan: str = ""
     reference_sum_rate: float | None = None
     max_minutes: float = 0.0
+    lagrangian: dict[str, Any] = field(default_factory=dict)
+    arch: str = "mlp"
 
     def __post_init__(self) -> None:
         if self.algo not in ALGOS:
@@ -111,7 +118,25 @@ class TrainConfig:
             self.hyperparameters = hyperparameters(**self.hyperparameters)
         except InputError as exc:
             raise InputError(f"--hp: {exc}") from None
-        check_training_env_options(self.algo, self.env_kwargs)
+        if self.arch not in ("mlp", "set"):
+            raise InputError(f"--arch: expected mlp or set, got {self.arch!r}")
+        if self.arch == "set":
+            from agents.set_policy import check_set_env_options
+
+            if self.algo != "ppo":
+                raise InputError(f"--arch set: runs on ppo, got {self.algo!r}")
+            try:
+                self.env_kwargs = check_set_env_options(self.env_kwargs)
+            except InputError as exc:
+                raise InputError(f"--env-opt: {exc}") from None
+        else:
+            check_training_env_options(self.algo, self.env_kwargs)
+        if self.lagrangian:
+            from agents.lagrangian import LagrangianConfig
+
+            if self.algo != "ppo":
+                raise InputError(f"--algo: the Lagrangian runs on ppo, got {self.algo!r}")
+            self.lagrangian = LagrangianConfig.from_dict(self.lagrangian).to_dict()
 
 
 def check_training_env_options(algo: str, options: dict[str, Any]) -> None:
@@ -148,6 +173,10 @@ def make_training_env(cfg: TrainConfig, scenario: Scenario):
     """
     kw = dict(cfg.env_kwargs)
     vec = kw.pop("vec", "batched")
+    if cfg.arch == "set":
+        from agents.set_policy import set_training_env
+
+        return set_training_env(cfg.n_envs, scenario, cfg.env_kwargs, cfg.seed)
     if cfg.algo == "mappo":
         from agents import mappo
 
@@ -157,9 +186,19 @@ def make_training_env(cfg: TrainConfig, scenario: Scenario):
 
         import coisac_env
 
+        if cfg.lagrangian:
+            kw.setdefault("mi_penalty", 0.0)  # the multiplier prices the budget instead
         env = coisac_env.make_vec(cfg.n_envs, scenario=scenario, **kw)
         env.seed(cfg.seed)
+        if cfg.lagrangian:
+            from agents.lagrangian import LagrangianConfig, LagrangianVecEnv
+
+            budget = kw.get("mi_min_bits") or scenario.mi_min_bits
+            return LagrangianVecEnv(VecMonitor(env), budget, LagrangianConfig.from_dict(cfg.lagrangian),
+                                    log_path=Path(cfg.out) / "lagrangian.csv")  # fmt: skip
         return VecMonitor(env)
+    if cfg.lagrangian:
+        raise InputError("--algo ppo-lag: needs the batched VecEnv (drop --env-opt vec=dummy)")
     from stable_baselines3.common.env_util import make_vec_env
 
     from coisac_env.gym_env import CoISACEnv
@@ -174,6 +213,10 @@ def make_policy(cfg: TrainConfig, model: Any, scenario: Scenario):
     kw = {k: v for k, v in cfg.env_kwargs.items() if k not in ("vec", "randomize")}
     if cfg.algo == "ppo":
         policy = SB3Policy(model, name="ppo")
+        if cfg.arch == "set":
+            from agents.set_policy import SetPolicy
+
+            policy = SetPolicy(model.policy.mlp_extractor.net, name="set")
     else:
         from agents.mappo import SharedPolicy
 
@@ -333,7 +376,7 @@ def _latest_checkpoint(out: Path) -> Path | None:
 
 #: The files a run writes: a new (not resumed) run in the same folder starts without them.
 RUN_FILES = ("progress.csv", "best.json", "best_model.zip", "best_plan.json", "eval_plan.json", "model.zip",
-             "state.json", "learning_curve.png")  # fmt: skip
+             "state.json", "learning_curve.png", "lagrangian.csv")  # fmt: skip
 
 
 def _clear_run(out: Path) -> None:
@@ -360,7 +403,7 @@ def _check_resume(cfg: TrainConfig, out: Path) -> Path:
         raise InputError(f"--resume: {str(out)!r} has no config.json (not a run folder); drop --resume to start one")
     read_run_config(cfg_file)  # readable and well formed (a truncated file is refused here)
     saved = json.loads(cfg_file.read_text())
-    for key in ("scenario", "algo", "hyperparameters", "env_kwargs", "n_envs"):
+    for key in ("scenario", "algo", "hyperparameters", "env_kwargs", "n_envs", "lagrangian", "arch"):
         if saved.get(key) != asdict(cfg)[key]:
             raise InputError(f"--resume: {key} differs from the run's config.json; use another --out")
     loaded = _latest_checkpoint(out)
@@ -398,6 +441,8 @@ def train(cfg: TrainConfig, resume: bool = False, trust_model: bool = False) -> 
         if ref.scenario != scenario:
             raise InputError(f"--reference: {cfg.reference_plan!r} is a plan for another scenario")
         cfg.reference_sum_rate = ref.evaluate().sum_rate
+    if resume and cfg.arch == "set":
+        raise InputError("--resume: not available with --arch set yet")
     loaded = _check_resume(cfg, out) if resume else None
     try:
         out.mkdir(parents=True, exist_ok=True)
@@ -417,6 +462,12 @@ def train(cfg: TrainConfig, resume: bool = False, trust_model: bool = False) -> 
         rows = _read_progress(progress)
         if any(int(r["timesteps"]) > model.num_timesteps for r in rows):
             _write_progress(progress, [r for r in rows if int(r["timesteps"]) <= model.num_timesteps])
+    elif cfg.arch == "set":
+        from agents.set_policy import make_set_ppo, set_sizes
+
+        unit = scenario.d_min_m / (scenario.max_step_m * (scenario.num_slots - 1))  # D_min / L
+        model = make_set_ppo(env, cfg.seed, *set_sizes(scenario, cfg.env_kwargs), hp=cfg.hyperparameters,
+                             d_min_over_l=unit)  # fmt: skip
     else:
         model = make_ppo(env, seed=cfg.seed, tensorboard_log=tb, **cfg.hyperparameters)
     done = int(model.num_timesteps)
@@ -448,7 +499,13 @@ def add_train_args(p: argparse.ArgumentParser) -> None:
     from coisac_env.cli import add_scenario_args
 
     add_scenario_args(p)
-    p.add_argument("--algo", choices=ALGOS, default="ppo", help="ppo (single agent) or mappo (shared UAV policy)")
+    p.add_argument("--algo", choices=(*ALGOS, "ppo-lag"), default="ppo",
+                   help="ppo (single agent), mappo (shared UAV policy) or ppo-lag (ppo, PPO-Lagrangian on the MI "
+                        "budget: agents/lagrangian.py)")  # fmt: skip
+    p.add_argument("--lag-opt", action="append", default=[], metavar="KEY=VALUE",
+                   help="PPO-Lagrangian dual option: lambda_init, lr, update_episodes, margin, lambda_max")  # fmt: skip
+    p.add_argument("--arch", choices=("mlp", "set"), default="mlp",
+                   help="mlp (fixed K, M) or set (one policy for any K, M, N: agents/set_policy.py)")  # fmt: skip
     p.add_argument("--timesteps", type=int, default=50_000, help="total env steps")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out", required=True, metavar="runs/NAME", help="run folder")
@@ -480,12 +537,20 @@ def config_from_args(args: argparse.Namespace) -> TrainConfig:
 
     hp = parse_pairs(args.hp, "--hp")  # checked by TrainConfig
     sc = scenario_from_args(args)
+    lag = parse_pairs(getattr(args, "lag_opt", []), "--lag-opt")
+    if args.algo == "ppo-lag":
+        from agents.lagrangian import LagrangianConfig
+
+        lag = LagrangianConfig.from_dict(lag).to_dict()
+    elif lag:
+        raise InputError("--lag-opt: only with --algo ppo-lag")
     return TrainConfig(
-        scenario=sc.to_dict(), scenario_name=args.scenario, algo=args.algo, timesteps=args.timesteps,
+        scenario=sc.to_dict(), scenario_name=args.scenario, algo="ppo" if args.algo == "ppo-lag" else args.algo,
+        timesteps=args.timesteps,
         seed=args.seed, out=args.out, n_envs=args.n_envs, eval_every=args.eval_every,
         eval_episodes=args.eval_episodes, checkpoint_every=args.checkpoint_every, hyperparameters=hp,
         env_kwargs=parse_pairs(args.env_opt, "--env-opt"), reference_plan=args.reference,
-        max_minutes=args.max_minutes,
+        max_minutes=args.max_minutes, lagrangian=lag, arch=getattr(args, "arch", "mlp"),
     )  # fmt: skip
 
 
