@@ -403,8 +403,9 @@ def _check_resume(cfg: TrainConfig, out: Path) -> Path:
         raise InputError(f"--resume: {str(out)!r} has no config.json (not a run folder); drop --resume to start one")
     read_run_config(cfg_file)  # readable and well formed (a truncated file is refused here)
     saved = json.loads(cfg_file.read_text())
+    absent = {"lagrangian": {}, "arch": "mlp"}  # runs saved before these options existed
     for key in ("scenario", "algo", "hyperparameters", "env_kwargs", "n_envs", "lagrangian", "arch"):
-        if saved.get(key) != asdict(cfg)[key]:
+        if saved.get(key, absent.get(key)) != asdict(cfg)[key]:
             raise InputError(f"--resume: {key} differs from the run's config.json; use another --out")
     loaded = _latest_checkpoint(out)
     if loaded is None:

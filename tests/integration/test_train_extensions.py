@@ -53,3 +53,18 @@ def test_bad_options_are_one_line_errors(tmp_path, capsys, extra, match):
     code = coisac(["train", *SMALL, "--out", str(tmp_path / "x"), *extra])
     err = capsys.readouterr().err
     assert code == 2 and match in err and "Traceback" not in err
+
+
+def test_a_run_saved_before_the_new_options_still_resumes(tmp_path, monkeypatch):
+    monkeypatch.setenv("COISAC_NO_PROGRESS", "1")
+    from train.main import main
+
+    out = tmp_path / "old"
+    words = [*SMALL, *TINY, "--eval-every", "0", "--checkpoint-every", "0", "--out", str(out)]
+    main([*words, "--timesteps", "64"])
+    cfg = json.loads((out / "config.json").read_text())
+    del cfg["lagrangian"], cfg["arch"]
+    (out / "config.json").write_text(json.dumps(cfg))
+    assert main([*words, "--timesteps", "128", "--resume"])["timesteps"] == 128
+    with pytest.raises(Exception, match="lagrangian differs"):
+        main([*words, "--timesteps", "192", "--resume", "--algo", "ppo-lag"])
