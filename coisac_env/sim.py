@@ -294,6 +294,7 @@ class Simulator:
         np.fill_diagonal(self._hreq, 0.0)
         # the latest-safe MI shield's backup waypoints (E, C, K, 2), set at reset
         self._waypoints = np.zeros((e, len(self.BACKUPS), k, 2))
+        self._best_backup = np.full(e, self.BACKUPS.index("visit"))
         self.reset()
 
     # --- state ---------------------------------------------------------------------------
@@ -368,18 +369,22 @@ class Simulator:
             ones = np.ones(len(pos))
             return slot_mi(sensing_sinr(coef, uniform_sensing_power(ones, sc)), ones)
 
-    def _backup_mi(self, envs: np.ndarray, first: np.ndarray, first_slot: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def _backup_mi(
+        self, envs: np.ndarray, first: np.ndarray, first_slot: np.ndarray, only: np.ndarray | None = None
+    ) -> tuple[np.ndarray, np.ndarray]:
         """What each backup rule collects at delta = 1 (uniform powers) from ``first`` (I, K, 2)
         in slot ``first_slot`` (I,) on: (I, C) bits (slots first_slot .. N-1), and the paths
-        (I, C, N, K, 2) (rows first_slot.. valid)."""
+        (I, C, N, K, 2) (rows first_slot.. valid). ``only`` (I,): one rule per environment
+        instead of all (then C = 1)."""
         sc, n_slots = self.scenario, self.num_slots
-        paths = np.zeros((len(envs), len(self.BACKUPS), n_slots, sc.num_uavs, 2))
+        wp = self._waypoints[envs] if only is None else self._waypoints[envs, only][:, None]
+        c = wp.shape[1]
+        paths = np.zeros((len(envs), c, n_slots, sc.num_uavs, 2))
         _kernels.waypoint_paths(
             np.ascontiguousarray(first), first_slot, np.ascontiguousarray(self.end[envs]),
-            np.ascontiguousarray(self._waypoints[envs]), n_slots, sc.max_step_m, self._hreq,
+            np.ascontiguousarray(wp), n_slots, sc.max_step_m, self._hreq,
             self.separation_shield, self.SEPARATION_SWEEPS, paths,
         )  # fmt: skip
-        c = len(self.BACKUPS)
         slots = np.arange(n_slots)
         valid = slots[None, None, :] >= first_slot[:, None, None]  # (I, 1, N)
         # hovering repeats positions: evaluate each run of equal positions once
@@ -585,8 +590,15 @@ class Simulator:
         if len(envs) == 0:
             return need, nxt, shield_m
         keep = 1.0 - self.MI_SHIELD_MARGIN
-        later, _ = self._backup_mi(envs, nxt[envs], n[envs] + 1)
-        need[envs] = np.maximum(remaining[envs] - keep * later.max(axis=1), 0.0)
+        # the backup that was best last time first: when it covers the budget, need = 0 whatever
+        # the others give (the same need as from all of them, at a third of the cost)
+        one, _ = self._backup_mi(envs, nxt[envs], n[envs] + 1, only=self._best_backup[envs])
+        need[envs] = np.maximum(remaining[envs] - keep * one[:, 0], 0.0)
+        short = envs[need[envs] > 0]
+        if len(short):
+            later, _ = self._backup_mi(short, nxt[short], n[short] + 1)
+            need[short] = np.maximum(remaining[short] - keep * later.max(axis=1), 0.0)
+            self._best_backup[short] = np.argmax(later, axis=1)
         stuck = envs[need[envs] > m1[envs]]
         if len(stuck):
             nxt, shield_m = nxt.copy(), shield_m.copy()

@@ -210,3 +210,20 @@ def test_separate_positions_kernel_against_a_brute_force_check():
         assert np.all(np.linalg.norm(q - pos, axis=-1) <= step * (1 + 1e-9) + 1e-9)
         assert np.all(np.linalg.norm(q - end, axis=-1) <= left * step * (1 + 1e-9) + 1e-9)
     assert fixed > 30
+
+
+def test_the_best_backup_shortcut_changes_nothing():
+    """Trying last step's best backup first gives bitwise the episode of always trying all three."""
+
+    class AllBackups(Simulator):
+        def _backup_mi(self, envs, first, first_slot, only=None):
+            total, paths = super()._backup_mi(envs, first, first_slot)
+            return (total.max(axis=1, keepdims=True), paths) if only is not None else (total, paths)
+
+    runs = []
+    for cls in (Simulator, AllBackups):
+        sim = cls(P2, n_envs=3, power="uniform", mi_min_bits=150.0, mi_shield=True)
+        _run(sim, _random, np.random.default_rng(11))
+        runs.append(sim)
+    for name in ("history_traj", "history_delta", "history_sense", "history_mi"):
+        np.testing.assert_array_equal(getattr(runs[0], name), getattr(runs[1], name))
