@@ -162,7 +162,8 @@ class SlotResult(NamedTuple):
         mi_bits: (E,) radar MI collected in slot n, bits.
         delta: (E,) the delta used (after clipping, shield or replay).
         delta_raised: (E,) how much the MI shield raised delta.
-        shield_m: (E,) total distance the reachability shield moved the UAVs' proposals, m.
+        shield_m: (E,) total distance the shields (reachability, separation, and the MI shield's
+            backup moves) moved the UAVs' proposals, m.
         separation_m: (E,) sum over UAV pairs of max(0, D_min - distance) at slot n, m.
         done: (E,) True after the last slot.
         mi_shortfall_bits: (E,) max(0, R^MI_min - MI) at the end of the episode (0 before).
