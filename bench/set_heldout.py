@@ -48,10 +48,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     folder.mkdir(parents=True, exist_ok=True)
     rng = np.random.default_rng(args.seed)
     shares = []
-    for i in range(args.count):
-        sc = sampler.draw(rng)
+    scenarios = [sampler.draw(rng) for _ in range(args.count)]
+    # every set episode first: the heuristic's threaded loops would slow the timed forward passes down
+    played = [policy.run_episode(sc) for sc in scenarios]
+    for i, (sc, (plan, spent)) in enumerate(zip(scenarios, played, strict=True)):
         write_json_atomic(folder / f"s{i}.json", sc.to_dict())
-        plan, spent = policy.run_episode(sc)
         ev = plan.evaluate()
         greedy = run_episode(GreedyPolicy(), sc, 0, {"mi_shield": True})[0].evaluate()
         line = (f"s{i} K={sc.num_uavs} M={sc.num_bs} R={sc.mi_min_bits:.1f}: set {ev.sum_rate:.2f} "
