@@ -98,6 +98,11 @@ class TrainConfig:
         pretrain_noise: their velocity noise's standard deviation (units of V_max).
         critic: what the value net reads (:data:`CRITICS`, set from ``algo``); its presence in
             config.json also marks step counts in env steps.
+        arch: ``mlp`` (SB3's MlpPolicy on CoISAC-v0) or ``set`` (the K/M/N-agnostic set
+            policy of :mod:`agents.set_policy` on its :class:`~agents.set_policy.SetVecEnv`;
+            ppo only; ``--env-opt randomize={"k": [...], "m": [...]}`` draws K, M, BSs, budgets).
+        lagrangian: PPO-Lagrangian on the MI budget (``--algo ppo-lag``: ppo with these dual
+            settings, :class:`agents.lagrangian.LagrangianConfig`; empty: off).
 
     Every field is checked on construction (before any file is touched): bad values raise
     :class:`InputError` naming the option.
@@ -123,6 +128,8 @@ class TrainConfig:
     pretrain_replays: int = 20
     pretrain_noise: float = 0.2
     critic: str = ""
+    lagrangian: dict[str, Any] = field(default_factory=dict)
+    arch: str = "mlp"
 
     def __post_init__(self) -> None:
         if self.algo not in ALGOS:
@@ -143,7 +150,25 @@ class TrainConfig:
             self.hyperparameters = hyperparameters(**self.hyperparameters)
         except InputError as exc:
             raise InputError(f"--hp: {exc}") from None
-        check_training_env_options(self.algo, self.env_kwargs)
+        if self.arch not in ("mlp", "set"):
+            raise InputError(f"--arch: expected mlp or set, got {self.arch!r}")
+        if self.arch == "set":
+            from agents.set_policy import check_set_env_options
+
+            if self.algo != "ppo":
+                raise InputError(f"--arch set: runs on ppo, got {self.algo!r}")
+            try:
+                self.env_kwargs = check_set_env_options(self.env_kwargs)
+            except InputError as exc:
+                raise InputError(f"--env-opt: {exc}") from None
+        else:
+            check_training_env_options(self.algo, self.env_kwargs)
+        if self.lagrangian:
+            from agents.lagrangian import LagrangianConfig
+
+            if self.algo != "ppo":
+                raise InputError(f"--algo: the Lagrangian runs on ppo, got {self.algo!r}")
+            self.lagrangian = LagrangianConfig.from_dict(self.lagrangian).to_dict()
         noise = self.pretrain_noise
         if isinstance(noise, bool) or not isinstance(noise, (int, float)) or not 0.0 <= noise <= 1.0:
             raise InputError(f"--pretrain-noise: expected a number in [0, 1], got {noise!r}")
@@ -191,6 +216,10 @@ def make_training_env(cfg: TrainConfig, scenario: Scenario):
     """
     kw = dict(cfg.env_kwargs)
     vec = kw.pop("vec", "batched")
+    if cfg.arch == "set":
+        from agents.set_policy import set_training_env
+
+        return set_training_env(cfg.n_envs, scenario, cfg.env_kwargs, cfg.seed)
     if cfg.algo == "ippo":
         from agents import ippo
 
@@ -204,9 +233,19 @@ def make_training_env(cfg: TrainConfig, scenario: Scenario):
 
         import coisac_env
 
+        if cfg.lagrangian:
+            kw.setdefault("mi_penalty", 0.0)  # the multiplier prices the budget instead
         env = coisac_env.make_vec(cfg.n_envs, scenario=scenario, **kw)
         env.seed(cfg.seed)
+        if cfg.lagrangian:
+            from agents.lagrangian import LagrangianConfig, LagrangianVecEnv
+
+            budget = kw.get("mi_min_bits") or scenario.mi_min_bits
+            return LagrangianVecEnv(VecMonitor(env), budget, LagrangianConfig.from_dict(cfg.lagrangian),
+                                    log_path=Path(cfg.out) / "lagrangian.csv")  # fmt: skip
         return VecMonitor(env)
+    if cfg.lagrangian:
+        raise InputError("--algo ppo-lag: needs the batched VecEnv (drop --env-opt vec=dummy)")
     from stable_baselines3.common.env_util import make_vec_env
 
     from coisac_env.gym_env import CoISACEnv
@@ -221,6 +260,10 @@ def make_policy(cfg: TrainConfig, model: Any, scenario: Scenario):
     kw = {k: v for k, v in cfg.env_kwargs.items() if k not in ("vec", "randomize")}
     if cfg.algo == "ppo":
         policy = SB3Policy(model, name="ppo")
+        if cfg.arch == "set":
+            from agents.set_policy import SetPolicy
+
+            policy = SetPolicy(model.policy.mlp_extractor.net, name="set")
     elif cfg.algo == "ippo":
         from agents.ippo import SharedPolicy
 
@@ -396,7 +439,7 @@ def _latest_checkpoint(out: Path) -> Path | None:
 
 #: The files a run writes: a new (not resumed) run in the same folder starts without them.
 RUN_FILES = ("progress.csv", "best.json", "best_model.zip", "best_plan.json", "eval_plan.json", "model.zip",
-             "state.json", "learning_curve.png", "bc.json")  # fmt: skip
+             "state.json", "learning_curve.png", "bc.json", "lagrangian.csv")  # fmt: skip
 
 
 def _clear_run(out: Path) -> None:
@@ -427,8 +470,9 @@ def _check_resume(cfg: TrainConfig, out: Path) -> Path:
             "agent steps; it cannot be continued, start a new run (its model still loads for compare as ippo)"
         )
     saved = json.loads(cfg_file.read_text())
-    for key in ("scenario", "algo", "hyperparameters", "env_kwargs", "n_envs"):
-        if saved.get(key) != asdict(cfg)[key]:
+    absent = {"lagrangian": {}, "arch": "mlp"}  # runs saved before these options existed
+    for key in ("scenario", "algo", "hyperparameters", "env_kwargs", "n_envs", "lagrangian", "arch"):
+        if saved.get(key, absent.get(key)) != asdict(cfg)[key]:
             raise InputError(f"--resume: {key} differs from the run's config.json; use another --out")
     loaded = _latest_checkpoint(out)
     if loaded is None:
@@ -472,6 +516,8 @@ def train(cfg: TrainConfig, resume: bool = False, trust_model: bool = False) -> 
         from agents.bc import read_plans
 
         plans = read_plans(cfg.pretrain, scenario)  # every file checked before anything is written
+    if resume and cfg.arch == "set":
+        raise InputError("--resume: not available with --arch set yet")
     loaded = _check_resume(cfg, out) if resume else None
     try:
         out.mkdir(parents=True, exist_ok=True)
@@ -493,6 +539,12 @@ def train(cfg: TrainConfig, resume: bool = False, trust_model: bool = False) -> 
         done = int(model.num_timesteps) // per_step
         if any(int(r["timesteps"]) > done for r in rows):
             _write_progress(progress, [r for r in rows if int(r["timesteps"]) <= done])
+    elif cfg.arch == "set":
+        from agents.set_policy import make_set_ppo, set_sizes
+
+        unit = scenario.d_min_m / (scenario.max_step_m * (scenario.num_slots - 1))  # D_min / L
+        model = make_set_ppo(env, cfg.seed, *set_sizes(scenario, cfg.env_kwargs), hp=cfg.hyperparameters,
+                             d_min_over_l=unit)  # fmt: skip
     else:
         model = make_model(cfg, env, scenario, tb)
     callback = _make_callback(cfg, scenario, out, start, cfg.timesteps)
@@ -599,11 +651,16 @@ def add_train_args(p: argparse.ArgumentParser) -> None:
     from coisac_env.cli import add_scenario_args
 
     add_scenario_args(p)
-    p.add_argument("--algo", choices=ALGOS, default="ppo",
-                   help="ppo (one policy for all UAVs and delta), ippo (one shared UAV policy, local critic) or "
-                        "mappo (shared UAV policy, critic on the global state)")  # fmt: skip
+    p.add_argument("--algo", choices=(*ALGOS, "ppo-lag"), default="ppo",
+                   help="ppo (one policy for all UAVs and delta), ippo (one shared UAV policy, local critic), "
+                        "mappo (shared UAV policy, critic on the global state) or ppo-lag (ppo, PPO-Lagrangian on "
+                        "the MI budget: agents/lagrangian.py)")  # fmt: skip
+    p.add_argument("--lag-opt", action="append", default=[], metavar="KEY=VALUE",
+                   help="PPO-Lagrangian dual option: lambda_init, lr, update_episodes, margin, lambda_max")  # fmt: skip
+    p.add_argument("--arch", choices=("mlp", "set"), default="mlp",
+                   help="mlp (fixed K, M) or set (one policy for any K, M, N: agents/set_policy.py)")  # fmt: skip
     p.add_argument("--timesteps", type=int, default=50_000, help="total env steps (slots), for every algorithm")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=int, default=0, help="seeds the model, the envs and the evaluations")
     p.add_argument("--out", required=True, metavar="runs/NAME", help="run folder")
     p.add_argument("--n-envs", type=int, default=8, help="parallel envs")
     p.add_argument("--eval-every", type=int, default=10_000, help="env steps between evaluations (0: at the end)")
@@ -649,14 +706,22 @@ def config_from_args(args: argparse.Namespace) -> TrainConfig:
 
     hp = parse_pairs(args.hp, "--hp")  # checked by TrainConfig
     sc = scenario_from_args(args)
+    lag = parse_pairs(getattr(args, "lag_opt", []), "--lag-opt")
+    if args.algo == "ppo-lag":
+        from agents.lagrangian import LagrangianConfig
+
+        lag = LagrangianConfig.from_dict(lag).to_dict()
+    elif lag:
+        raise InputError("--lag-opt: only with --algo ppo-lag")
     return TrainConfig(
-        scenario=sc.to_dict(), scenario_name=args.scenario, algo=args.algo, timesteps=args.timesteps,
+        scenario=sc.to_dict(), scenario_name=args.scenario, algo="ppo" if args.algo == "ppo-lag" else args.algo,
+        timesteps=args.timesteps,
         seed=args.seed, out=args.out, n_envs=args.n_envs, eval_every=args.eval_every,
         eval_episodes=args.eval_episodes, checkpoint_every=args.checkpoint_every, hyperparameters=hp,
         env_kwargs={**TRAIN_ENV_DEFAULTS, **parse_pairs(args.env_opt, "--env-opt")}, reference_plan=args.reference,
         max_minutes=args.max_minutes, pretrain=list(getattr(args, "pretrain", []) or []),
         pretrain_epochs=getattr(args, "pretrain_epochs", 1000), pretrain_replays=getattr(args, "pretrain_replays", 20),
-        pretrain_noise=getattr(args, "pretrain_noise", 0.2),
+        pretrain_noise=getattr(args, "pretrain_noise", 0.2), lagrangian=lag, arch=getattr(args, "arch", "mlp"),
     )  # fmt: skip
 
 
