@@ -23,7 +23,7 @@ from typing import Any
 
 from coisac_env.errors import InputError
 from coisac_env.scenario import parse_pairs
-from train.main import TRAIN_ENV_DEFAULTS
+from train.defaults import TRAIN_ENV_DEFAULTS
 
 __all__ = ["add_compare_args", "add_demo_args", "compare_main", "demo_main"]
 
@@ -157,8 +157,8 @@ def add_demo_args(p: argparse.ArgumentParser) -> None:
     _add_common(p)
     p.set_defaults(mi_min=60.0)
     p.add_argument("--timesteps", type=int, default=150_000, help="PPO training steps (about two minutes)")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--n-envs", type=int, default=8)
+    p.add_argument("--seed", type=int, default=0, help="seeds PPO, its envs and the evaluations")
+    p.add_argument("--n-envs", type=int, default=8, help="parallel envs of the PPO run")
     p.add_argument("--out", default="results/demo", metavar="DIR", help="results folder")
     p.add_argument("--run", default="runs/demo", metavar="DIR", help="the PPO run folder")
     p.add_argument("--episodes", type=int, default=1, help="evaluation episodes per policy")

@@ -53,15 +53,13 @@ from agents.model_file import ALGOS
 from coisac_env.errors import InputError
 from coisac_env.plan import Plan, read_plan, write_json_atomic, write_plan, write_text_atomic
 from coisac_env.scenario import Scenario, parse_pairs
+from train.defaults import TRAIN_ENV_DEFAULTS
 
 __all__ = ["TrainConfig", "main", "build_parser", "add_train_args", "train", "PROGRESS_FIELDS", "TRAIN_ENV_DEFAULTS",
            "agents_per_step", "env_options_help"]  # fmt: skip
 
 #: What each algorithm's value net reads (recorded in config.json; see :data:`agents.model_file.MAPPO_CRITIC`).
 CRITICS = {"ppo": "obs", "ippo": "local", "mappo": "state"}
-#: Env options every ``coisac train`` and ``coisac demo`` run gets unless ``--env-opt`` says
-#: otherwise: the MI shield keeps the budget met while the policy learns.
-TRAIN_ENV_DEFAULTS: dict[str, Any] = {"mi_shield": True}
 
 PROGRESS_FIELDS = (
     "timesteps", "wall_s", "sum_rate", "radar_mi", "mi_min", "budget_met", "violations", "feasible", "ratio",

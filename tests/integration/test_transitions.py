@@ -8,7 +8,10 @@ so clipping is exercised, and long enough to cross an episode end and its reset)
 * CoISAC-v0 with optimized and with uniform power (randomized start and end points),
 * the PettingZoo parallel env,
 * the batched VecEnv with 3 (serial kernels) and 20 (threaded kernels, a BS layout per env)
-  environments, and the parameter-sharing VecEnv.
+  environments, and the parameter-sharing VecEnv,
+
+all with the separation shield off: it came later (issue 14) and changes the motion on purpose
+where a proposal breaks D_min; its own tests are in tests/integration/test_safety.py.
 
 A rollout is flattened into one float64 vector and a signature (the keys, shapes and strings
 in the order met), so a change of any value, key or shape fails. Regenerate (only for an
@@ -72,6 +75,7 @@ def rollout(name: str) -> tuple[np.ndarray, str]:
     if name.startswith("single"):
         kwargs = {"power": "optimized"} if name == "single_optimized" else {"power": "uniform", "randomize": True}
         env = CoISACEnv(**kwargs)
+        env.sim.separation_shield = False  # recorded before the separation shield existed
         _flatten(env.reset(seed=5), "reset", values, sig)
         for _ in range(STEPS):
             out = env.step(_actions(rng, env.action_space.shape))
@@ -80,6 +84,7 @@ def rollout(name: str) -> tuple[np.ndarray, str]:
                 _flatten(env.reset(), "reset", values, sig)
     elif name == "parallel":
         env = CoISACParallelEnv()
+        env.sim.separation_shield = False
         _flatten(env.reset(seed=7), "reset", values, sig)
         for _ in range(STEPS):
             acts = {a: _actions(rng, env.action_space(a).shape) for a in env.agents}
@@ -95,6 +100,7 @@ def rollout(name: str) -> tuple[np.ndarray, str]:
             vec = coisac_env.make_vec(20, randomize=Randomizer(bs=True))
         else:
             vec = SharedUAVVecEnv(n_games=4)
+        vec.sim.separation_shield = False
         vec.seed(3)
         _flatten(vec.reset(), "reset", values, sig)
         for _ in range(STEPS):
