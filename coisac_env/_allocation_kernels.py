@@ -400,17 +400,11 @@ def _waterfill_row(levels, budget, out):
 
 
 @njit(cache=True)
-def _sensing_one(signal, cross, noise, budget, rounds, exact, best, val_out):
-    """:func:`sensing_allocate` for one environment: signal (M, B), cross (M, J, B), best (M, B)."""
+def _sensing_core(signal, inv_signal, cross, noise, budget, rounds, eta, best, interf, best_interf, levels):
+    """The water-filling iterations of :func:`_sensing_one` into ``best`` (M, B), with scratch
+    eta, interf, levels (M, B) and the interference of ``best`` left in best_interf; returns
+    the best iterate's ranking score (:func:`_sensing_score`)."""
     m_, b_ = signal.shape
-    eta = np.empty((m_, b_))
-    interf = np.empty((m_, b_))
-    best_interf = np.empty((m_, b_))
-    levels = np.empty((m_, b_))
-    inv_signal = np.empty((m_, b_))
-    for m in range(m_):
-        for b in range(b_):
-            inv_signal[m, b] = 1.0 / max(signal[m, b], 1e-300)
     best[:, :] = budget / b_  # uniform
     _interference(cross, best, interf)
     best_interf[:, :] = interf
@@ -424,6 +418,28 @@ def _sensing_one(signal, cross, noise, budget, rounds, exact, best, val_out):
             best_score = score
             best[:, :] = eta
             best_interf[:, :] = interf
+    return best_score
+
+
+@njit(cache=True)
+def _inverse_signal(signal, out):
+    """out = 1 / max(signal, 1e-300), elementwise (M, B)."""
+    for m in range(signal.shape[0]):
+        for b in range(signal.shape[1]):
+            out[m, b] = 1.0 / max(signal[m, b], 1e-300)
+
+
+@njit(cache=True)
+def _sensing_one(signal, cross, noise, budget, rounds, exact, best, val_out):
+    """:func:`sensing_allocate` for one environment: signal (M, B), cross (M, J, B), best (M, B)."""
+    m_, b_ = signal.shape
+    eta = np.empty((m_, b_))
+    interf = np.empty((m_, b_))
+    best_interf = np.empty((m_, b_))
+    levels = np.empty((m_, b_))
+    inv_signal = np.empty((m_, b_))
+    _inverse_signal(signal, inv_signal)
+    best_score = _sensing_core(signal, inv_signal, cross, noise, budget, rounds, eta, best, interf, best_interf, levels)
     val_out[0] = _sensing_value(signal, best, best_interf, noise) if exact else best_score
 
 
@@ -450,3 +466,132 @@ def sensing_allocate_parallel(signal, cross, noise, budget, rounds, exact, eta_o
 
 #: Environments from which the threaded drivers pay for their start-up (a few microseconds).
 PARALLEL_FROM = 16
+
+
+# --- the sensing-time block's slot MI (optimizer.blocks.sensing_time) ------------------------
+
+
+@njit(cache=True)
+def slot_scratch(m_, b_):
+    """Scratch (7, M, B) for :func:`_slot_mi`: eta, best, interf, best_interf, levels, inv_signal, spare."""
+    return np.empty((7, m_, b_))
+
+
+@njit(cache=True)
+def _slot_mi(signal, cross, noise, eta_unit, has_unit, energy, floor, rounds, d, work, want, eta_out):
+    """MI_n(d) of :class:`optimizer.blocks.sensing_time.SlotMI` for one slot, bits.
+
+    The better of the water-filling at the budget energy / max(d, floor)
+    (:func:`_sensing_core`, as :func:`coisac_env.allocation.optimize_sensing_power`) and, when
+    ``has_unit``, eta_unit / d (the current powers at the full energy), each scored
+    d / B sum_mb log2(1 + gamma_mb) by :func:`_sensing_score` (the exact sum to about 1e-13
+    relative); 0 for d <= 0. signal, eta_unit (M, B), cross (M, J, B), work
+    :func:`slot_scratch`; with ``want`` the chosen powers go to eta_out (M, B), W.
+    """
+    m_, b_ = signal.shape
+    d = min(max(d, 0.0), 1.0)
+    eta, best, interf, best_interf, levels, inv_signal, spare = (
+        work[0], work[1], work[2], work[3], work[4], work[5], work[6],
+    )  # fmt: skip
+    if d <= 0.0 and not want:
+        return 0.0
+    _inverse_signal(signal, inv_signal)
+    budget = energy / max(d, floor)
+    score = _sensing_core(signal, inv_signal, cross, noise, budget, rounds, eta, best, interf, best_interf, levels)
+    mi = d / b_ * score
+    chosen = best
+    if has_unit and d > 0.0:
+        inv = 1.0 / d
+        for m in range(m_):
+            for b in range(b_):
+                spare[m, b] = eta_unit[m, b] * inv
+        _interference(cross, spare, interf)
+        mi_r = d / b_ * _sensing_score(signal, inv_signal, spare, interf, noise, levels)
+        if mi_r > mi:
+            mi = mi_r
+            chosen = spare
+    if want:
+        eta_out[:, :] = chosen
+    return mi if d > 0.0 else 0.0
+
+
+@njit(cache=True)
+def slot_mi_table(signal, cross, noise, eta_unit, has_unit, energy, floor, rounds, delta, want, mi_out, eta_out):
+    """MI_n(delta[p, n]) (:func:`_slot_mi`) for every (p, n), into mi_out (P, N).
+
+    Args:
+        signal: (N, M, B); cross: (N, M, J, B) sensing coefficients; eta_unit: (N, M, B) W
+            (read only when ``has_unit``).
+        energy: Q L P^s_max, W; floor: the budget's delta floor.
+        delta: (P, N) sensing fractions.
+        want: also write the chosen powers to eta_out (P, N, M, B) W (else eta_out is not touched).
+    """
+    m_, b_ = signal.shape[1], signal.shape[2]
+    work = slot_scratch(m_, b_)
+    for p in range(delta.shape[0]):
+        for n in range(delta.shape[1]):
+            out = eta_out[p, n] if want else work[6]
+            mi_out[p, n] = _slot_mi(
+                signal[n], cross[n], noise, eta_unit[n], has_unit, energy, floor, rounds, delta[p, n], work, want, out
+            )
+
+
+@njit(cache=True)
+def _memo_mi(memo, n, d, signal, cross, noise, eta_unit, has_unit, energy, floor, rounds, work):
+    """:func:`_slot_mi` of slot n at d, looked up in / stored into ``memo`` (keyed by (n, d) exactly)."""
+    key = (float(n), d)
+    if key in memo:
+        return memo[key]
+    v = _slot_mi(signal[n], cross[n], noise, eta_unit[n], has_unit, energy, floor, rounds, d, work, False, work[6])
+    memo[key] = v
+    return v
+
+
+@njit(cache=True)
+def slot_argmax(
+    signal, cross, noise, eta_unit, has_unit, energy, floor, rounds, r, lam, grid, mi_grid, refine, memo, d_out, mi_out
+):
+    """argmax_d -d r_n + lam MI_n(d) for every slot n: the best grid point, then ``refine``
+    ternary steps in its bracket and the bracket's midpoint, kept only if strictly better
+    (:func:`optimizer.blocks.sensing_time._per_slot`, one slot at a time).
+
+    Args:
+        r: (N,) rate coefficients; lam: the multiplier; grid: (G,) deltas; mi_grid: (G, N)
+            MI_n(grid[g]) bits.
+        memo: a numba typed dict (n, d) -> MI_n(d) shared by the calls of one block solve:
+            the ternary points are exact functions of the bracket, so later multipliers
+            that retrace a path reuse its evaluations.
+        d_out: (N,) the chosen deltas; mi_out: (N,) their MI_n, bits (written).
+    """
+    n_, g_ = r.shape[0], grid.shape[0]
+    m_, b_ = signal.shape[1], signal.shape[2]
+    work = slot_scratch(m_, b_)
+    for n in range(n_):
+        g = 0
+        best_v = -grid[0] * r[n] + lam * mi_grid[0, n]
+        for i in range(1, g_):
+            v = -grid[i] * r[n] + lam * mi_grid[i, n]
+            if v > best_v:  # the first maximum, as np.argmax
+                g, best_v = i, v
+        d_out[n] = grid[g]
+        mi_out[n] = mi_grid[g, n]
+        if refine <= 0:
+            continue
+        lo = grid[max(g - 1, 0)]
+        hi = grid[min(g + 1, g_ - 1)]
+        for _ in range(refine):
+            m1 = lo + (hi - lo) / 3.0
+            m2 = hi - (hi - lo) / 3.0
+            mi1 = _memo_mi(memo, n, m1, signal, cross, noise, eta_unit, has_unit, energy, floor, rounds, work)
+            mi2 = _memo_mi(memo, n, m2, signal, cross, noise, eta_unit, has_unit, energy, floor, rounds, work)
+            v1 = -m1 * r[n] + lam * mi1
+            v2 = -m2 * r[n] + lam * mi2
+            if v1 >= v2:
+                hi = m2
+            else:
+                lo = m1
+        mid = 0.5 * (lo + hi)
+        mi_mid = _memo_mi(memo, n, mid, signal, cross, noise, eta_unit, has_unit, energy, floor, rounds, work)
+        if -mid * r[n] + lam * mi_mid > best_v:
+            d_out[n] = mid
+            mi_out[n] = mi_mid

@@ -34,6 +34,7 @@ import functools
 import itertools
 
 import numpy as np
+from numba import typed, types
 
 from coisac_env import _allocation_kernels as _kernels
 from coisac_env._kernel_calls import as_rows, pick
@@ -55,6 +56,9 @@ __all__ = [
     "optimize_sensing_power",
     "sensing_objective",
     "project_capped_simplex",
+    "slot_mi_memo",
+    "sensing_time_mi",
+    "sensing_time_argmax",
 ]
 
 POWER_MODES = ("optimized", "uniform")
@@ -251,3 +255,108 @@ def optimize_sensing_power(
     kernel = pick(_kernels.sensing_allocate, _kernels.sensing_allocate_parallel, len(signal), _kernels.PARALLEL_FROM)
     kernel(signal, cross, float(coef.noise_w), budget, int(rounds), bool(exact_value), eta, val)
     return eta.reshape(shape), val.reshape(shape[:-2])
+
+
+# --- the sensing-time block's slot MI ----------------------------------------------------------
+
+
+def _slot_inputs(coef: SensingCoefficients, eta_unit: np.ndarray | None) -> tuple:
+    """signal (N, M, B), cross (N, M, J, B), eta_unit (N, M, B) (zeros (N, 1, 1) when None), has_unit."""
+    signal = np.ascontiguousarray(coef.signal, dtype=np.float64)
+    cross = np.ascontiguousarray(coef.cross, dtype=np.float64)
+    if signal.ndim != 3 or cross.shape != (*signal.shape[:2], signal.shape[1], signal.shape[2]):
+        raise ValueError(f"coef: expected signal (N, M, B) and cross (N, M, M, B), got {signal.shape}, {cross.shape}")
+    if eta_unit is None:
+        return signal, cross, np.zeros((signal.shape[0], 1, 1)), False
+    unit = np.ascontiguousarray(eta_unit, dtype=np.float64)
+    if unit.shape != signal.shape:
+        raise ValueError(f"eta_unit: expected shape {signal.shape}, got {unit.shape}")
+    return signal, cross, unit, True
+
+
+def slot_mi_memo() -> typed.Dict:
+    """An empty memo for :func:`sensing_time_argmax`: (slot, delta) -> MI_n(delta), bits.
+
+    One memo belongs to one set of coefficients and powers (one block solve).
+    """
+    return typed.Dict.empty(key_type=types.UniTuple(types.float64, 2), value_type=types.float64)
+
+
+def sensing_time_mi(
+    coef: SensingCoefficients,
+    delta: np.ndarray,
+    scenario: Scenario,
+    eta_unit: np.ndarray | None = None,
+    rounds: int = 2,
+    powers: bool = True,
+) -> tuple[np.ndarray, np.ndarray | None]:
+    """The sensing-time block's per-slot MI curve MI_n(d) at every (p, n) of ``delta``, one compiled call.
+
+    MI_n(d) is the better (by the slot MI d/(Q L) sum_mb log2(1 + gamma^s_mb)) of the
+    water-filling of :func:`optimize_sensing_power` at d (``rounds`` rounds) and, when
+    ``eta_unit`` is given, the powers eta_unit / d; 0 at d = 0 (clipped to [0, 1]). The MI is
+    the water-filling's ranking score (:func:`coisac_env._allocation_kernels._sensing_score`):
+    the exact sum to about 1e-13 relative.
+
+    Args:
+        coef: the trajectory's coefficients, signal (N, M, B) and cross (N, M, M, B).
+        delta: (P, N) sensing fractions.
+        scenario: the system (Q L P^s_max is the slot's sensing energy).
+        eta_unit: optional (N, M, B) W, powers per unit delta (eta d = eta_unit).
+        rounds: water-filling rounds.
+        powers: also return the chosen powers.
+
+    Returns:
+        MI (P, N) bits and, with ``powers``, the powers (P, N, M, B) W (else None).
+    """
+    signal, cross, unit, has_unit = _slot_inputs(coef, eta_unit)
+    d = np.ascontiguousarray(np.asarray(delta, dtype=np.float64))
+    if d.ndim != 2 or d.shape[1] != signal.shape[0]:
+        raise ValueError(f"delta: expected shape (P, {signal.shape[0]}), got {d.shape}")
+    mi = np.empty(d.shape)
+    eta = np.empty((*d.shape, *signal.shape[1:])) if powers else np.empty((1, 1, 1, 1))
+    energy = scenario.num_beams * scenario.p_sense_max_w
+    _kernels.slot_mi_table(
+        signal, cross, float(coef.noise_w), unit, has_unit, energy, DELTA_FLOOR, int(rounds), d, bool(powers), mi, eta
+    )
+    return mi, (eta if powers else None)
+
+
+def sensing_time_argmax(
+    coef: SensingCoefficients,
+    r: np.ndarray,
+    lam: float,
+    grid: np.ndarray,
+    mi_grid: np.ndarray,
+    scenario: Scenario,
+    eta_unit: np.ndarray | None = None,
+    refine: int = 16,
+    memo: typed.Dict | None = None,
+    rounds: int = 2,
+) -> tuple[np.ndarray, np.ndarray]:
+    """argmax_d -d r_n + lam MI_n(d) per slot (MI_n of :func:`sensing_time_mi`), one compiled call.
+
+    The best point of ``grid`` (G,) by ``mi_grid`` (G, N) (the first of ties), then ``refine``
+    ternary steps in the bracket of its grid neighbours; the bracket's midpoint replaces the
+    grid point only if strictly better. ``memo`` (:func:`slot_mi_memo`, for the same coef and
+    eta_unit) keeps every MI evaluated, so calls at nearby multipliers that retrace a ternary
+    path cost nothing there.
+
+    Returns:
+        d (N,) and MI_n(d) (N,) bits.
+    """
+    signal, cross, unit, has_unit = _slot_inputs(coef, eta_unit)
+    n = signal.shape[0]
+    r = np.ascontiguousarray(r, dtype=np.float64)
+    grid = np.ascontiguousarray(grid, dtype=np.float64)
+    mi_grid = np.ascontiguousarray(mi_grid, dtype=np.float64)
+    if r.shape != (n,) or mi_grid.shape != (grid.shape[0], n):
+        raise ValueError(f"r, mi_grid: expected ({n},) and ({grid.shape[0]}, {n}), got {r.shape}, {mi_grid.shape}")
+    memo = slot_mi_memo() if memo is None else memo
+    d, mi = np.empty(n), np.empty(n)
+    energy = scenario.num_beams * scenario.p_sense_max_w
+    _kernels.slot_argmax(
+        signal, cross, float(coef.noise_w), unit, has_unit, energy, DELTA_FLOOR, int(rounds),
+        r, float(lam), grid, mi_grid, int(refine), memo, d, mi,
+    )  # fmt: skip
+    return d, mi

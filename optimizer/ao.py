@@ -381,7 +381,7 @@ def _mi_pricer(sc: Scenario, cfg: SchemeConfig) -> MIPrice:
             return 0.0
         both = np.stack([delta + h, delta - h])
         if cfg.optimize_sensing:
-            mi, _ = SlotMI(sc, q, eta_s)(both)
+            mi, _ = SlotMI(sc, q, eta_s)(both, powers=False)
         else:
             coef = sensing_coefficients(q, sc)
             mi = np.stack([slot_mi(sensing_sinr(coef, _uniform_sensing(sc, d)), d) for d in both])

@@ -34,10 +34,10 @@ import time
 
 import numpy as np
 
-from coisac_env.allocation import optimize_sensing_power
+from coisac_env.allocation import sensing_time_argmax, sensing_time_mi, slot_mi_memo
 from coisac_env.physics.comm import channel_gains, comm_sinr
 from coisac_env.physics.metrics import flat_beams
-from coisac_env.physics.sensing import SensingCoefficients, sensing_coefficients, sensing_sinr, slot_mi
+from coisac_env.physics.sensing import sensing_coefficients
 from coisac_env.scenario import Scenario
 from optimizer._solve import BlockResult
 
@@ -51,7 +51,12 @@ def rate_coefficients(scenario: Scenario, traj: np.ndarray, comm_power: np.ndarr
 
 
 class SlotMI:
-    """MI_n(d) and its sensing powers for any (P, N) array of deltas (one batched call).
+    """MI_n(d) and its sensing powers for any (P, N) array of deltas (one compiled call).
+
+    Backed by :func:`coisac_env.allocation.sensing_time_mi` (the env's water-filling and the
+    rescaled current powers, scored in the same compiled loop, no per-call copies of the
+    coefficients); :meth:`argmax` is the block's per-slot step for one multiplier, with a memo
+    of every MI_n(d) it evaluated (the instance belongs to one trajectory and one set of powers).
 
     Args:
         scenario: the system.
@@ -73,55 +78,20 @@ class SlotMI:
             with np.errstate(divide="ignore", invalid="ignore"):
                 scale = np.where(load > 0, scenario.num_beams * scenario.p_sense_max_w / load, 0.0)
             self.eta0 = eta0 * scale[:, None, None]
+        self.memo = slot_mi_memo()
 
-    def _batched(self, p: int) -> SensingCoefficients:
-        c = self.coef
-        return SensingCoefficients(
-            signal=np.broadcast_to(c.signal, (p, *c.signal.shape)),
-            cross=np.broadcast_to(c.cross, (p, *c.cross.shape)),
-            noise_w=c.noise_w,
-        )
-
-    def __call__(self, delta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """delta (P, N) -> MI (P, N) bits and powers (P, N, M, B) W (the physics' slot MI)."""
-        d = np.clip(np.asarray(delta, dtype=float), 0.0, 1.0)
+    def __call__(self, delta: np.ndarray, powers: bool = True) -> tuple[np.ndarray, np.ndarray | None]:
+        """delta (P, N) -> MI (P, N) bits and powers (P, N, M, B) W (None unless ``powers``)."""
         self.calls += 1
-        coef = self._batched(d.shape[0])
-        eta, _ = optimize_sensing_power(coef, d, self.sc)
-        mi = slot_mi(sensing_sinr(coef, eta), d)
-        if self.eta0 is not None:
-            with np.errstate(divide="ignore"):
-                inv = np.where(d > 0, 1.0 / np.where(d > 0, d, 1.0), 0.0)
-            eta_r = self.eta0 * inv[..., None, None]
-            mi_r = slot_mi(sensing_sinr(coef, eta_r), d)
-            better = mi_r > mi
-            eta = np.where(better[..., None, None], eta_r, eta)
-            mi = np.where(better, mi_r, mi)
-        return np.where(d > 0, mi, 0.0), eta
+        return sensing_time_mi(self.coef, delta, self.sc, self.eta0, powers=powers)
 
-
-def _per_slot(f: SlotMI, r: np.ndarray, lam: float, grid: np.ndarray, mi_grid: np.ndarray, refine: int):
-    """argmax_d -d r_n + lam MI_n(d) per slot: best grid point, then ternary search in its bracket."""
-    val = -grid[:, None] * r[None, :] + lam * mi_grid  # (G, N)
-    g = np.argmax(val, axis=0)
-    best_d, best_v = grid[g], val[g, np.arange(len(r))]
-    if refine <= 0:
-        return best_d
-    lo = grid[np.maximum(g - 1, 0)]
-    hi = grid[np.minimum(g + 1, len(grid) - 1)]
-    for _ in range(refine):
-        m1 = lo + (hi - lo) / 3.0
-        m2 = hi - (hi - lo) / 3.0
-        mi, _ = f(np.stack([m1, m2]))
-        v1 = -m1 * r + lam * mi[0]
-        v2 = -m2 * r + lam * mi[1]
-        left = v1 >= v2
-        hi = np.where(left, m2, hi)
-        lo = np.where(left, lo, m1)
-    mid = 0.5 * (lo + hi)
-    mi, _ = f(mid[None])
-    v = -mid * r + lam * mi[0]
-    return np.where(v > best_v, mid, best_d)
+    def argmax(
+        self, r: np.ndarray, lam: float, grid: np.ndarray, mi_grid: np.ndarray, refine: int
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """argmax_d -d r_n + lam MI_n(d) per slot: the best grid point, then ternary search in its
+        bracket (:func:`coisac_env.allocation.sensing_time_argmax`). Returns d (N,) and MI_n(d) (N,)."""
+        self.calls += 1
+        return sensing_time_argmax(self.coef, r, lam, grid, mi_grid, self.sc, self.eta0, refine, self.memo)
 
 
 def solve_sensing_time(
@@ -159,7 +129,7 @@ def solve_sensing_time(
     r = rate_coefficients(sc, traj, comm_power)
     f = SlotMI(sc, traj, sensing_power)
     grid = np.linspace(0.0, 1.0, grid_points)
-    mi_grid, _ = f(np.broadcast_to(grid[:, None], (grid_points, n)))  # (G, N)
+    mi_grid, _ = f(np.broadcast_to(grid[:, None], (grid_points, n)), powers=False)  # (G, N)
 
     def finish(delta: np.ndarray, status: str, ok: bool, it: int):
         mi, eta = f(delta[None])
@@ -178,37 +148,38 @@ def solve_sensing_time(
         lo, hi = (grid[g - 1], grid[g]) if g > 0 else (0.0, 0.0)
         for _ in range(bisect):
             mid = 0.5 * (lo + hi)
-            if float(f(np.full((1, n), mid))[0].sum()) >= target_bits:
+            if float(f(np.full((1, n), mid), powers=False)[0].sum()) >= target_bits:
                 hi = mid
             else:
                 lo = mid
         return finish(np.full(n, hi), "uniform", True, bisect)
 
-    def mi_total(delta: np.ndarray) -> float:
-        return float(f(delta[None])[0].sum())
+    def step(lam: float) -> tuple[np.ndarray, float]:
+        d, mi = f.argmax(r, lam, grid, mi_grid, refine)
+        return d, float(mi.sum())
 
     # bracket lam: MI(lam) grows with lam (0 at lam = 0)
     lam_hi = float(np.median(r) / max(float(mi_grid[-1].mean()), 1e-12))
-    d_hi = _per_slot(f, r, lam_hi, grid, mi_grid, refine)
+    d_hi, mi_hi = step(lam_hi)
     for _ in range(60):
-        if mi_total(d_hi) >= target_bits:
+        if mi_hi >= target_bits:
             break
         lam_hi *= 4.0
-        d_hi = _per_slot(f, r, lam_hi, grid, mi_grid, refine)
+        d_hi, mi_hi = step(lam_hi)
     else:
         # the Lagrangian never reaches the budget (should not happen: delta = 1 does)
         return finish(np.ones(n), "infeasible", False, 0)
     lam_lo = lam_hi / 4.0
     for _ in range(60):
-        d_lo = _per_slot(f, r, lam_lo, grid, mi_grid, refine)
-        if mi_total(d_lo) < target_bits:
+        d_lo, mi_lo = step(lam_lo)
+        if mi_lo < target_bits:
             break
         lam_hi, d_hi, lam_lo = lam_lo, d_lo, lam_lo / 4.0
     it = 0
     for it in range(1, bisect + 1):  # noqa: B007
         lam = float(np.sqrt(lam_lo * lam_hi))
-        d = _per_slot(f, r, lam, grid, mi_grid, refine)
-        if mi_total(d) >= target_bits:
+        d, mi = step(lam)
+        if mi >= target_bits:
             lam_hi, d_hi = lam, d
         else:
             lam_lo = lam
