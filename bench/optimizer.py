@@ -1,11 +1,16 @@
 # ruff: noqa: E402  (the import-path fix below must run before the imports)
-"""Wall time of the proposed scheme on paper-1 (R_min = 100 bits) and each block's share.
+"""CPU and wall time of one oracle solve (default: proposed on paper-1, R_min = 100 bits), each block's
+share, and how the sensing-power block's conic solves ended.
 
 python bench/optimizer.py [--scenario paper-1] [--mi-min 100] [--scheme proposed] [--search none|fast|full]
     [--max-iter N] [--init straight,bs-visit] [--init-plan PLAN.json]
 
-Block shares are summed over every start of the multi-start; each start's wall time and final
-sum rate are listed too.
+Block shares (wall time) are summed over every start of the multi-start; each start's wall time
+and final sum rate are listed too. CPU time is this process's (user + system) over the solve,
+wall the elapsed time: on a loaded machine the wall time grows, the CPU time hardly. The last
+lines count the sensing-power block's solver runs in the returned history (every start): how
+many ended ``optimal`` with Clarabel, their interior-point iterations, and the SCS retries.
+Issue 12's figures: ``--mi-min 60 --search none`` on paper-1 and paper-2 (see docs/optimizer.md).
 """
 
 from __future__ import annotations
@@ -37,12 +42,12 @@ def main(argv: list[str] | None = None) -> int:
     opts = {} if args.max_iter is None else {"max_iter": args.max_iter}
     if args.init:
         opts["init"] = tuple(args.init.split(","))
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     res = solve(sc, args.scheme, init_plan=args.init_plan, search=args.search, **opts)
-    wall = time.perf_counter() - t0
+    wall, cpu = time.perf_counter() - t0, time.process_time() - c0
     m = res.plan.metrics if res.plan else {"sum_rate": float("nan"), "radar_mi": res.best_mi}
-    print(f"{args.scheme} on {args.scenario}, R_min = {args.mi_min:g} bits: wall {wall:.1f} s, "
-          f"{len(res.history) - 1} AO iterations, status {res.status}, "
+    print(f"{args.scheme} on {args.scenario}, R_min = {args.mi_min:g} bits, search {args.search}: "
+          f"CPU {cpu:.1f} s, wall {wall:.1f} s, {len(res.history) - 1} AO iterations, status {res.status}, "
           f"sum rate {m['sum_rate']:.3f}, MI {m['radar_mi']:.3f}, start {res.start}")  # fmt: skip
     for st in res.starts:
         obj = "-" if st["objective"] is None else f"{st['objective']:.3f}"
@@ -56,7 +61,25 @@ def main(argv: list[str] | None = None) -> int:
     if res.search:
         print(f"  search {res.search['level']}: {res.search['time_s']:.1f} s of stages (beside AO-SCA alone, "
               f"{res.search['ao_time_s']:.1f} s), AO-SCA alone {res.search['ao_sum_rate']}")  # fmt: skip
+    _print_solves(res)
     return 0
+
+
+def _print_solves(res) -> None:
+    """The sensing-power block's solver runs over every start's history."""
+    runs = [
+        s
+        for hist in (res.start_histories or {"": res.history}).values()
+        for rec in hist
+        for s in rec.blocks.get("sensing_power", {}).get("solves", [])
+    ]
+    clarabel = [s for s in runs if s["solver"] == "CLARABEL"]
+    optimal = [s for s in clarabel if s["status"] == "optimal"]
+    its = sorted(s["iterations"] for s in clarabel if s["iterations"] is not None)
+    scs = len(runs) - len(clarabel)
+    span = f"{its[0]}-{its[-1]} iterations (median {its[len(its) // 2]})" if its else "no iterations recorded"
+    print(f"  sensing_power solves: {len(optimal)} of {len(clarabel)} Clarabel runs optimal, {span}, "
+          f"{sum(i <= 40 for i in its)} within 40 iterations; {scs} SCS retries")  # fmt: skip
 
 
 if __name__ == "__main__":

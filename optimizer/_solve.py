@@ -1,8 +1,9 @@
 """Solving one convex block: Clarabel first, SCS once on failure, failures returned as data.
 
 Every block returns a :class:`BlockResult` (status, value, time, iterations); a solver that
-raises or ends without an accurate optimum is retried once with SCS, and when that fails too
-the caller keeps its last valid iterate (the result says ``ok=False``).
+raises or ends without an accurate optimum is retried once with SCS (a block may keep an
+``optimal_inaccurate`` end instead: ``retry_inaccurate=False``), and when that fails too the
+caller keeps its last valid iterate (the result says ``ok=False``).
 """
 
 from __future__ import annotations
@@ -41,6 +42,9 @@ class BlockResult:
         iterations: SCA iterations (or solver iterations for a single solve).
         solver: the solver that produced the output ("" if none).
         ok: True when the block produced a usable candidate.
+        solves: one ``{"solver", "status", "iterations"}`` dict per solver run of the block
+            (interior-point iterations as the solver reports them; None when it does not),
+            in order; empty for blocks that do not record them.
     """
 
     status: str
@@ -49,10 +53,22 @@ class BlockResult:
     iterations: int
     solver: str = ""
     ok: bool = True
+    solves: tuple[dict, ...] = ()
 
 
-def solve_problem(problem: cp.Problem, solvers: tuple[str, ...] = SOLVERS, **kwargs) -> tuple[str, str, float]:
+def solve_problem(
+    problem: cp.Problem,
+    solvers: tuple[str, ...] = SOLVERS,
+    log: list[dict] | None = None,
+    retry_inaccurate: bool = True,
+    **kwargs,
+) -> tuple[str, str, float]:
     """Solve with the first solver; on an exception or an inaccurate/failed status retry once with the next.
+
+    ``log``: when given, one ``{"solver", "status", "iterations"}`` dict is appended per solver run.
+    ``retry_inaccurate=False``: an ``optimal_inaccurate`` end of the first solver is kept
+    without a retry (the caller checks every candidate with the physics); the retry then
+    only follows an exception or an unusable status.
 
     Returns:
         (status, solver name, wall time in seconds). ``status`` is ``solver_error`` when every
@@ -71,11 +87,19 @@ def solve_problem(problem: cp.Problem, solvers: tuple[str, ...] = SOLVERS, **kwa
             status, used = str(problem.status), name
         except (cp.error.SolverError, ArithmeticError, ValueError) as exc:
             status, used = f"solver_error ({type(exc).__name__})", name
+            if log is not None:
+                log.append({"solver": name, "status": status, "iterations": None})
             continue
+        if log is not None:
+            stats = problem.solver_stats
+            iters = None if stats is None or stats.num_iters is None else int(stats.num_iters)
+            log.append({"solver": name, "status": status, "iterations": iters})
         if status in _GOOD:
             return status, used, time.perf_counter() - t0
         if status in (cp.INFEASIBLE, cp.UNBOUNDED) and idx == 0:
             break  # a certificate, not a numerical failure: no retry
+        if status in _USABLE and not retry_inaccurate:
+            return status, used, time.perf_counter() - t0
         if status in _USABLE and saved is None:
             saved = {"status": status, "solver": name, "values": [v.value for v in problem.variables()]}
     if saved is not None and not usable(status):

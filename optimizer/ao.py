@@ -237,7 +237,7 @@ def _initial_state(sc: Scenario, cfg: SchemeConfig, opts: AOOptions, traj: np.nd
 
 
 def _info(res: BlockResult, accepted: bool) -> dict[str, Any]:
-    return {
+    info = {
         "status": res.status,
         "time_s": res.time_s,
         "iterations": res.iterations,
@@ -245,6 +245,9 @@ def _info(res: BlockResult, accepted: bool) -> dict[str, Any]:
         "accepted": bool(accepted),
         "value": None if not math.isfinite(res.value) else res.value,
     }
+    if res.solves:  # the block's solver runs (solver, status, interior-point iterations)
+        info["solves"] = [dict(s) for s in res.solves]
+    return info
 
 
 def start_names(cfg: SchemeConfig, opts: AOOptions, allow_empty: bool = False) -> tuple[str, ...]:

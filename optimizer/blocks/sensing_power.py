@@ -39,7 +39,7 @@ from coisac_env.physics.sensing import SensingCoefficients, sensing_coefficients
 from coisac_env.scenario import Scenario
 from optimizer._solve import BlockResult, solve_problem, usable
 
-__all__ = ["solve_sensing_power", "mi_surrogate", "select_beams"]
+__all__ = ["solve_sensing_power", "mi_surrogate", "select_beams", "ScaledSurrogate"]
 
 LN2 = math.log(2.0)
 
@@ -87,6 +87,53 @@ def select_beams(
         np.put_along_axis(mask, top, True, axis=-1)
         keep &= mask
     return keep
+
+
+class ScaledSurrogate:
+    """The SCA surrogate of one sensing block in the solver's units (well conditioned).
+
+    In the block's own units the surrogate is, in nats,
+
+        F(x) = sum_i w_i log(1 + (A x)_i) - slope . x + const,
+
+    with x = eta / P^s per kept beam (0 .. Q L / delta), A = a_tot (signal and cross terms over
+    the noise, entries from about 1e-1 to 1e7) and w_i = delta / (Q L). Interior-point solvers
+    struggle with that (log arguments spanning many decades, constraint rows of very different
+    size). The solver instead sees
+
+    * y = x / col (col = Q L / delta[n]: each (slot, BS) row's share of its energy, sum_b y <= 1);
+    * each log normalized by its value s_i = 1 + (A x_ref)_i at a reference point:
+      log(1 + (A x)_i) = log s_i + log(1/s_i + (A diag(col) y)_i / s_i), the argument about 1
+      at x_ref (the SCA point, floored at the row's uniform share so that no s_i collapses to 1
+      for a beam that is off);
+    * F divided by the MI scale W (ln 2 times the budget in bits), so the objective and the MI
+      constraint are O(1).
+
+    :meth:`expression` gives F(col y) / W minus ``offset`` = (sum_i w_i log s_i + const) / W, the
+    constant part, which is the same function of y (up to rounding): F(x) / W = expression + offset.
+    """
+
+    def __init__(self, a_tot: sp.csr_matrix, col: np.ndarray, weight: np.ndarray, scale_nats: float):
+        self.a_tot = sp.csr_matrix(a_tot)
+        self.col = np.asarray(col, dtype=float)
+        self.weight = np.asarray(weight, dtype=float)
+        self.scale = max(float(scale_nats), 1e-12)
+        self.a_y = self.a_tot @ sp.diags(self.col)  # (A diag(col)): rows of the log arguments in y
+
+    def expression(
+        self, y: cp.Variable, slope: np.ndarray, const: float, x_ref: np.ndarray
+    ) -> tuple[cp.Expression, float]:
+        """(F(col y) - sum_i w_i log s_i - const) / W as a cvxpy expression, and the offset
+        (sum_i w_i log s_i + const) / W, with s = 1 + A x_ref (x_ref (nv,) in the block's units)."""
+        s = 1.0 + self.a_tot @ x_ref
+        arg = sp.diags(1.0 / s) @ self.a_y
+        logs = cp.log(1.0 / s + arg @ y)
+        expr = cp.sum(cp.multiply(self.weight / self.scale, logs)) - ((slope * self.col) / self.scale) @ y
+        return expr, float(self.weight @ np.log(s) + const) / self.scale
+
+    def surrogate_bits(self, x: np.ndarray, slope: np.ndarray, const: float) -> float:
+        """F(x) in bits (numpy), x in the block's units (eta / P^s)."""
+        return float(self.weight @ np.log1p(self.a_tot @ x) - slope @ x + const) / LN2
 
 
 def solve_sensing_power(
@@ -160,19 +207,16 @@ def solve_sensing_power(
     with np.errstate(divide="ignore"):
         cap = np.where(delta > 0, n_beams / np.where(delta > 0, delta, 1.0), np.inf)
     cap_rows = np.repeat(cap, m_bs)
-    used = np.unique(e_rows)
-    x = cp.Variable(nv, nonneg=True, name="x_sense")
-    log_term = cp.sum(cp.multiply(weight, cp.log(1.0 + a_tot @ x)))
-    cons = [energy[used] @ x <= cap_rows[used]]
     if objective not in ("min_power", "max_mi"):
         raise ValueError(f"objective: expected 'min_power' or 'max_mi', got {objective!r}")
-
-    def build(slope: np.ndarray, const: float) -> tuple[cp.Problem, cp.Expression]:
-        # rebuilt on every SCA step: plain constants, no DPP (see the module docstring)
-        mi_expr = log_term - slope @ x + const
-        if objective == "min_power":
-            return cp.Problem(cp.Minimize(cp.sum(x) / nv), [*cons, mi_expr >= LN2 * target_bits]), mi_expr
-        return cp.Problem(cp.Maximize(mi_expr), cons), mi_expr
+    # the solver sees y = x / cap (each (slot, BS) row's share of its energy: sum_b y <= 1)
+    x_cap = cap[rn]
+    kept_per_row = np.bincount(e_rows, minlength=n_slots * m_bs)
+    x_uniform = x_cap / kept_per_row[e_rows]  # the row's energy spread over its kept beams
+    scaled = ScaledSurrogate(a_tot, x_cap, weight, LN2 * target_bits)
+    y = cp.Variable(nv, nonneg=True, name="y_sense")
+    used = np.unique(e_rows)
+    cons = [sp.csr_matrix(energy[used]) @ y <= 1.0]
 
     def true_mi(xk: np.ndarray) -> float:
         full = np.zeros((n_slots, m_bs, n_beams))
@@ -188,19 +232,27 @@ def solve_sensing_power(
     best_obj = xk.sum() if objective == "min_power" else mi_k
     have = objective == "max_mi" or mi_k >= target_bits
     status, solver, value, it = "skipped", "", float("nan"), 0
+    log: list[dict] = []
     for it in range(1, max_sca + 1):  # noqa: B007
         interf0 = a_int @ xk
         slope = a_int.T @ (weight / (1.0 + interf0))
-        prob, mi_expr = build(slope, float(weight @ (interf0 / (1.0 + interf0) - np.log1p(interf0))))
-        status, solver, _ = solve_problem(prob)
-        if not usable(status) or x.value is None:
+        const = float(weight @ (interf0 / (1.0 + interf0) - np.log1p(interf0)))
+        # rebuilt on every SCA step: plain constants, no DPP (see the module docstring)
+        mi_y, offset = scaled.expression(y, slope, const, np.maximum(xk, x_uniform))
+        if objective == "min_power":
+            power = x_cap / max(float(xk.sum()), 1e-12)  # sum x / sum x_k
+            prob = cp.Problem(cp.Minimize(power @ y), [*cons, mi_y >= 1.0 - offset])
+        else:
+            prob = cp.Problem(cp.Maximize(mi_y), cons)
+        status, solver, _ = solve_problem(prob, log=log, retry_inaccurate=False)
+        if not usable(status) or y.value is None:
             break
-        xn = np.clip(x.value, 0.0, None)
+        xn = np.clip(y.value, 0.0, None) * x_cap
         load = energy @ xn
         over = np.where(load > cap_rows, cap_rows / np.where(load > 0, load, 1.0), 1.0)
         xn = xn * over[e_rows]
         mi_n, full_n = true_mi(xn)
-        value = float(xn.sum() * p) if objective == "min_power" else float(mi_expr.value / LN2)
+        value = float(xn.sum() * p) if objective == "min_power" else scaled.surrogate_bits(xn, slope, const)
         if objective == "min_power":
             if mi_n < target_bits:
                 break  # solver tolerance: keep the last point that truly meets the budget
@@ -223,4 +275,4 @@ def solve_sensing_power(
     ok = have and (usable(status) or it > 1)
     if not have:
         full_k = x_start * p
-    return full_k, BlockResult(status, value, time.perf_counter() - t0, it, solver, ok)
+    return full_k, BlockResult(status, value, time.perf_counter() - t0, it, solver, ok, tuple(log))
