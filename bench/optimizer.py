@@ -6,7 +6,7 @@ python bench/optimizer.py [--scenario paper-1] [--mi-min 100] [--scheme proposed
     [--max-iter N] [--init straight,bs-visit] [--init-plan PLAN.json]
 
 Block shares (wall time) are summed over every start of the multi-start; each start's wall time
-and final sum rate are listed too. CPU time is this process's (user + system) over the solve,
+and final sum rate are listed too. CPU time is this process's and its worker processes' (user + system) over the solve,
 wall the elapsed time: on a loaded machine the wall time grows, the CPU time hardly. The last
 lines count the sensing-power block's solver runs in the returned history (every start): how
 many ended ``optimal`` with Clarabel, their interior-point iterations, and the SCS retries.
@@ -22,6 +22,7 @@ from pathlib import Path
 sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != Path(__file__).resolve().parent]
 
 import argparse
+import os
 import time
 
 from coisac_env.scenario import get_scenario
@@ -42,9 +43,9 @@ def main(argv: list[str] | None = None) -> int:
     opts = {} if args.max_iter is None else {"max_iter": args.max_iter}
     if args.init:
         opts["init"] = tuple(args.init.split(","))
-    t0, c0 = time.perf_counter(), time.process_time()
+    t0, c0 = time.perf_counter(), _cpu()
     res = solve(sc, args.scheme, init_plan=args.init_plan, search=args.search, **opts)
-    wall, cpu = time.perf_counter() - t0, time.process_time() - c0
+    wall, cpu = time.perf_counter() - t0, _cpu() - c0
     m = res.plan.metrics if res.plan else {"sum_rate": float("nan"), "radar_mi": res.best_mi}
     print(f"{args.scheme} on {args.scenario}, R_min = {args.mi_min:g} bits, search {args.search}: "
           f"CPU {cpu:.1f} s, wall {wall:.1f} s, {len(res.history) - 1} AO iterations, status {res.status}, "
@@ -63,6 +64,12 @@ def main(argv: list[str] | None = None) -> int:
               f"{res.search['ao_time_s']:.1f} s), AO-SCA alone {res.search['ao_sum_rate']}")  # fmt: skip
     _print_solves(res)
     return 0
+
+
+def _cpu() -> float:
+    """CPU seconds (user + system) of this process and of its finished child processes (the search's workers)."""
+    t = os.times()
+    return t.user + t.system + t.children_user + t.children_system
 
 
 def _print_solves(res) -> None:
