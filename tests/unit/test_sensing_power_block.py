@@ -17,6 +17,7 @@ from coisac_env.physics.sensing import sensing_sinr, slot_mi
 from coisac_env.plan import straight_line_trajectory
 from coisac_env.scenario import get_scenario
 from coisac_env.trajectories import greedy_trajectory
+from optimizer._solve import solve_problem
 from optimizer.blocks.sensing_power import mi_surrogate, solve_sensing_power
 
 
@@ -102,3 +103,40 @@ def test_the_paper_instance_converges_in_few_iterations():
     assert res.ok and len(res.solves) == 2
     assert all(s["solver"] == "CLARABEL" and s["status"] == "optimal" and s["iterations"] <= 40 for s in res.solves)
     assert float(slot_mi(sensing_sinr(coef, eta), delta).sum()) > mi0
+
+
+class _Scripted:
+    """A stand-in for a cvxpy problem whose solves end with scripted statuses per solver."""
+
+    def __init__(self, statuses):
+        self.statuses, self.calls, self.status, self.solver_stats = statuses, [], None, None
+
+    def solve(self, solver, **_):
+        self.calls.append(solver)
+        self.status = self.statuses[solver]
+
+    def variables(self):
+        return []
+
+
+@pytest.mark.parametrize("retry", [True, False])
+def test_solve_problem_retries_scs_only_when_clarabel_really_fails(retry):
+    inaccurate = _Scripted({"CLARABEL": "optimal_inaccurate", "SCS": "optimal"})
+    log = []
+    status, solver, _ = solve_problem(inaccurate, log=log, retry_inaccurate=retry)
+    if retry:  # the default of the other blocks: an inaccurate end is retried with SCS
+        assert (status, solver, inaccurate.calls) == ("optimal", "SCS", ["CLARABEL", "SCS"])
+    else:  # the sensing block: the inaccurate point is the candidate (checked by the physics)
+        assert (status, solver, inaccurate.calls) == ("optimal_inaccurate", "CLARABEL", ["CLARABEL"])
+    assert [e["status"] for e in log] == (["optimal_inaccurate", "optimal"] if retry else ["optimal_inaccurate"])
+    # a real failure (Clarabel stopped by its iteration cap: cvxpy's user_limit) is retried either way
+    x = cp.Variable(3, nonneg=True)
+    prob = cp.Problem(cp.Maximize(cp.sum(cp.log(1 + cp.multiply(np.array([1.0, 10.0, 100.0]), x)))), [cp.sum(x) <= 1])
+    log = []
+    status, solver, _ = solve_problem(prob, log=log, retry_inaccurate=retry, max_iter=2)
+    assert (status, solver) == ("optimal", "SCS")
+    assert log[0] == {"solver": "CLARABEL", "status": "user_limit", "iterations": 2} and log[1]["solver"] == "SCS"
+    # the exact optimum (water-filling on 3 channels: x = (mu - 1/a)^+ with sum 1): all on the two best
+    a = np.array([1.0, 10.0, 100.0])
+    mu = (1.0 + 1 / 10 + 1 / 100) / 2
+    np.testing.assert_allclose(x.value, np.maximum(mu - 1 / a, 0.0), atol=1e-3)
