@@ -15,10 +15,12 @@ The block solves
 
 by Lagrangian relaxation: for a multiplier lam each slot maximizes -d r_n + lam MI_n(d) over
 d in [0, 1] (a grid over d for every slot in one batched call, then a ternary refinement around
-each slot's best grid point), and lam is bisected (geometric) until the MI budget is met from
-above. In the single-BS case MI_n is the perspective of a concave function (concave in d) and
-the relaxation is exact; with several BSs MI_n is close to concave. The returned point always
-meets the budget by the physics' own MI (the solution at the feasible end of the lam bracket).
+each slot's best grid point, every slot in one compiled call per multiplier), and lam is
+bisected (geometric) until the MI budget is met from above. In the single-BS case MI_n is the
+perspective of a concave function (concave in d) and the relaxation is exact; with several BSs
+MI_n is close to concave. The returned point always meets the budget (the solution at the
+feasible end of the lam bracket) by the compiled loop's MI, which is the physics' slot MI to
+about 1e-13 relative (the AO's acceptance then checks the physics' own MI).
 
 ``uniform=True`` (the uniform-time benchmark): one delta for every slot, the smallest meeting
 the budget (MI is nondecreasing in d: a grid then bisection on d).
