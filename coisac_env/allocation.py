@@ -38,6 +38,7 @@ from numba import typed, types
 
 from coisac_env import _allocation_kernels as _kernels
 from coisac_env._kernel_calls import as_rows, pick
+from coisac_env.errors import InputError
 from coisac_env.physics.comm import comm_sinr
 from coisac_env.physics.sensing import SensingCoefficients, sensing_sinr
 from coisac_env.scenario import Scenario
@@ -265,12 +266,12 @@ def _slot_inputs(coef: SensingCoefficients, eta_unit: np.ndarray | None) -> tupl
     signal = np.ascontiguousarray(coef.signal, dtype=np.float64)
     cross = np.ascontiguousarray(coef.cross, dtype=np.float64)
     if signal.ndim != 3 or cross.shape != (*signal.shape[:2], signal.shape[1], signal.shape[2]):
-        raise ValueError(f"coef: expected signal (N, M, B) and cross (N, M, M, B), got {signal.shape}, {cross.shape}")
+        raise InputError(f"coef: expected signal (N, M, B) and cross (N, M, M, B), got {signal.shape}, {cross.shape}")
     if eta_unit is None:
         return signal, cross, np.zeros((signal.shape[0], 1, 1)), False
     unit = np.ascontiguousarray(eta_unit, dtype=np.float64)
     if unit.shape != signal.shape:
-        raise ValueError(f"eta_unit: expected shape {signal.shape}, got {unit.shape}")
+        raise InputError(f"eta_unit: expected shape {signal.shape}, got {unit.shape}")
     return signal, cross, unit, True
 
 
@@ -312,7 +313,7 @@ def sensing_time_mi(
     signal, cross, unit, has_unit = _slot_inputs(coef, eta_unit)
     d = np.ascontiguousarray(np.asarray(delta, dtype=np.float64))
     if d.ndim != 2 or d.shape[1] != signal.shape[0]:
-        raise ValueError(f"delta: expected shape (P, {signal.shape[0]}), got {d.shape}")
+        raise InputError(f"delta: expected shape (P, {signal.shape[0]}), got {d.shape}")
     mi = np.empty(d.shape)
     eta = np.empty((*d.shape, *signal.shape[1:])) if powers else np.empty((1, 1, 1, 1))
     energy = scenario.num_beams * scenario.p_sense_max_w
@@ -351,7 +352,7 @@ def sensing_time_argmax(
     grid = np.ascontiguousarray(grid, dtype=np.float64)
     mi_grid = np.ascontiguousarray(mi_grid, dtype=np.float64)
     if r.shape != (n,) or mi_grid.shape != (grid.shape[0], n):
-        raise ValueError(f"r, mi_grid: expected ({n},) and ({grid.shape[0]}, {n}), got {r.shape}, {mi_grid.shape}")
+        raise InputError(f"r, mi_grid: expected ({n},) and ({grid.shape[0]}, {n}), got {r.shape}, {mi_grid.shape}")
     memo = slot_mi_memo() if memo is None else memo
     d, mi = np.empty(n), np.empty(n)
     energy = scenario.num_beams * scenario.p_sense_max_w

@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 from coisac_env.allocation import optimize_sensing_power, sensing_time_argmax, sensing_time_mi, slot_mi_memo
+from coisac_env.errors import InputError
 from coisac_env.physics import sensing_coefficients
 from coisac_env.physics.sensing import sensing_sinr, slot_mi
 from coisac_env.plan import straight_line_trajectory
@@ -170,7 +171,7 @@ def test_solve_equals_the_per_call_block(kind, share):
 def test_bad_shapes_are_refused():
     sc, traj, _, eta_s = _case("straight", 4)
     coef = sensing_coefficients(traj, sc)
-    with pytest.raises(ValueError, match="delta"):
+    with pytest.raises(InputError, match="delta"):
         sensing_time_mi(coef, np.ones(4), sc)
-    with pytest.raises(ValueError, match="eta_unit"):
+    with pytest.raises(InputError, match="eta_unit"):
         sensing_time_mi(coef, np.ones((1, 4)), sc, eta_unit=eta_s[:, :1])
