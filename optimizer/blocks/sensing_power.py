@@ -23,6 +23,11 @@ per cent of the reachable MI at 32 of 112 beams and makes the block about 3x sma
 
 ``objective="max_mi"`` maximises the MI surrogate under the energy constraints instead (used
 to find a feasible start when the budget is hard to meet).
+
+Conditioning. The solver sees the same problem in scaled units (:class:`ScaledSurrogate`:
+energy shares, logs normalized at the SCA point, the objective in units of the MI budget), where
+Clarabel ends ``optimal`` in about 20-30 iterations; an ``optimal_inaccurate`` end is kept as the
+candidate without an SCS retry (the AO checks every candidate with the physics).
 """
 
 from __future__ import annotations
