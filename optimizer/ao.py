@@ -237,7 +237,7 @@ def _initial_state(sc: Scenario, cfg: SchemeConfig, opts: AOOptions, traj: np.nd
 
 
 def _info(res: BlockResult, accepted: bool) -> dict[str, Any]:
-    return {
+    info = {
         "status": res.status,
         "time_s": res.time_s,
         "iterations": res.iterations,
@@ -245,6 +245,9 @@ def _info(res: BlockResult, accepted: bool) -> dict[str, Any]:
         "accepted": bool(accepted),
         "value": None if not math.isfinite(res.value) else res.value,
     }
+    if res.solves:  # the block's solver runs (solver, status, interior-point iterations)
+        info["solves"] = [dict(s) for s in res.solves]
+    return info
 
 
 def start_names(cfg: SchemeConfig, opts: AOOptions, allow_empty: bool = False) -> tuple[str, ...]:
@@ -377,7 +380,7 @@ def _mi_pricer(sc: Scenario, cfg: SchemeConfig) -> MIPrice:
             return 0.0
         both = np.stack([delta + h, delta - h])
         if cfg.optimize_sensing:
-            mi, _ = SlotMI(sc, q, eta_s)(both)
+            mi, _ = SlotMI(sc, q, eta_s)(both, powers=False)
         else:
             coef = sensing_coefficients(q, sc)
             mi = np.stack([slot_mi(sensing_sinr(coef, _uniform_sensing(sc, d)), d) for d in both])
