@@ -63,6 +63,9 @@ __all__ = [
 ]
 
 REFERENCE_POLICIES = ("aosca", "greedy", "straight")
+#: A learned policy named ``ALGO+bc`` is pretrained by behaviour cloning on the case's oracle
+#: plan (``coisac train --pretrain``, :mod:`agents.bc`) before the same PPO training.
+BC_SUFFIX = "+bc"
 
 SUMMARY_FIELDS = (
     "case", "policy", "seeds", "scenarios", "sum_rate", "sum_rate_ci95", "oracle_share", "oracle_share_ci95",
@@ -176,7 +179,8 @@ class BenchmarkConfig:
     Attributes:
         suite: a key of :data:`SUITES`.
         cases: case names to keep (empty: all of the suite).
-        policies: learned algorithms (``coisac train --algo`` names), trained per case and seed.
+        policies: learned algorithms (``coisac train --algo`` names), trained per case and seed;
+            ``ALGO+bc``: pretrained on the case's oracle plan first (:data:`BC_SUFFIX`).
         seeds: training seeds ``0 .. seeds - 1`` (>= 5 for the issue's confidence intervals).
         timesteps: env steps per training run.
         max_minutes: wall-time cap per training run (0: none).
@@ -209,7 +213,7 @@ class BenchmarkConfig:
         m = self.max_minutes
         if isinstance(m, bool) or not isinstance(m, (int, float)) or not math.isfinite(m) or m < 0:
             raise InputError(f"--max-minutes: expected a finite number >= 0 (0: no limit), got {m!r}")
-        bad = [p for p in self.policies if p not in ALGOS]
+        bad = [p for p in self.policies if p.removesuffix(BC_SUFFIX) not in ALGOS]
         if bad or len(set(self.policies)) != len(self.policies):
             raise InputError(f"--policies: expected distinct names among {', '.join(ALGOS)}, got {list(self.policies)}")
         if self.search not in ("none", "fast", "full"):
@@ -288,14 +292,22 @@ def _train_task(case: Case, task: Mapping[str, Any], out: Path) -> dict[str, Any
     from agents.registry import load_learned
     from train.main import TrainConfig, train
 
-    algo, seed = task["algo"], int(task["seed"])
-    run_dir = out / "runs" / case.name / f"{algo}-s{seed}"
+    label, seed = task["algo"], int(task["seed"])
+    algo = label.removesuffix(BC_SUFFIX)
+    run_dir = out / "runs" / case.name / f"{label}-s{seed}"
+    pretrain = []
+    if label.endswith(BC_SUFFIX):  # the oracle's plan of the training scenario (cached by the reference task)
+        from agents.aosca import AOSCAPolicy
+
+        oracle = AOSCAPolicy(name="aosca", options={"search": task["search"]}, cache_dir=out / "cache" / "aosca")
+        oracle.plan(case.base())
+        pretrain = [str(oracle.cache_path(case.base()))]
     cfg = TrainConfig(
         scenario=case.base().to_dict(), scenario_name=case.scenario, algo=algo, timesteps=int(task["timesteps"]),
         seed=seed, out=str(run_dir), n_envs=int(task["n_envs"]),
         eval_every=max(int(task["timesteps"]) // 10, 1), checkpoint_every=0,
         hyperparameters=dict(task["hyperparameters"]), env_kwargs={**task["env_kwargs"], **case.train_env},
-        max_minutes=float(task["max_minutes"]),
+        max_minutes=float(task["max_minutes"]), pretrain=pretrain,
     )  # fmt: skip
     t0 = time.perf_counter()
     train(cfg)
@@ -307,14 +319,14 @@ def _train_task(case: Case, task: Mapping[str, Any], out: Path) -> dict[str, Any
     chosen, scores = candidates[0], {}
     if validation and len(candidates) > 1:
         for path in candidates:
-            scores[path.name] = _score(load_learned(algo, path), validation)
+            scores[path.name] = _score(load_learned(label, path), validation)
         chosen = max(candidates, key=lambda p: scores[p.name])
-    policy = load_learned(algo, chosen)
+    policy = load_learned(label, chosen)
     rows, plans = [], {}
-    for label, sc in case.test_scenarios().items():
-        row, plan = _episode(policy, label, sc)
-        rows.append({"policy": algo, "seed": seed, "train_wall_s": wall, "model": str(chosen.relative_to(out)), **row})
-        plans[f"{case.name}/{label}/{algo}-s{seed}"] = plan.to_dict()
+    for name, sc in case.test_scenarios().items():
+        row, plan = _episode(policy, name, sc)
+        rows.append({"policy": label, "seed": seed, "train_wall_s": wall, "model": str(chosen.relative_to(out)), **row})
+        plans[f"{case.name}/{name}/{label}-s{seed}"] = plan.to_dict()
     return {"rows": rows, "plans": plans, "selection": {k: list(v) for k, v in scores.items()}}
 
 
@@ -343,7 +355,7 @@ def make_tasks(cfg: BenchmarkConfig) -> list[dict[str, Any]]:
                 tasks.append({
                     "kind": "train", "case": case.to_dict(), "algo": algo, "seed": seed, "timesteps": cfg.timesteps,
                     "max_minutes": cfg.max_minutes, "n_envs": cfg.n_envs, "env_kwargs": dict(cfg.env_kwargs),
-                    "hyperparameters": dict(cfg.hyperparameters),
+                    "hyperparameters": dict(cfg.hyperparameters), "search": cfg.search,
                 })  # fmt: skip
     return tasks
 

@@ -149,3 +149,18 @@ def test_ray_backend_gives_the_local_numbers(tiny_suite, tmp_path):
         return [{k: v for k, v in r.items() if k != "decision_ms_per_slot"} for r in rows]
 
     assert strip(remote) == strip(local)
+
+
+def test_bc_policy_is_pretrained_on_the_cases_oracle_plan(tiny_suite, tmp_path):
+    cfg = B.BenchmarkConfig(suite=tiny_suite, cases=("tiny",), policies=("ppo+bc",), seeds=1, timesteps=256,
+                            n_envs=2, search="none")  # fmt: skip
+    out = tmp_path / "bench"
+    summary, runs = B.run_benchmark(cfg, out, progress=False)
+    run = out / "runs" / "tiny" / "ppo+bc-s0"
+    bc = json.loads((run / "bc.json").read_text())
+    oracle_file = next((out / "cache" / "aosca").glob("*.json"))
+    config = json.loads((run / "config.json").read_text())
+    assert config["pretrain"] == [str(oracle_file)] and config["algo"] == "ppo"
+    assert bc and [r["policy"] for r in summary][-1] == "ppo+bc"
+    with pytest.raises(InputError, match="--policies"):
+        B.BenchmarkConfig(policies=("ppo+xx",))
