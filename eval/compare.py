@@ -316,7 +316,9 @@ def run_comparison(
                 if cached is None or not deterministic:
                     label = f"{sc_name} {pol_name}"
                     if progress and deterministic:
-                        progress(f"{label}: computing its plan (an AO-SCA solve takes minutes unless cached) ...")
+                        slow = hasattr(policy, "cache_path")  # an optimizer policy (agents.aosca)
+                        note = " (an AO-SCA solve takes minutes unless cached)" if slow else ""
+                        progress(f"{label}: computing its plan{note} ...")
                     with quiet_solvers(), heartbeat(progress, label):
                         cached = rollout(policy, sc, e)
                 plan, seconds = cached
