@@ -206,13 +206,10 @@ class BenchmarkConfig:
 
         if self.suite not in SUITES:
             raise InputError(f"--suite: expected one of {', '.join(SUITES)}, got {self.suite!r}")
-        for name, low in (("seeds", 1), ("timesteps", 1), ("n_envs", 1)):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, int) or value < low:
-                raise InputError(f"--{name.replace('_', '-')}: expected an integer >= {low}, got {value!r}")
-        m = self.max_minutes
-        if isinstance(m, bool) or not isinstance(m, (int, float)) or not math.isfinite(m) or m < 0:
-            raise InputError(f"--max-minutes: expected a finite number >= 0 (0: no limit), got {m!r}")
+        from train.main import check_counts, check_minutes
+
+        check_counts(self, (("seeds", 1), ("timesteps", 1), ("n_envs", 1)))
+        check_minutes(self.max_minutes)
         bad = [p for p in self.policies if p.removesuffix(BC_SUFFIX) not in ALGOS]
         if bad or len(set(self.policies)) != len(self.policies):
             raise InputError(f"--policies: expected distinct names among {', '.join(ALGOS)}, got {list(self.policies)}")
@@ -544,22 +541,12 @@ def format_table(summary: Sequence[Mapping[str, Any]]) -> str:
     return "\n".join(lines)
 
 
-def _csv(rows: Sequence[Mapping[str, Any]], fields: Sequence[str]) -> str:
-    import csv
-    import io
-
-    buf = io.StringIO()
-    w = csv.DictWriter(buf, fieldnames=list(fields), lineterminator="\n")
-    w.writeheader()
-    for row in rows:
-        w.writerow({k: "" if row.get(k) is None else row.get(k) for k in fields})
-    return buf.getvalue()
-
-
 def write_results(out: Path, cfg: BenchmarkConfig, summary: Sequence[Mapping], runs: Sequence[Mapping]) -> None:
     """``summary.csv``, ``runs.csv``, ``benchmark.json``, ``benchmark.md`` and ``benchmark.png``."""
-    write_text_atomic(out / "summary.csv", _csv(summary, SUMMARY_FIELDS))
-    write_text_atomic(out / "runs.csv", _csv(runs, RUN_FIELDS))
+    from eval.compare import csv_text
+
+    write_text_atomic(out / "summary.csv", csv_text(summary, SUMMARY_FIELDS))
+    write_text_atomic(out / "runs.csv", csv_text(runs, RUN_FIELDS))
     config = {**asdict(cfg), "cases": [c.to_dict() for c in cfg.suite_cases()], "code_version": code_version()}
     write_json_atomic(out / "benchmark.json", {"config": config, "summary": list(summary), "runs": list(runs)})
     write_text_atomic(out / "benchmark.md", format_table(summary) + "\n")

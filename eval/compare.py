@@ -52,6 +52,7 @@ __all__ = [
     "heartbeat",
     "SUMMARY_FIELDS",
     "EPISODE_FIELDS",
+    "csv_text",
 ]
 
 EPISODE_FIELDS = (
@@ -166,7 +167,8 @@ def format_table(summary: Sequence[Mapping[str, Any]], reference: str | None = "
     return "\n".join(lines)
 
 
-def _csv(rows: Sequence[Mapping[str, Any]], fields: Sequence[str]) -> str:
+def csv_text(rows: Sequence[Mapping[str, Any]], fields: Sequence[str]) -> str:
+    """CSV with a header row; None is an empty cell, keys outside ``fields`` are dropped."""
     buf = io.StringIO()
     writer = csv.DictWriter(buf, fieldnames=list(fields), extrasaction="ignore", lineterminator="\n")
     writer.writeheader()
@@ -196,8 +198,8 @@ def write_results(
     """``summary.csv``, ``episodes.csv`` and ``results.json`` (config, summary, episodes), atomically."""
     out = Path(out)
     paths = {
-        "summary_csv": write_text_atomic(out / "summary.csv", _csv(summary, SUMMARY_FIELDS)),
-        "episodes_csv": write_text_atomic(out / "episodes.csv", _csv(rows, EPISODE_FIELDS)),
+        "summary_csv": write_text_atomic(out / "summary.csv", csv_text(summary, SUMMARY_FIELDS)),
+        "episodes_csv": write_text_atomic(out / "episodes.csv", csv_text(rows, EPISODE_FIELDS)),
         "json": write_json_atomic(
             out / "results.json",
             _json_safe({"config": dict(config or {}), "summary": list(summary), "episodes": list(rows)}),

@@ -133,15 +133,20 @@ class TrainConfig:
         if self.algo not in ALGOS:
             raise InputError(f"--algo: expected one of {', '.join(ALGOS)}, got {self.algo!r}")
         self.critic = CRITICS[self.algo]
-        for name, low in (("timesteps", 1), ("n_envs", 1), ("eval_episodes", 1), ("eval_every", 0),
-                          ("checkpoint_every", 0), ("seed", 0), ("pretrain_epochs", 1),
-                          ("pretrain_replays", 0)):  # fmt: skip
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, int) or value < low:
-                raise InputError(f"--{name.replace('_', '-')}: expected an integer >= {low}, got {value!r}")
-        m = self.max_minutes
-        if isinstance(m, bool) or not isinstance(m, (int, float)) or not math.isfinite(m) or m < 0:
-            raise InputError(f"--max-minutes: expected a finite number >= 0 (0: no limit), got {m!r}")
+        check_counts(
+            self,
+            (
+                ("timesteps", 1),
+                ("n_envs", 1),
+                ("eval_episodes", 1),
+                ("eval_every", 0),
+                ("checkpoint_every", 0),
+                ("seed", 0),
+                ("pretrain_epochs", 1),
+                ("pretrain_replays", 0),
+            ),
+        )
+        check_minutes(self.max_minutes)
         from agents.ppo import hyperparameters
 
         try:
@@ -177,6 +182,21 @@ class TrainConfig:
 def agents_per_step(algo: str, scenario: Scenario) -> int:
     """SB3 samples per env step: K for the multi-agent algorithms (one per UAV), else 1."""
     return scenario.num_uavs if algo in ("ippo", "mappo") else 1
+
+
+def check_counts(cfg: Any, specs: Sequence[tuple[str, int]]) -> None:
+    """Each ``(field, low)`` of ``specs`` an integer >= low on ``cfg`` (not a bool), else
+    :class:`InputError` naming the option (``--field-name``) and the value."""
+    for name, low in specs:
+        value = getattr(cfg, name)
+        if isinstance(value, bool) or not isinstance(value, int) or value < low:
+            raise InputError(f"--{name.replace('_', '-')}: expected an integer >= {low}, got {value!r}")
+
+
+def check_minutes(m: Any) -> None:
+    """``--max-minutes``: a finite number >= 0 (0: no limit), else :class:`InputError`."""
+    if isinstance(m, bool) or not isinstance(m, (int, float)) or not math.isfinite(m) or m < 0:
+        raise InputError(f"--max-minutes: expected a finite number >= 0 (0: no limit), got {m!r}")
 
 
 def check_training_env_options(algo: str, options: dict[str, Any]) -> None:
