@@ -27,6 +27,7 @@ Every rate and MI comes from :meth:`coisac_env.plan.Plan.evaluate`; the summarie
 from __future__ import annotations
 
 import argparse
+import json
 import math
 import time
 from collections.abc import Mapping, Sequence
@@ -129,6 +130,34 @@ def figure_points(grid: Grid) -> list[Point]:
             for p in powers:
                 pts.append(_pt("radar_gain", "paper-1", s, o, mi_min_bits=MI_PROBE_BITS, p_max_w=p, radar_ref_gain=g))
     return pts
+
+
+def warm_start_points(
+    points: Sequence[Point], records: Sequence[Mapping[str, Any]], out: Path
+) -> list[tuple[int, Point]]:
+    """(index of proposed's point, the same point warm-started) wherever a benchmark's feasible
+    plan beats proposed's at the same figure point: every benchmark plan is feasible for the
+    proposed problem, so the proposed solve is re-run with it as an extra start
+    (``init_plan``); the better of the two proposed records is kept."""
+    groups: dict[str, list[int]] = {}
+    for i, p in enumerate(points):
+        groups.setdefault(json.dumps([p.labels.get("figure"), p.scenario, dict(p.set)], sort_keys=True), []).append(i)
+    warm = []
+    for idx in groups.values():
+        mine = [i for i in idx if points[i].scheme == "proposed"]
+        rivals = [i for i in idx if points[i].scheme != "proposed" and _rate(records[i]) is not None
+                  and records[i].get("plan")]  # fmt: skip
+        if len(mine) != 1 or not rivals:
+            continue
+        best = max(rivals, key=lambda i: _rate(records[i]))
+        own = _rate(records[mine[0]])
+        if own is not None and own >= _rate(records[best]):
+            continue
+        p = points[mine[0]]
+        options = {**dict(p.options), "init_plan": str((out / records[best]["plan"]).resolve())}
+        warm.append((mine[0], Point(scenario=p.scenario, set=dict(p.set), scheme="proposed", options=options,
+                                    labels=dict(p.labels))))  # fmt: skip
+    return warm
 
 
 # --- reading the runs ---------------------------------------------------------------------
@@ -870,9 +899,21 @@ def main(args: argparse.Namespace) -> int:
     t0 = time.perf_counter()
     res = sweep.run_sweep(points, out, backend=args.backend, workers=args.workers, address=args.address,
                           progress=not args.no_progress, retry_errors=args.retry_errors)  # fmt: skip
-    cols, rows = sweep.table_rows(points, res.records)
+    records = list(res.records)
+    warm = warm_start_points(points, records, out)
+    warmed = 0
+    if warm:  # the oracle must not lose to a benchmark: proposed again, from the leading plan
+        wres = sweep.run_sweep(
+            [w for _, w in warm], out, backend=args.backend, workers=args.workers, address=args.address,
+            progress=not args.no_progress, retry_errors=args.retry_errors,
+        )  # fmt: skip
+        for (i, _), rec in zip(warm, wres.records, strict=True):
+            if _rate(rec) is not None and (_rate(records[i]) is None or _rate(rec) > _rate(records[i])):
+                records[i] = rec
+                warmed += 1
+    cols, rows = sweep.table_rows(points, records)
     sweep.write_tables(out, cols, rows)
-    runs = Runs(out, points, res.records)
+    runs = Runs(out, points, records)
     figs = draw(runs, out)
     wall = time.perf_counter() - t0
     text = report(runs, level, grid, res, wall, [f.name for f in figs])
@@ -881,6 +922,7 @@ def main(args: argparse.Namespace) -> int:
         write_text_atomic(args.fidelity, text)
     solved_s = sum(r["seconds"] or 0.0 for r in {r["key"]: r for r in res.records}.values())
     print(f"{len(points)} runs ({len(set(res.keys))} distinct: {res.solved} solved, {res.cached} cached) in "
-          f"{wall:.0f} s wall ({solved_s:.0f} s of solver time over the distinct points); "
+          f"{wall:.0f} s wall ({solved_s:.0f} s of solver time over the distinct points; proposed warm-started "
+          f"from a leading benchmark's plan at {len(warm)} point(s), better at {warmed}); "
           f"wrote {len(figs)} figures, points.csv and fidelity.md in {safe_text(str(out))}")  # fmt: skip
     return 0

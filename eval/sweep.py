@@ -97,7 +97,8 @@ def _option_names() -> frozenset[str]:
     from optimizer.blocks.trajectory import TrajectoryOptions
 
     ao = {f.name for f in dataclasses.fields(AOOptions)} - {"trajectory"}
-    return frozenset(ao | {f.name for f in dataclasses.fields(TrajectoryOptions)} | {"search"})
+    # init_plan: a plan file, the solve's extra start (paper_figures' warm starts)
+    return frozenset(ao | {f.name for f in dataclasses.fields(TrajectoryOptions)} | {"search", "init_plan"})
 
 
 def _canonical(value: Any) -> Any:

@@ -276,3 +276,30 @@ def test_unreachable_ray_address_fails_fast(tmp_path):
     assert time.perf_counter() - t0 < 10
     with pytest.raises(InputError, match="expected host:port"):
         run_sweep(tiny_points(), tmp_path, backend="ray", address="nonsense", progress=False)
+
+
+def test_paper_figures_warm_start_where_a_benchmark_leads(tmp_path):
+    """Where a benchmark's feasible plan beats proposed at a figure point, proposed is solved
+    again from that plan (init_plan); points where proposed leads, or no rival is feasible, are left."""
+    from eval.paper_figures import warm_start_points
+
+    def pt(scheme, p):
+        return Point(scenario="paper-1", set={"p_max_w": p}, scheme=scheme, options={"search": "none"},
+                     labels={"figure": "rate_vs_power"})  # fmt: skip
+
+    points = [pt("proposed", 2.0), pt("best-server", 2.0), pt("proposed", 10.0), pt("best-server", 10.0),
+              pt("proposed", 18.0), pt("static", 18.0)]  # fmt: skip
+    records = [
+        {"sum_rate": 100.0, "feasible": True, "plan": "points/a.plan.json"},
+        {"sum_rate": 110.0, "feasible": True, "plan": "points/b.plan.json"},  # leads: warm start
+        {"sum_rate": 120.0, "feasible": True, "plan": "points/c.plan.json"},
+        {"sum_rate": 119.0, "feasible": True, "plan": "points/d.plan.json"},  # behind: nothing
+        {"sum_rate": None, "feasible": False, "plan": ""},
+        {"sum_rate": None, "feasible": False, "plan": ""},  # nothing feasible: nothing
+    ]
+    warm = warm_start_points(points, records, tmp_path)
+    assert [i for i, _ in warm] == [0]
+    p = warm[0][1]
+    assert p.scheme == "proposed" and p.set == points[0].set and p.labels == points[0].labels
+    assert p.options["init_plan"] == str((tmp_path / "points/b.plan.json").resolve())
+    assert p.options["search"] == "none"
