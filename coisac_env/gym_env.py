@@ -115,6 +115,11 @@ def resolve_scenario(scenario: str | Scenario) -> Scenario:
     return scenario if isinstance(scenario, Scenario) else get_scenario(str(scenario))
 
 
+#: The keyword options of :func:`make_simulator` (the rest of an env's options are reward weights
+#: and view settings); the batched views pick these out of their keyword arguments.
+SIM_OPTIONS = ("scenario", "mi_min_bits", "power", "mi_shield", "randomize", "replay", "replay_mode")
+
+
 def make_simulator(
     scenario: str | Scenario,
     n_envs: int = 1,

@@ -46,6 +46,7 @@ from stable_baselines3.common.vec_env import VecEnv
 
 from coisac_env.errors import InputError
 from coisac_env.gym_env import (
+    SIM_OPTIONS,
     ObservationLayout,
     action_array,
     action_to_controls,
@@ -60,7 +61,6 @@ from coisac_env.plan import Plan
 
 __all__ = ["CoISACVecEnv", "SharedUAVVecEnv"]
 
-_SIM_KEYS = ("scenario", "mi_min_bits", "power", "mi_shield", "randomize", "replay", "replay_mode")
 _REWARD_KEYS = ("rate_scale", "separation_penalty", "mi_penalty")
 
 
@@ -71,7 +71,7 @@ class _BatchedBase(VecEnv):
         check_env_options(kwargs)
         if kwargs.get("render_mode") is not None:
             raise InputError(f"render_mode: the VecEnvs do not render, got {kwargs['render_mode']!r}")
-        sim_kwargs = {k: kwargs[k] for k in _SIM_KEYS if k in kwargs}
+        sim_kwargs = {k: kwargs[k] for k in SIM_OPTIONS if k in kwargs}
         sim_kwargs.setdefault("scenario", "paper-1")
         self.sim = make_simulator(n_envs=n_games, **sim_kwargs)
         sc = self.sim.scenario

@@ -39,6 +39,7 @@ from gymnasium.vector.utils import batch_space
 
 from coisac_env.errors import InputError
 from coisac_env.gym_env import (
+    SIM_OPTIONS,
     ObservationLayout,
     action_array,
     action_to_controls,
@@ -50,8 +51,6 @@ from coisac_env.gym_env import (
 from coisac_env.plan import Plan
 
 __all__ = ["CoISACVectorEnv", "check_reset_options"]
-
-_SIM_KEYS = ("scenario", "mi_min_bits", "power", "mi_shield", "randomize", "replay", "replay_mode")
 
 
 class CoISACVectorEnv(gym.vector.VectorEnv):
@@ -70,7 +69,7 @@ class CoISACVectorEnv(gym.vector.VectorEnv):
         check_env_options(kwargs)
         if kwargs.get("render_mode") is not None:
             raise InputError(f"render_mode: the vector env does not render, got {kwargs['render_mode']!r}")
-        sim_kwargs = {k: kwargs[k] for k in _SIM_KEYS if k in kwargs}
+        sim_kwargs = {k: kwargs[k] for k in SIM_OPTIONS if k in kwargs}
         sim_kwargs.setdefault("scenario", "paper-1")
         self.num_envs = int(num_envs)
         self.sim = make_simulator(n_envs=self.num_envs, **sim_kwargs)

@@ -9,6 +9,7 @@ import json
 import numpy as np
 import pytest
 import torch
+from train_setup import SMALL, TINY, small
 
 import coisac_env
 from agents.bc import demonstrations, pretrain, read_plans
@@ -19,14 +20,6 @@ from coisac_env.cli import main as coisac
 from coisac_env.errors import InputError
 from coisac_env.plan import write_plan
 from coisac_env.scenario import get_scenario
-
-SMALL = ["--scenario", "paper-1", "--mi-min", "6", "--set", "num_slots=8", "--set", "codebook.q=3",
-         "--set", "codebook.l=4"]  # fmt: skip
-TINY = ["--n-envs", "2", "--hp", "n_steps=64", "--hp", "batch_size=64", "--hp", "n_epochs=2"]
-
-
-def small():
-    return get_scenario("paper-1", **{"num_slots": 8, "mi_min_bits": 6.0, "codebook.q": 3, "codebook.l": 4})
 
 
 @pytest.fixture(scope="module")

@@ -8,20 +8,12 @@ import json
 import numpy as np
 import pytest
 import torch
+from train_setup import SMALL, TINY, small
 
 from agents.mappo import CentralStateVecEnv, MAPPOPolicy, actor_dim, make_mappo, make_mappo_vec_env
 from coisac_env.errors import InputError
 from coisac_env.parallel_env import CoISACParallelEnv
-from coisac_env.scenario import get_scenario
 from coisac_env.vec import SharedUAVVecEnv
-
-SMALL = ["--scenario", "paper-1", "--mi-min", "6", "--set", "num_slots=8", "--set", "codebook.q=3",
-         "--set", "codebook.l=4"]  # fmt: skip
-TINY = ["--n-envs", "2", "--hp", "n_steps=64", "--hp", "batch_size=64", "--hp", "n_epochs=2"]
-
-
-def small():
-    return get_scenario("paper-1", **{"num_slots": 8, "mi_min_bits": 6.0, "codebook.q": 3, "codebook.l": 4})
 
 
 @pytest.fixture(scope="module")

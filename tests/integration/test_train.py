@@ -7,20 +7,12 @@ import json
 
 import numpy as np
 import pytest
+from train_setup import SMALL, TINY, small
 
 from agents.heuristics import GreedyPolicy
 from agents.ppo import SB3Policy, load_ppo
 from agents.rollout import replay_plan, run_episode
 from coisac_env.cli import main as coisac
-from coisac_env.scenario import get_scenario
-
-SMALL = ["--scenario", "paper-1", "--mi-min", "6", "--set", "num_slots=8", "--set", "codebook.q=3",
-         "--set", "codebook.l=4"]  # fmt: skip
-TINY = ["--n-envs", "2", "--hp", "n_steps=64", "--hp", "batch_size=64", "--hp", "n_epochs=2"]
-
-
-def small():
-    return get_scenario("paper-1", **{"num_slots": 8, "mi_min_bits": 6.0, "codebook.q": 3, "codebook.l": 4})
 
 
 @pytest.fixture(scope="module")

@@ -6,11 +6,10 @@ import csv
 import json
 
 import pytest
+from train_setup import SMALL
 
 from coisac_env.cli import main as coisac
 
-SMALL = ["--scenario", "paper-1", "--mi-min", "6", "--set", "num_slots=8", "--set", "codebook.q=3",
-         "--set", "codebook.l=4"]  # fmt: skip
 TINY = ["--n-envs", "2", "--hp", "n_steps=64", "--hp", "batch_size=64", "--hp", "n_epochs=1"]
 
 
