@@ -380,15 +380,9 @@ def run_benchmark(
 ) -> tuple[list[dict[str, Any]], list[dict[str, Any]]]:
     """Run (or resume) the benchmark in ``out``; write its tables and figure; return
     (summary rows, run rows)."""
-    if backend not in ("local", "ray"):
-        raise InputError(f"--backend: expected local or ray, got {backend!r}")
-    if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
-        raise InputError(f"--workers: expected a positive integer, got {workers!r}")
-    if address is not None and backend != "ray":
-        raise InputError("--address: only with --backend ray")
-    out = Path(out)
-    if out.exists() and not out.is_dir():
-        raise InputError(f"--out: {str(out)!r} exists and is not a folder")
+    from eval.sweep import check_run_args, run_tasks
+
+    workers, out = check_run_args(backend, workers, address, out)
     (out / "tasks").mkdir(parents=True, exist_ok=True)
     code = code_version()
     tasks = make_tasks(cfg)
@@ -402,8 +396,6 @@ def run_benchmark(
         else:
             todo.append(i)
     from tqdm.auto import tqdm
-
-    from eval.sweep import run_tasks
 
     bar = tqdm(total=len(tasks), initial=len(records), desc="benchmark", unit="task", disable=not progress)
     items = [(keys[i], {"task": tasks[i], "out": str(out)}) for i in todo]

@@ -64,6 +64,7 @@ __all__ = [
     "run_sweep",
     "run_point",
     "run_tasks",
+    "check_run_args",
     "expand_grid",
     "point_key",
     "code_version",
@@ -428,17 +429,7 @@ def run_sweep(
         InputError: a bad backend, worker count or address; a point whose scenario does not
             resolve (checked before any solve); Ray not installed.
     """
-    if backend not in BACKENDS:
-        raise InputError(f"--backend: expected one of {', '.join(BACKENDS)}, got {show(backend)}")
-    if workers is None:
-        workers = default_workers()
-    if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
-        raise InputError(f"--workers: expected a positive integer, got {show(workers)}")
-    if address is not None and backend != "ray":
-        raise InputError("--address: only with --backend ray")
-    out = Path(out)
-    if out.exists() and not out.is_dir():
-        raise InputError(f"--out: {show(str(out))} exists and is not a folder")
+    workers, out = check_run_args(backend, workers, address, out)
     t0 = time.perf_counter()
     code = code_version()
     keys = []
@@ -488,6 +479,23 @@ def _execute(todo: Mapping[str, Point], code: str, backend: str, workers: int, a
 
 def _failed_point(data: Mapping[str, Any], key: str, code: str, exc: BaseException) -> dict[str, Any]:
     return {"record": _failed_record(data, key, code, exc), "plan": None}
+
+
+def check_run_args(backend: str, workers: int | None, address: str | None, out: str | Path) -> tuple[int, Path]:
+    """(workers, out folder) of a sweep or benchmark run after checking the backend, the worker
+    count (None: the usable cores), the Ray address and the output folder; else InputError."""
+    if backend not in BACKENDS:
+        raise InputError(f"--backend: expected one of {', '.join(BACKENDS)}, got {show(backend)}")
+    if workers is None:
+        workers = default_workers()
+    if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
+        raise InputError(f"--workers: expected a positive integer, got {show(workers)}")
+    if address is not None and backend != "ray":
+        raise InputError("--address: only with --backend ray")
+    out = Path(out)
+    if out.exists() and not out.is_dir():
+        raise InputError(f"--out: {show(str(out))} exists and is not a folder")
+    return workers, out
 
 
 def run_tasks(
