@@ -435,12 +435,12 @@ class BenchmarkError(RuntimeError):
 # --- statistics and tables ------------------------------------------------------------------
 def confidence_interval(values: Sequence[float], level: float = 0.95) -> float | None:
     """Half-width of the Student-t confidence interval of the mean (None for fewer than 2 values)."""
+    from coisac_env.physics.stochastic import mean_interval
+
     vals = np.asarray([v for v in values if v is not None and math.isfinite(v)], dtype=float)
     if vals.size < 2:
         return None
-    from scipy.stats import t
-
-    return float(t.ppf(0.5 + level / 2, vals.size - 1) * vals.std(ddof=1) / math.sqrt(vals.size))
+    return mean_interval(vals, level)[1]
 
 
 def _mean(values: Iterable[Any]) -> float | None:
