@@ -17,6 +17,7 @@ import numpy as np
 
 from coisac_env.physics.channels import draw_channel
 from coisac_env.physics.comm import channel_gains, comm_sinr, uav_rates
+from coisac_env.physics.constraints import REL_TOL
 from coisac_env.physics.geometry import slot_geometry
 from coisac_env.physics.metrics import flat_beams
 from coisac_env.physics.sensing import sensing_coefficients, sensing_sinr, slot_mi
@@ -60,8 +61,8 @@ class StochasticEvaluation:
 
     @property
     def budget_met_probability(self) -> float:
-        """Share of draws whose MI meets the budget (within the checks' relative 1e-6)."""
-        return float(np.mean(self.radar_mi >= self.mi_min_bits * (1 - 1e-6)))
+        """Share of draws whose MI meets the budget (within the checks' relative ``REL_TOL``)."""
+        return float(np.mean(self.radar_mi >= self.mi_min_bits * (1 - REL_TOL)))
 
     def to_dict(self) -> dict:
         rate, rate_ci = mean_interval(self.sum_rate)
