@@ -109,6 +109,10 @@ def _plan(scenario: Scenario, traj: np.ndarray, mode: str, scheme: str) -> Plan:
 class StraightPolicy:
     """Straight lines at constant speed, the smallest constant delta meeting the MI budget.
 
+    Not ``coisac plan straight``: that reference plan (:func:`coisac_env.plan.straight_plan`)
+    keeps uniform powers; this policy takes the power model's powers per slot (by default the
+    env's optimized allocator), as a learned policy's episode would.
+
     Attributes:
         name: label in tables and plan files.
         power: the power model (``"optimized"`` or ``"uniform"``).

@@ -264,7 +264,14 @@ def build_parser(command: str | None = None) -> argparse.ArgumentParser:
 
     p = sub.add_parser("plan", help="write simple reference plans")
     psub = p.add_subparsers(dest="plan_command", metavar="KIND", required=True)
-    q = psub.add_parser("straight", help="straight lines, uniform powers, smallest uniform delta meeting the MI budget")
+    q = psub.add_parser(
+        "straight",
+        help="straight lines, uniform powers, smallest uniform delta meeting the MI budget",
+        description="MODEL.md's reference plan: straight lines at constant speed, uniform powers (P^c/K, "
+        "P^s/delta on every beam) and the smallest common delta meeting the MI budget. The `straight` "
+        "policy of `coisac compare` flies the same lines but takes the env's optimized powers per slot "
+        "(agents.heuristics.StraightPolicy, power='optimized'), so it earns more (paper-1, R_min 60: 386 against 899).",
+    )
     add_scenario_args(q)
     add_out_args(q, "write here (atomically, a regular file); default: print JSON", metavar="PLAN.json")
     q.set_defaults(func=cmd_plan_straight)
