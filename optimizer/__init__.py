@@ -121,7 +121,8 @@ def _solve_with_search(scenario, cfg, level, ao, tr, progress, init_plan, search
         seed, stages = _search_levels(scenario, cfg, level, extra, search_log)
     else:  # the search in a forked process while AO-SCA runs here: one core each
         with pool:
-            job = pool.submit(_search_levels, scenario, cfg, level, extra, None)
+            # by name: the forked child has the registry, and a scheme's own rule need not pickle
+            job = pool.submit(_search_levels, scenario, cfg.name, level, extra, None)
             base = run_ao(scenario, cfg, AOOptions(**ao, trajectory=tr), progress, init_plan=init_plan)
             seed, stages = job.result()
         for rec in stages if search_log else ():
@@ -154,14 +155,16 @@ def _solve_with_search(scenario, cfg, level, ao, tr, progress, init_plan, search
 
 
 def _search_levels(scenario, cfg, level, extra, search_log):
-    """The search of one level (``full``: the ``fast`` search, then the ``full`` stages from its
-    plan): (best allocation or None, stage records)."""
+    """The search of one level for scheme ``cfg``, a config or a registered name (``full``: the
+    ``fast`` search, then the ``full`` stages from its plan): (best allocation or None, stage
+    records)."""
     import dataclasses
     import time
 
     from optimizer.search import SearchOptions
     from optimizer.search import search as run_search
 
+    cfg = SCHEMES[cfg] if isinstance(cfg, str) else cfg
     t0 = time.perf_counter()
     seed, stages, found = None, [], None
     for lv in ("fast",) if level == "fast" else ("fast", "full"):

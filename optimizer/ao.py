@@ -32,7 +32,7 @@ from optimizer.blocks.sensing_power import solve_sensing_power
 from optimizer.blocks.sensing_time import SlotMI, rate_coefficients, solve_sensing_time
 from optimizer.blocks.time_division import solve_delta
 from optimizer.blocks.trajectory import MIPrice, Reschedule, TrajectoryOptions, mi_max_step, trajectory_block
-from optimizer.reallocate import FAST_SCHEDULE, FULL_SCHEDULE, allocator_comm_power, reallocate
+from optimizer.reallocate import best_server_powers, scheme_reallocation, uniform_power_sensing
 from optimizer.schemes import SchemeConfig
 
 __all__ = ["AOOptions", "IterationRecord", "Result", "run_ao", "INIT_TRAJECTORIES", "start_names"]
@@ -169,27 +169,6 @@ class _State:
     ev: Evaluation | None = None
 
 
-def _uniform_sensing(sc: Scenario, delta: np.ndarray) -> np.ndarray:
-    """The uniform-power benchmark's sensing powers: P^s/delta[n] on every beam, capped at Q L P^s."""
-    cap = sc.num_beams * sc.p_sense_max_w
-    with np.errstate(divide="ignore"):
-        level = np.where(delta > 0, sc.p_sense_max_w / np.where(delta > 0, delta, 1.0), cap)
-    level = np.minimum(level, cap)
-    return np.broadcast_to(level[:, None, None], (sc.num_slots, sc.num_bs, sc.num_beams)).copy()
-
-
-def _best_server_powers(sc: Scenario, traj: np.ndarray, eta_c: np.ndarray | None = None) -> np.ndarray:
-    """Powers restricted to each UAV's strongest BS; a UAV whose server changed takes its power along."""
-    mask = best_server_mask(channel_gains(traj, sc))
-    if eta_c is None:
-        count = mask.sum(axis=-1, keepdims=True)
-        return np.where(mask, sc.p_comm_max_w / np.maximum(count, 1), 0.0)
-    per_uav = eta_c.sum(axis=1, keepdims=True)  # each UAV's power (one server before)
-    out = np.where(mask, per_uav, 0.0)
-    load = out.sum(axis=-1, keepdims=True)
-    return out * np.minimum(1.0, sc.p_comm_max_w / np.maximum(load, 1e-300))
-
-
 def _mi_at(sc, traj, delta, eta_c, eta_s) -> float:
     return evaluate(sc, traj, delta, eta_c, eta_s, check=False).radar_mi
 
@@ -198,23 +177,23 @@ def _initial_state(sc: Scenario, cfg: SchemeConfig, opts: AOOptions, traj: np.nd
     """The trajectory ``traj``, uniform powers and the smallest uniform delta meeting the MI budget."""
     n, m, k = sc.num_slots, sc.num_bs, sc.num_uavs
     traj = np.array(traj, dtype=float)
-    eta_c = _best_server_powers(sc, traj) if cfg.best_server else np.full((n, m, k), sc.p_comm_max_w / k)
+    eta_c = best_server_powers(sc, traj) if cfg.best_server else np.full((n, m, k), sc.p_comm_max_w / k)
     target = sc.mi_min_bits * (1 + opts.mi_margin)
     ones = np.ones(n)
     if not cfg.optimize_sensing:
         # eta^s = P^s/delta depends on delta: the MI grows with delta; bisect on a uniform delta
         def mi_of(d: float) -> float:
-            return _mi_at(sc, traj, np.full(n, d), eta_c, _uniform_sensing(sc, np.full(n, d)))
+            return _mi_at(sc, traj, np.full(n, d), eta_c, uniform_power_sensing(sc, np.full(n, d)))
 
         full = mi_of(1.0)
         if full < target:
-            return _State(traj, ones, eta_c, _uniform_sensing(sc, ones)), False, full
+            return _State(traj, ones, eta_c, uniform_power_sensing(sc, ones)), False, full
         lo, hi = 0.0, 1.0
         for _ in range(60):
             mid = 0.5 * (lo + hi)
             lo, hi = (lo, mid) if mi_of(mid) >= target else (mid, hi)
         delta = np.full(n, hi)
-        return _State(traj, delta, eta_c, _uniform_sensing(sc, delta)), True, mi_of(hi)
+        return _State(traj, delta, eta_c, uniform_power_sensing(sc, delta)), True, mi_of(hi)
     eta_s = np.full((n, m, sc.num_beams), sc.p_sense_max_w)
     full = _mi_at(sc, traj, ones, eta_c, eta_s)
     if full < target:
@@ -228,7 +207,7 @@ def _initial_state(sc: Scenario, cfg: SchemeConfig, opts: AOOptions, traj: np.nd
             if mi_try > full:
                 traj, full = traj_try, mi_try
                 if cfg.best_server:
-                    eta_c = _best_server_powers(sc, traj)
+                    eta_c = best_server_powers(sc, traj)
         if full < target:
             return _State(traj, ones, eta_c, eta_s), False, full
     d = min(1.0, target / full)
@@ -302,60 +281,14 @@ def _sensing_allocator_candidate(sc: Scenario, state: _State) -> np.ndarray:
     return np.where((mi_a > mi_cur)[:, None, None], eta_a, state.eta_s)
 
 
-def _uniform_power_delta(sc: Scenario, traj: np.ndarray, delta: np.ndarray, target: float, steps: int) -> np.ndarray:
-    """The uniform-power scheme's schedule for a new trajectory: delta scaled by one factor c >= 0.
-
-    delta' = min(1, c delta) with the smallest c whose MI (uniform sensing powers P^s / delta')
-    meets ``target`` (the slot MI d/(QL) sum log2(1 + gamma(P^s / d)) grows with d, so the MI
-    grows with c); bisection in ``steps`` steps. Where the budget cannot be met, every slot with
-    a positive delta goes to 1 (the caller's feasibility check then rejects the candidate).
-    """
-    base = np.asarray(delta, dtype=float) if np.max(delta) > 0 else np.ones(sc.num_slots)
-    coef = sensing_coefficients(traj, sc)
-
-    def mi_of(c: float) -> float:
-        d = np.minimum(1.0, c * base)
-        return float(slot_mi(sensing_sinr(coef, _uniform_sensing(sc, d)), d).sum())
-
-    c_hi = 1.0 / float(base[base > 0].min())
-    if mi_of(c_hi) < target:
-        return np.minimum(1.0, c_hi * base)
-    lo = 0.0
-    for _ in range(steps):
-        mid = 0.5 * (lo + c_hi)
-        lo, c_hi = (lo, mid) if mi_of(mid) >= target else (mid, c_hi)
-    return np.minimum(1.0, c_hi * base)
-
-
 def _rescheduler(sc: Scenario, cfg: SchemeConfig, opts: AOOptions) -> Reschedule:
-    """The scheme's re-allocation of a trajectory candidate (Algorithm 1's acceptance, docs departure 12).
-
-    Comm powers: per slot the better of the env allocator's and the current ones (schemes that
-    optimize them cooperatively), the re-association projection (best-server), unchanged
-    (uniform-power). Delta and sensing powers: the sensing-time block (one delta for
-    uniform-time; the delta LP when ``sensing_time`` is off), or the uniform-power schedule
-    (:func:`_uniform_power_delta`, powers re-set to P^s / delta). Every schedule aims at
-    R_min (1 + mi_margin), so it restores the MI the q-step spent.
-    """
+    """The scheme's re-allocation of a trajectory candidate (Algorithm 1's acceptance, docs departure 12):
+    :func:`optimizer.reallocate.scheme_reallocation` (or the scheme's own rule), aiming at
+    R_min (1 + mi_margin) so that it restores the MI the q-step spent."""
     target = sc.mi_min_bits * (1 + opts.mi_margin)
-    cooperative = cfg.optimize_comm and not cfg.best_server
 
     def run(q, eta_c, delta, eta_s, fast):
-        if cooperative and cfg.optimize_sensing and opts.sensing_time:
-            a = reallocate(sc, q, eta_c, eta_s, target_bits=target, uniform_delta=cfg.uniform_delta, fast=fast)
-            return a.delta, a.comm_power, a.sensing_power
-        if cfg.best_server:
-            eta_c = _best_server_powers(sc, q, eta_c)
-        elif cooperative:
-            eta_c = allocator_comm_power(sc, q, eta_c)
-        if not cfg.optimize_sensing:
-            d = _uniform_power_delta(sc, q, delta, target, 20 if fast else 45)
-            return d, eta_c, _uniform_sensing(sc, d)
-        if opts.sensing_time:
-            grid, refine, bisect = FAST_SCHEDULE if fast else FULL_SCHEDULE
-            d, es, _ = solve_sensing_time(sc, q, eta_c, eta_s, target, cfg.uniform_delta, grid, refine, bisect)
-            return d, eta_c, es
-        d, _ = solve_delta(sc, q, eta_c, eta_s, target, uniform=cfg.uniform_delta)
+        d, eta_c, eta_s, _ = scheme_reallocation(sc, cfg, q, eta_c, delta, eta_s, target, fast, opts.sensing_time)
         return d, eta_c, eta_s
 
     return run
@@ -383,7 +316,7 @@ def _mi_pricer(sc: Scenario, cfg: SchemeConfig) -> MIPrice:
             mi, _ = SlotMI(sc, q, eta_s)(both, powers=False)
         else:
             coef = sensing_coefficients(q, sc)
-            mi = np.stack([slot_mi(sensing_sinr(coef, _uniform_sensing(sc, d)), d) for d in both])
+            mi = np.stack([slot_mi(sensing_sinr(coef, uniform_power_sensing(sc, d)), d) for d in both])
         slope = (mi[0] - mi[1]) / (2 * h)
         r = rate_coefficients(sc, q, eta_c)
         den = float(slope[inner].sum())
@@ -552,7 +485,7 @@ def _run_start(
                 )
                 consider("sensing_time", _State(state.traj, delta, state.eta_c, eta_s), res, blocks)
         delta, res = solve_delta(sc, state.traj, state.eta_c, state.eta_s, target, uniform=cfg.uniform_delta)
-        eta_s = state.eta_s if cfg.optimize_sensing else _uniform_sensing(sc, delta)
+        eta_s = state.eta_s if cfg.optimize_sensing else uniform_power_sensing(sc, delta)
         consider("time_division", _State(state.traj, delta, state.eta_c, eta_s), res, blocks)
         if cfg.optimize_trajectory:
             step = trajectory_block(

@@ -17,23 +17,38 @@ rule) and the global search (:mod:`optimizer.search`) both judge a trajectory by
 Both steps are the project's own allocators; the value is the physics' :func:`evaluate`.
 ``fast=True`` uses a coarse delta grid and no refinement (about 10x cheaper, a lower value):
 for ranking candidates, never for a reported figure.
+
+A scheme that fixes some variables re-allocates only the others, by one rule,
+:func:`scheme_reallocation`, which the AO's trajectory acceptance (``optimizer.ao``), the
+global search and :func:`reallocate` all call. A scheme may bring its own rule
+(``SchemeConfig.reallocation``, same signature): then every caller uses that one.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
-from coisac_env.allocation import comm_objective, optimize_comm_power, uniform_sensing_power
+from coisac_env.allocation import comm_objective, optimize_comm_power
 from coisac_env.physics.comm import best_server_mask, channel_gains
 from coisac_env.physics.metrics import Evaluation, evaluate, flat_beams
 from coisac_env.physics.sensing import sensing_coefficients, sensing_sinr, slot_mi
 from coisac_env.scenario import Scenario
 from optimizer.blocks.sensing_time import solve_sensing_time
+from optimizer.blocks.time_division import solve_delta
 from optimizer.schemes import SCHEMES, SchemeConfig
 
-__all__ = ["Allocation", "reallocate", "allocator_comm_power", "scheme_comm_power"]
+__all__ = [
+    "Allocation",
+    "reallocate",
+    "scheme_reallocation",
+    "allocator_comm_power",
+    "scheme_comm_power",
+    "best_server_powers",
+    "uniform_power_sensing",
+    "uniform_power_delta",
+]
 
 #: (grid points, ternary refinements, multiplier bisections) of the sensing-time block
 FULL_SCHEDULE = (61, 16, 30)
@@ -90,8 +105,11 @@ def allocator_comm_power(
 ) -> np.ndarray:
     """Per slot the better of the scheme's allocator powers and ``comm_power``: (N, M, K) W.
 
-    ``comm_power`` is only kept where the scheme allows it (not for uniform-power; for
-    best-server only on the links that serve at this trajectory).
+    ``comm_power`` is only kept where the scheme allows it: not for uniform-power; for
+    best-server it is moved by :func:`best_server_powers` onto the links that serve at this
+    trajectory (a UAV whose server changed takes its power along) and kept as it is, without
+    the comparison: the AO's re-association rule, whose comm block then re-optimizes it (the
+    comparison with the allocator ends lower there: paper-1 R100 1303.17 against 1311.33).
     """
     sc = scenario
     cfg = SCHEMES["proposed"] if cfg is None else cfg
@@ -100,31 +118,123 @@ def allocator_comm_power(
     if comm_power is None or not cfg.optimize_comm:
         return eta
     if cfg.best_server:
-        comm_power = comm_power * best_server_mask(gains)
+        return best_server_powers(sc, traj, comm_power, gains)
     val = comm_objective(gains, eta, sc.noise_uav_w)
     cur = comm_objective(gains, comm_power, sc.noise_uav_w)
     return np.where((cur > val)[:, None, None], comm_power, eta)
 
 
-def _uniform_power_schedule(sc: Scenario, traj: np.ndarray, target: float) -> tuple[np.ndarray, np.ndarray, bool]:
-    """The uniform-power scheme's schedule: the smallest common delta meeting ``target`` with
-    eta^s = P^s/delta on every beam (bisection; the AO's delta LP may then shorten slots)."""
+def best_server_powers(
+    scenario: Scenario, traj: np.ndarray, comm_power: np.ndarray | None = None, gains: np.ndarray | None = None
+) -> np.ndarray:
+    """Comm powers (N, M, K) W on each UAV's strongest BS only.
+
+    Without ``comm_power``: P^c_max shared equally by the UAVs a BS serves. With it: each UAV
+    keeps its total power (from one server before), moved to its server at ``traj``, scaled
+    down where a BS's load would exceed P^c_max.
+    """
+    sc = scenario
+    mask = best_server_mask(channel_gains(traj, sc) if gains is None else gains)
+    if comm_power is None:
+        count = mask.sum(axis=-1, keepdims=True)
+        return np.where(mask, sc.p_comm_max_w / np.maximum(count, 1), 0.0)
+    per_uav = comm_power.sum(axis=1, keepdims=True)
+    out = np.where(mask, per_uav, 0.0)
+    load = out.sum(axis=-1, keepdims=True)
+    return out * np.minimum(1.0, sc.p_comm_max_w / np.maximum(load, 1e-300))
+
+
+def uniform_power_sensing(scenario: Scenario, delta: np.ndarray) -> np.ndarray:
+    """The uniform-power scheme's sensing powers (N, M, B) W: P^s/delta[n] on every beam, capped at Q L P^s."""
+    sc = scenario
+    cap = sc.num_beams * sc.p_sense_max_w
+    with np.errstate(divide="ignore"):
+        level = np.where(delta > 0, sc.p_sense_max_w / np.where(delta > 0, delta, 1.0), cap)
+    level = np.minimum(level, cap)
+    return np.broadcast_to(level[:, None, None], (sc.num_slots, sc.num_bs, sc.num_beams)).copy()
+
+
+def uniform_power_delta(
+    scenario: Scenario, traj: np.ndarray, delta: np.ndarray | None, target: float, steps: int
+) -> np.ndarray:
+    """The uniform-power scheme's schedule (N,): ``delta`` scaled by one factor c >= 0.
+
+    delta' = min(1, c delta) with the smallest c whose MI (sensing powers
+    :func:`uniform_power_sensing` of delta') meets ``target`` (the slot MI d/(QL) sum log2(1 +
+    gamma(P^s / d)) grows with d, so the MI grows with c); bisection in ``steps`` steps. Without
+    ``delta`` (or an all-zero one) the shape is one common delta. Where the budget cannot be
+    met, every slot with a positive delta goes to 1 (the caller's feasibility check then
+    rejects the candidate).
+    """
+    sc = scenario
+    base = np.ones(sc.num_slots) if delta is None or np.max(delta) <= 0 else np.asarray(delta, dtype=float)
     coef = sensing_coefficients(traj, sc)
-    n = sc.num_slots
 
-    def mi(d: float) -> float:
-        dd = np.full(n, d)
-        return float(slot_mi(sensing_sinr(coef, uniform_sensing_power(dd, sc)), dd).sum())
+    def mi_of(c: float) -> float:
+        d = np.minimum(1.0, c * base)
+        return float(slot_mi(sensing_sinr(coef, uniform_power_sensing(sc, d)), d).sum())
 
-    if mi(1.0) < target:
-        one = np.ones(n)
-        return one, uniform_sensing_power(one, sc), False
-    lo, hi = 0.0, 1.0
-    for _ in range(50):
-        mid = 0.5 * (lo + hi)
-        lo, hi = (lo, mid) if mi(mid) >= target else (mid, hi)
-    delta = np.full(n, hi)
-    return delta, uniform_sensing_power(delta, sc), True
+    c_hi = 1.0 / float(base[base > 0].min())
+    if mi_of(c_hi) < target:
+        return np.minimum(1.0, c_hi * base)
+    lo = 0.0
+    for _ in range(steps):
+        mid = 0.5 * (lo + c_hi)
+        lo, c_hi = (lo, mid) if mi_of(mid) >= target else (mid, c_hi)
+    return np.minimum(1.0, c_hi * base)
+
+
+def scheme_reallocation(
+    scenario: Scenario,
+    cfg: SchemeConfig,
+    traj: np.ndarray,
+    comm_power: np.ndarray | None,
+    delta: np.ndarray | None,
+    sensing_power: np.ndarray | None,
+    target_bits: float,
+    fast: bool = False,
+    sensing_time: bool = True,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, bool]:
+    """The scheme ``cfg``'s re-allocation of trajectory ``traj``: (delta, comm_power, sensing_power, ok).
+
+    Args:
+        scenario: the system.
+        cfg: the scheme; its own ``reallocation`` rule, if it has one, is used instead.
+        traj: (N, K, 2) metres.
+        comm_power: (N, M, K) W current powers or None.
+        delta: (N,) current sensing fractions or None (the uniform-power schedule keeps
+            their shape; the others re-choose delta from scratch).
+        sensing_power: (N, M, B) W current sensing powers or None (offered rescaled).
+        target_bits: the MI the schedule aims at.
+        fast: coarse schedules (ranking only).
+        sensing_time: run the joint sensing-time block (else, for schemes that optimize the
+            sensing powers, only the delta LP at the current sensing powers).
+
+    Comm powers: :func:`allocator_comm_power` (per slot the better of the scheme's allocator
+    and the current powers). Delta and sensing powers: the sensing-time block (one delta for
+    uniform-time), the delta LP when ``sensing_time`` is off, or for uniform-power the current
+    delta rescaled by one factor (one common delta without one: :func:`uniform_power_delta`),
+    powers P^s / delta. ``ok``: the schedule meets ``target_bits``.
+    """
+    if cfg.reallocation is not None:
+        return cfg.reallocation(scenario, cfg, traj, comm_power, delta, sensing_power, target_bits, fast, sensing_time)
+    sc = scenario
+    eta_c = allocator_comm_power(sc, traj, comm_power, cfg)
+    if not cfg.optimize_sensing:
+        d = uniform_power_delta(sc, traj, delta, target_bits, 20 if fast else 45)
+        eta_s = uniform_power_sensing(sc, d)
+        ok = evaluate(sc, traj, d, eta_c, eta_s, check=False).radar_mi >= target_bits
+        return d, eta_c, eta_s, bool(ok)
+    eta_s0 = None if sensing_power is None else flat_beams(np.asarray(sensing_power, dtype=float), sc)
+    if sensing_time:
+        grid, refine, bisect = FAST_SCHEDULE if fast else FULL_SCHEDULE
+        d, eta_s, res = solve_sensing_time(
+            sc, traj, eta_c, eta_s0, target_bits, uniform=cfg.uniform_delta, grid_points=grid, refine=refine,
+            bisect=bisect,
+        )  # fmt: skip
+        return d, eta_c, eta_s, bool(res.ok)
+    d, res = solve_delta(sc, traj, eta_c, eta_s0, target_bits, uniform=cfg.uniform_delta)
+    return d, eta_c, eta_s0, bool(res.ok)
 
 
 def reallocate(
@@ -158,15 +268,7 @@ def reallocate(
     traj = np.asarray(traj, dtype=float)
     target = sc.mi_min_bits * (1 + 2e-3) if target_bits is None else float(target_bits)
     cfg = SCHEMES["proposed"] if scheme is None else scheme
-    uniform_delta = uniform_delta or cfg.uniform_delta
-    eta_c = allocator_comm_power(sc, traj, comm_power, cfg)
-    if not cfg.optimize_sensing:
-        delta, eta_s, ok = _uniform_power_schedule(sc, traj, target)
-        return Allocation(traj, delta, eta_c, eta_s, evaluate(sc, traj, delta, eta_c, eta_s), ok)
-    eta_s0 = None if sensing_power is None else flat_beams(np.asarray(sensing_power, dtype=float), sc)
-    grid, refine, bisect = FAST_SCHEDULE if fast else FULL_SCHEDULE
-    delta, eta_s, res = solve_sensing_time(
-        sc, traj, eta_c, eta_s0, target, uniform=uniform_delta, grid_points=grid, refine=refine, bisect=bisect
-    )
-    ev = evaluate(sc, traj, delta, eta_c, eta_s)
-    return Allocation(traj, delta, eta_c, eta_s, ev, bool(res.ok))
+    if uniform_delta and not cfg.uniform_delta:
+        cfg = replace(cfg, uniform_delta=True)
+    delta, eta_c, eta_s, ok = scheme_reallocation(sc, cfg, traj, comm_power, None, sensing_power, target, fast)
+    return Allocation(traj, delta, eta_c, eta_s, evaluate(sc, traj, delta, eta_c, eta_s), ok)

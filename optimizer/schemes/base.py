@@ -9,7 +9,9 @@ and ``docs/extending.md``).
 from __future__ import annotations
 
 import re
+from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any
 
 from coisac_env.errors import InputError
 from coisac_env.trajectories import NAMED_TRAJECTORIES
@@ -35,6 +37,10 @@ class SchemeConfig:
         fixed_trajectory: the path when ``optimize_trajectory`` is off, a name of
             :data:`coisac_env.trajectories.NAMED_TRAJECTORIES` (``straight``, ``bs-visit``).
         description: one line for listings and docs.
+        reallocation: the scheme's own re-allocation of a trajectory candidate, or None for
+            the shared rule :func:`optimizer.reallocate.scheme_reallocation` (which documents
+            the signature; a rule returns ``(delta, comm_power, sensing_power, ok)``). The
+            AO's trajectory acceptance, the global search and ``reallocate`` all call it.
     """
 
     name: str
@@ -45,6 +51,7 @@ class SchemeConfig:
     best_server: bool = False
     fixed_trajectory: str = "straight"
     description: str = ""
+    reallocation: Callable[..., tuple[Any, Any, Any, bool]] | None = None
 
     def blocks(self) -> tuple[str, ...]:
         """The blocks of the alternating loop this scheme runs, in loop order."""
@@ -59,6 +66,7 @@ class SchemeConfig:
         out += [] if self.optimize_sensing else ["sensing power uniform over the beams"]
         out += ["one delta for all slots"] if self.uniform_delta else []
         out += ["each UAV served by its strongest BS only"] if self.best_server else []
+        out += ["its own re-allocation rule"] if self.reallocation is not None else []
         return tuple(out)
 
 
@@ -79,5 +87,7 @@ def register_scheme(cfg: SchemeConfig) -> SchemeConfig:
             f"scheme {cfg.name}: fixed_trajectory: expected one of {', '.join(NAMED_TRAJECTORIES)}, "
             f"got {cfg.fixed_trajectory!r}"
         )
+    if cfg.reallocation is not None and not callable(cfg.reallocation):
+        raise InputError(f"scheme {cfg.name}: reallocation: expected a function, got {cfg.reallocation!r}")
     SCHEMES[cfg.name] = cfg
     return cfg

@@ -88,3 +88,84 @@ def test_schemes_command_lists_every_scheme(capsys):
     for name, cfg in SCHEMES.items():
         assert f"{name}" in out and cfg.description in out
     assert "fixes: trajectory (bs-visit)" in out
+
+
+@pytest.fixture
+def counting_scheme():
+    """A scheme with its own re-allocation rule (the shared one, counted per caller), unregistered after."""
+    from optimizer.reallocate import scheme_reallocation
+
+    calls = []
+
+    def rule(sc, cfg, traj, comm_power, delta, sensing_power, target, fast, sensing_time):
+        import inspect
+
+        calls.append(inspect.stack()[2].function)  # who called scheme_reallocation
+        return scheme_reallocation(sc, SCHEMES["proposed"], traj, comm_power, delta, sensing_power, target, fast)
+
+    cfg = register_scheme(SchemeConfig("counted", reallocation=rule, description="test only"))
+    yield cfg, calls
+    SCHEMES.pop("counted")
+
+
+def test_a_scheme_s_own_reallocation_rule_serves_the_ao_the_search_and_reallocate(counting_scheme, monkeypatch):
+    cfg, calls = counting_scheme
+    assert "its own re-allocation rule" in cfg.fixed()
+    sc = get_scenario("paper-1", **SMALL)
+    a = reallocate(sc, greedy_trajectory(sc), scheme=cfg)
+    assert calls == ["reallocate"] and a.ok
+    # a rule defined in a function (not picklable) works with the search in its forked process
+    assert solve(sc, "counted", max_iter=2, search="fast").plan.scheme == "counted"
+    monkeypatch.setenv("COISAC_SEARCH_PROCESS", "0")  # the search here, so its calls are counted
+    calls.clear()
+    res = solve(sc, "counted", max_iter=2, search="fast")
+    assert res.plan.scheme == "counted"
+    assert "run" in calls  # the AO's trajectory acceptance (optimizer.ao._rescheduler)
+    assert calls.count("reallocate") > 1  # the global search judges trajectories by reallocate
+    with pytest.raises(InputError, match="reallocation: expected a function"):
+        register_scheme(SchemeConfig("bad-rule", reallocation=3))  # type: ignore[arg-type]
+
+
+def test_best_server_reallocation_moves_each_uav_s_power_to_its_new_server():
+    from coisac_env.physics.comm import best_server_mask, channel_gains
+    from optimizer.reallocate import allocator_comm_power, best_server_powers, scheme_comm_power
+
+    sc = get_scenario("paper-1", **SMALL)
+    cfg = SCHEMES["best-server"]
+    old, new = straight_line_trajectory(sc), greedy_trajectory(sc)
+    rng = np.random.default_rng(3)
+    eta_old = best_server_powers(sc, old) * rng.uniform(0.2, 1.0, (sc.num_slots, sc.num_bs, sc.num_uavs))
+    gains = channel_gains(new, sc)
+    mask = best_server_mask(gains)
+    got = allocator_comm_power(sc, new, eta_old, cfg)
+    assert np.all(got[~mask] == 0.0)
+    assert got.sum(axis=-1).max() <= sc.p_comm_max_w * (1 + 1e-12)  # no BS above P^c_max
+    # brute force: each UAV's old total on its new server, each BS scaled down to P^c_max
+    want = np.zeros_like(got)
+    for n in range(sc.num_slots):
+        for k in range(sc.num_uavs):
+            want[n, np.argmax(mask[n, :, k]), k] = eta_old[n, :, k].sum()
+        for m in range(sc.num_bs):
+            want[n, m] *= min(1.0, sc.p_comm_max_w / max(want[n, m].sum(), 1e-300))
+    np.testing.assert_allclose(got, want, rtol=1e-12)
+    # without current powers: the allocator on the serving links
+    np.testing.assert_array_equal(allocator_comm_power(sc, new, None, cfg), scheme_comm_power(sc, cfg, gains))
+
+
+def test_uniform_power_reallocation_rescales_the_current_delta_or_finds_one_common_delta():
+    from optimizer.reallocate import scheme_reallocation, uniform_power_delta, uniform_power_sensing
+
+    sc = get_scenario("paper-1", **SMALL)
+    cfg = SCHEMES["uniform-power"]
+    q = greedy_trajectory(sc)
+    eta_c = np.full((sc.num_slots, sc.num_bs, sc.num_uavs), sc.p_comm_max_w / sc.num_uavs)
+    target = sc.mi_min_bits
+    for shape in (np.random.default_rng(0).uniform(0.05, 0.6, sc.num_slots), None):
+        d, ec, es, ok = scheme_reallocation(sc, cfg, q, eta_c, shape, None, target)
+        assert ok
+        np.testing.assert_array_equal(ec, eta_c)
+        np.testing.assert_array_equal(d, uniform_power_delta(sc, q, shape, target, 45))
+        np.testing.assert_array_equal(es, uniform_power_sensing(sc, d))
+        assert evaluate(sc, q, d, ec, es).radar_mi >= target
+        if shape is None:
+            assert np.ptp(d) == 0.0

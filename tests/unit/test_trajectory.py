@@ -209,18 +209,18 @@ def test_trajectory_options_validated():
 
 
 def test_uniform_power_schedule_is_the_smallest_common_scale_meeting_the_budget():
-    from optimizer.ao import _uniform_power_delta, _uniform_sensing
+    from optimizer.reallocate import uniform_power_delta, uniform_power_sensing
 
     sc = _three_uavs()
     q = greedy_trajectory(sc)
     rng = np.random.default_rng(5)
     delta = rng.uniform(0.05, 0.4, sc.num_slots)
     target = 8.0
-    d = _uniform_power_delta(sc, q, delta, target, 50)
+    d = uniform_power_delta(sc, q, delta, target, 50)
     n, m, k = sc.num_slots, sc.num_bs, sc.num_uavs
 
     def mi(dd):
-        return evaluate(sc, q, dd, np.zeros((n, m, k)), _uniform_sensing(sc, dd), check=False).radar_mi
+        return evaluate(sc, q, dd, np.zeros((n, m, k)), uniform_power_sensing(sc, dd), check=False).radar_mi
 
     assert mi(d) >= target
     ratio = d / delta
