@@ -69,7 +69,7 @@ def check_env_options(options: Mapping[str, Any], extra: tuple[str, ...] = ()) -
         InputError: naming the option and its value, for an unknown name, a ``power``,
             ``replay_mode`` or ``render_mode`` not among the choices, a ``mi_shield`` that is
             neither a bool nor a mode of :data:`coisac_env.sim.MI_SHIELD_MODES`, a
-            ``randomize`` that is neither a bool nor a :class:`~coisac_env.sim.Randomizer`, or a
+            ``randomize`` that :meth:`coisac_env.sim.Randomizer.from_option` refuses, or a
             ``mi_min_bits``, ``rate_scale``, ``separation_penalty`` or ``mi_penalty`` that is not a finite number >= 0
             (``mi_min_bits`` and ``rate_scale`` may be None: the defaults).
     """
@@ -85,8 +85,8 @@ def check_env_options(options: Mapping[str, Any], extra: tuple[str, ...] = ()) -
         raise InputError(f"render_mode: expected one of {', '.join(RENDER_MODES)} or None, got {o['render_mode']!r}")
     if "mi_shield" in o:
         mi_shield_mode(o["mi_shield"])
-    if "randomize" in o and not isinstance(o["randomize"], (bool, np.bool_, Randomizer)):
-        raise InputError(f"randomize: expected true, false or a Randomizer, got {o['randomize']!r}")
+    if "randomize" in o:
+        Randomizer.from_option(o["randomize"])
     if o.get("replay") is not None and not isinstance(o["replay"], (Plan, Mapping)):
         raise InputError(f"replay: expected a plan (or its dict), got {type(o['replay']).__name__}")
     for name in ("mi_min_bits", "rate_scale"):
@@ -126,7 +126,7 @@ def make_simulator(
     mi_min_bits: float | None = None,
     power: str = "optimized",
     mi_shield: bool = False,
-    randomize: bool | Randomizer = False,
+    randomize: bool | Randomizer | Mapping[str, Any] = False,
     replay: Plan | dict | None = None,
     replay_mode: str = "powers",
 ) -> Simulator:
@@ -134,7 +134,7 @@ def make_simulator(
     sc = resolve_scenario(scenario)
     if isinstance(replay, dict):
         replay = Plan.from_dict(replay)
-    randomizer = randomize if isinstance(randomize, Randomizer) else (Randomizer() if randomize else None)
+    randomizer = Randomizer.from_option(randomize)
     return Simulator(
         sc,
         n_envs=n_envs,
@@ -377,7 +377,8 @@ class CoISACEnv(gym.Env):
     * ``power``: ``"optimized"`` or ``"uniform"`` inner allocator (:mod:`coisac_env.allocation`).
     * ``mi_shield``: raise delta when needed to keep the MI budget reachable
       (:meth:`coisac_env.sim.Simulator.step`).
-    * ``randomize``: True, or a :class:`~coisac_env.sim.Randomizer` (e.g. with ``bs=True``).
+    * ``randomize``: True, a :class:`~coisac_env.sim.Randomizer` (e.g. with ``bs=True``), or
+      an object of its fields (``--env-opt 'randomize={"bs": true, "bs_jitter_m": 80}'``).
     * ``render_mode``: None or ``"rgb_array"``.
     * ``replay``: a :class:`~coisac_env.plan.Plan` (or its dict): delta and powers come from
       it; with ``replay_mode="full"`` the trajectory too (actions ignored).

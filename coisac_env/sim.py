@@ -32,9 +32,9 @@ The MI budget R^MI_min is part of the state (``mi_bits``, ``mi_min_bits``).
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import numpy as np
 
@@ -134,6 +134,34 @@ class Randomizer:
     bs: bool = False
     bs_jitter_m: float = 50.0
     max_tries: int = 100
+
+    @classmethod
+    def from_option(cls, value: Any) -> Randomizer | None:
+        """The randomizer an env's ``randomize`` option asks for (None: no randomization).
+
+        ``value``: a bool, a :class:`Randomizer`, or a mapping of its fields (the JSON form of
+        ``--env-opt randomize={"bs": true, "bs_jitter_m": 80}``). Raises InputError naming
+        the field and the value otherwise.
+        """
+        if isinstance(value, cls):
+            return value
+        if isinstance(value, (bool, np.bool_)):
+            return cls() if value else None
+        if not isinstance(value, Mapping):
+            raise InputError(f"randomize: expected true, false, a Randomizer or an object of its fields, got {value!r}")
+        fields = ("jitter_m", "bs", "bs_jitter_m", "max_tries")
+        for key, v in value.items():
+            if key not in fields:
+                raise InputError(f"randomize.{key}: unknown (known: {', '.join(fields)})")
+            if key == "bs" and not isinstance(v, (bool, np.bool_)):
+                raise InputError(f"randomize.bs: expected true or false, got {v!r}")
+            if key == "max_tries" and (isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 1):
+                raise InputError(f"randomize.max_tries: expected an integer >= 1, got {v!r}")
+            if key in ("jitter_m", "bs_jitter_m") and (
+                isinstance(v, bool) or not isinstance(v, (int, float, np.number)) or not np.isfinite(v) or v < 0
+            ):
+                raise InputError(f"randomize.{key}: expected a finite number >= 0 (metres), got {v!r}")
+        return cls(**{k: (bool(v) if k == "bs" else v) for k, v in value.items()})
 
     def draw(self, scenario: Scenario, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
         """One (start (K, 2), end (K, 2), bs (M, 2) or None) draw, always valid."""

@@ -9,6 +9,7 @@ from gymnasium.utils.env_checker import check_env
 from stable_baselines3.common.env_checker import check_env as sb3_check_env
 
 import coisac_env  # noqa: F401  (registers CoISAC-v0)
+from coisac_env.errors import InputError
 from coisac_env.gym_env import CoISACEnv
 from coisac_env.plan import straight_plan
 from coisac_env.scenario import get_scenario
@@ -130,3 +131,30 @@ def test_render_draws_the_trajectory_and_the_mi_bar():
     assert _pixels_near(frames[-1], blue) > _pixels_near(frames[0], blue) + 50
     assert 0 < env.unwrapped.sim.mi_bits[0] < env.unwrapped.sim.mi_min_bits
     assert _pixels_near(frames[-1], orange) > _pixels_near(frames[1], orange) > _pixels_near(frames[0], orange)
+
+
+def test_randomize_takes_the_randomizer_s_fields_as_an_object():
+    """``randomize={"bs": true, ...}`` (the JSON form of --env-opt) moves the BSs, as Randomizer(bs=True) does."""
+    from coisac_env.sim import Randomizer
+
+    opts = {"bs": True, "bs_jitter_m": 80.0, "jitter_m": 10}
+    a = gym.make("CoISAC-v0", randomize=opts).unwrapped
+    b = gym.make("CoISAC-v0", randomize=Randomizer(jitter_m=10, bs=True, bs_jitter_m=80.0)).unwrapped
+    a.reset(seed=4)
+    b.reset(seed=4)
+    nominal = a.sim.base_scenario.bs_xy
+    np.testing.assert_array_equal(a.sim.bs[0], b.sim.bs[0])
+    moved = np.abs(a.sim.bs[0] - nominal)
+    assert moved.max() > 0 and moved.max() <= 80.0
+    assert np.abs(a.sim.pos[0] - a.sim.base_scenario.start_xy).max() <= 10.0
+
+
+@pytest.mark.parametrize(
+    "value, field",
+    [({"bs": 1}, r"randomize\.bs"), ({"bs_jitter_m": -1}, r"randomize\.bs_jitter_m"),
+     ({"jitter_m": float("nan")}, r"randomize\.jitter_m"), ({"max_tries": 0}, r"randomize\.max_tries"),
+     ({"k": [2, 3]}, r"randomize\.k: unknown"), ("yes", "randomize")],
+)  # fmt: skip
+def test_bad_randomize_fields_are_named(value, field):
+    with pytest.raises(InputError, match=field):
+        gym.make("CoISAC-v0", randomize=value)

@@ -81,6 +81,13 @@ def test_bad_hyperparameter_is_one_line_error(tmp_path, capsys):
     assert "unknown PPO hyperparameter 'gama'" in capsys.readouterr().err
 
 
+def test_bad_randomize_field_is_one_line_error(tmp_path, capsys):
+    bad = 'randomize={"bs": true, "bs_jitter": 80}'
+    assert coisac(["train", *SMALL, "--env-opt", bad, "--out", str(tmp_path / "x")]) == 2
+    err = capsys.readouterr().err
+    assert "randomize.bs_jitter: unknown" in err and "Traceback" not in err
+
+
 def test_replay_reproduces_a_plan_policy():
     sc = small()
     plan = GreedyPolicy().plan(sc)
