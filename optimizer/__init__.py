@@ -19,9 +19,10 @@ from typing import Any
 
 from coisac_env._kernel_calls import serial as serial_kernels
 from coisac_env.errors import InputError
+from coisac_env.physics.channels.expected import planning_channel
 from coisac_env.plan import Plan
 from coisac_env.scenario import Scenario
-from optimizer.ao import AOOptions, IterationRecord, Result, load_init_plan, run_ao, start_names
+from optimizer.ao import PLAN_MODELS, AOOptions, IterationRecord, Result, load_init_plan, run_ao, start_names
 from optimizer.blocks.trajectory import TrajectoryOptions
 from optimizer.bound import certified_gap, upper_bound
 from optimizer.schemes import SCHEMES, SchemeConfig
@@ -35,6 +36,7 @@ __all__ = [
     "TrajectoryOptions",
     "IterationRecord",
     "SEARCH_LEVELS",
+    "PLAN_MODELS",
     "upper_bound",
     "certified_gap",
 ]
@@ -50,6 +52,7 @@ def solve(
     init_plan: Plan | str | Path | None = None,
     search: str = "fast",
     search_log: Callable[[dict[str, Any]], None] | None = None,
+    budget_margin: float = 0.0,
     **options: Any,
 ) -> Result:
     """Optimize one scenario with one scheme.
@@ -70,9 +73,26 @@ def solve(
             first, so never below ``fast``). Schemes with a fixed trajectory (``static``)
             always run ``none``. ``Result.search`` records the stages.
         search_log: optional callback receiving each search stage's record.
+        budget_margin: plan for an MI of ``mi_min_bits * (1 + budget_margin)`` (>= 0), so that
+            the plan keeps the budget under a random channel (``coisac optimize --mi-margin``).
+            Not :attr:`AOOptions.mi_margin`, the delta block's internal aim above the budget.
         **options: fields of :class:`AOOptions` (``max_iter``, ``tol``, ``mi_margin``,
-            ``sensing_objective``, ``max_beams``, ``init``, ``allocator_start``) and of
-            :class:`TrajectoryOptions` (``max_outer``, ``max_inner``, ``psi0_m``, ...).
+            ``sensing_objective``, ``max_beams``, ``init``, ``allocator_start``,
+            ``plan_model``) and of :class:`TrajectoryOptions` (``max_outer``, ``max_inner``,
+            ``psi0_m``, ...).
+
+    ``plan_model="average"`` plans on ``scenario.channel``'s average model
+    (:mod:`coisac_env.physics.channels.expected`): the expected power factors of the 3GPP
+    model inside every block, and for a Swerling target the **expected** MI as the budget:
+    E[MI] (closed form, :func:`~coisac_env.physics.channels.expected.expected_radar_mi`) is
+    concave-lower than the MI the blocks see, so the loop is run on a raised budget
+    B' = B_target * MI / E[MI] (the ratio at the previous plan), warm-started from it, until
+    E[MI] >= B_target (at most :data:`BUDGET_STEPS` solves; the first with ``search``, the
+    others ``none`` from the previous plan). With a budget margin or the average model, the
+    returned plan's scenario and metrics are the true budget's, on the paper's model (what
+    ``coisac evaluate`` prints); ``plan.extra["optimizer"]["planning"]`` and
+    ``Result.planning`` hold the planning record (target, budgets tried, the average model's
+    sum rate and the expected MI). Nominal and no margin: exactly the plain oracle.
 
     Returns:
         A :class:`Result`: the best feasible result over the starts (``Result.start`` names
@@ -95,10 +115,80 @@ def solve(
         raise InputError(f"search: expected one of {', '.join(SEARCH_LEVELS)}, got {search!r}")
     cfg = SCHEMES[scheme]
     start_names(cfg, AOOptions(**ao), allow_empty=True)  # a bad ``init`` fails now, not after the search
+    margin = _check_margin(budget_margin)
     with serial_kernels():  # many mid-size batches: threads lose here (see _kernel_calls.serial)
-        if search == "none" or not cfg.optimize_trajectory:
-            return run_ao(scenario, cfg, AOOptions(**ao, trajectory=tr), progress, init_plan=init_plan)
-        return _solve_with_search(scenario, cfg, search, ao, tr, progress, init_plan, search_log)
+        if margin == 0.0 and ao.get("plan_model", "nominal") == "nominal":
+            return _solve_once(scenario, cfg, search, ao, tr, progress, init_plan, search_log)
+        return _solve_for_budget(scenario, cfg, search, ao, tr, progress, init_plan, search_log, margin)
+
+
+def _solve_once(scenario, cfg, search, ao, tr, progress, init_plan, search_log) -> Result:
+    """One oracle run: AO-SCA alone, or with the global search."""
+    if search == "none" or not cfg.optimize_trajectory:
+        return run_ao(scenario, cfg, AOOptions(**ao, trajectory=tr), progress, init_plan=init_plan)
+    return _solve_with_search(scenario, cfg, search, ao, tr, progress, init_plan, search_log)
+
+
+#: most oracle runs of a Swerling average-model plan (each raises the budget the loop sees)
+BUDGET_STEPS = 4
+#: a raised budget is set this much above the estimate B * MI / E[MI] (so the fixed point is
+#: reached from above rather than approached from below)
+BUDGET_STEP_SLACK = 1e-3
+
+
+def _check_margin(value: Any) -> float:
+    import math
+
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) or value < 0:
+        raise InputError(f"budget_margin: expected a finite number >= 0, got {value!r}")
+    if value > 10:
+        raise InputError(f"budget_margin: expected at most 10 (an MI of 11 times the budget), got {value!r}")
+    return float(value)
+
+
+def _solve_for_budget(scenario, cfg, search, ao, tr, progress, init_plan, search_log, margin) -> Result:
+    """The oracle on a raised budget: ``mi_min_bits (1 + margin)``, and for the average model
+    of a Swerling target the budget that makes the expected MI meet it (see :func:`solve`)."""
+    import time
+    from dataclasses import asdict
+
+    from coisac_env.physics.channels.expected import expected_radar_mi
+    from coisac_env.physics.constraints import REL_TOL
+
+    t0 = time.perf_counter()
+    average = ao.get("plan_model", "nominal") == "average"
+    target = scenario.mi_min_bits * (1.0 + margin)
+    expected = average and scenario.channel.swerling != 0
+    planned, start, steps, res = target, init_plan, [], None
+    for step in range(BUDGET_STEPS if expected else 1):
+        sc = scenario.with_overrides(mi_min_bits=planned)
+        opts = ao if step == 0 else {**ao, "init": ()}  # later steps: from the previous plan only
+        res = _solve_once(sc, cfg, search if step == 0 else "none", opts, tr, progress, start, search_log)
+        if res.plan is None:
+            steps.append({"mi_min_bits": planned, "sum_rate": None, "radar_mi": None, "expected_radar_mi": None})
+            break
+        p = res.plan
+        mi_exp = expected_radar_mi(scenario, p.trajectory, p.delta, p.sensing_power) if expected else None
+        steps.append({"mi_min_bits": planned, "sum_rate": res.evaluation.sum_rate,
+                      "radar_mi": res.evaluation.radar_mi, "expected_radar_mi": mi_exp})  # fmt: skip
+        if not expected or mi_exp >= target * (1 - REL_TOL):
+            break
+        planned *= target / mi_exp * (1 + BUDGET_STEP_SLACK)
+        start = p
+    last = steps[-1]
+    reached = last["expected_radar_mi"] if expected else last["radar_mi"]  # the MI the target is for
+    met = reached is not None and reached >= target * (1 - REL_TOL)
+    record = {"plan_model": "average" if average else "nominal", "channel": asdict(scenario.channel),
+              "budget_margin": margin, "mi_target_bits": target, "expected_mi": expected,
+              "target_met": bool(met), "steps": steps, "time_s": time.perf_counter() - t0}  # fmt: skip
+    res.planning = record
+    res.time_s = record["time_s"]
+    if res.plan is not None:
+        p = res.plan
+        extra = {**p.extra, "optimizer": {**p.extra.get("optimizer", {}), "planning": record}}
+        res.plan = Plan(scenario, p.trajectory, p.delta, p.comm_power, p.sensing_power, p.scheme, {}, extra)
+        res.plan = res.plan.with_metrics()
+    return res
 
 
 def _solve_with_search(scenario, cfg, level, ao, tr, progress, init_plan, search_log) -> Result:
@@ -115,13 +205,14 @@ def _solve_with_search(scenario, cfg, level, ao, tr, progress, init_plan, search
     if init_plan is not None:  # read (and checked) once: AO-SCA and the search both start from it
         init_plan = load_init_plan(scenario, init_plan)
     extra = [] if init_plan is None else [init_plan.trajectory]
+    channel = scenario.channel if ao.get("plan_model", "nominal") == "average" else None  # None: the paper's
     pool = _search_pool()
     if pool is None:
         base = run_ao(scenario, cfg, AOOptions(**ao, trajectory=tr), progress, init_plan=init_plan)
-        seed, stages = _search_levels(scenario, cfg, level, extra, search_log)
+        seed, stages = _search_levels(scenario, cfg, level, extra, search_log, channel)
     else:  # the search in a forked process while AO-SCA runs here: one core each
         with pool:
-            job = pool.submit(_search_levels, scenario, cfg, level, extra, None)
+            job = pool.submit(_search_levels, scenario, cfg, level, extra, None, channel)
             base = run_ao(scenario, cfg, AOOptions(**ao, trajectory=tr), progress, init_plan=init_plan)
             seed, stages = job.result()
         for rec in stages if search_log else ():
@@ -132,7 +223,8 @@ def _solve_with_search(scenario, cfg, level, ao, tr, progress, init_plan, search
     res = base
     base_rate = base.evaluation.sum_rate if base.plan is not None else float("-inf")
     if seed is not None:
-        plan = allocation_plan(scenario, seed, cfg.name)
+        with planning_channel(channel):
+            plan = allocation_plan(scenario, seed, cfg.name)
         polish = run_ao(scenario, cfg, AOOptions(**{**ao, "init": ()}, trajectory=tr), progress, init_plan=plan)
         if polish.plan is not None and polish.evaluation.sum_rate > base_rate:
             rename = {"init_plan": "search"}
@@ -153,9 +245,10 @@ def _solve_with_search(scenario, cfg, level, ao, tr, progress, init_plan, search
     return res
 
 
-def _search_levels(scenario, cfg, level, extra, search_log):
+def _search_levels(scenario, cfg, level, extra, search_log, channel=None):
     """The search of one level (``full``: the ``fast`` search, then the ``full`` stages from its
-    plan): (best allocation or None, stage records)."""
+    plan): (best allocation or None, stage records). ``channel``: plan on its average model
+    (:func:`~coisac_env.physics.channels.expected.planning_channel`); None: the paper's."""
     import dataclasses
     import time
 
@@ -164,13 +257,14 @@ def _search_levels(scenario, cfg, level, extra, search_log):
 
     t0 = time.perf_counter()
     seed, stages, found = None, [], None
-    for lv in ("fast",) if level == "fast" else ("fast", "full"):
-        opts = SearchOptions.level(lv)
-        left = opts.time_limit_s - (time.perf_counter() - t0)
-        opts = dataclasses.replace(opts, time_limit_s=max(left, 0.0))
-        found = run_search(scenario, cfg, opts, log=search_log, starts=extra if found is None else (), seed=seed)
-        stages += [{**st, "level": lv} for st in found.stages]
-        seed = found.allocation or seed
+    with planning_channel(channel):
+        for lv in ("fast",) if level == "fast" else ("fast", "full"):
+            opts = SearchOptions.level(lv)
+            left = opts.time_limit_s - (time.perf_counter() - t0)
+            opts = dataclasses.replace(opts, time_limit_s=max(left, 0.0))
+            found = run_search(scenario, cfg, opts, log=search_log, starts=extra if found is None else (), seed=seed)
+            stages += [{**st, "level": lv} for st in found.stages]
+            seed = found.allocation or seed
     return seed, stages
 
 

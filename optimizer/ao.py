@@ -20,6 +20,7 @@ import numpy as np
 
 from coisac_env.allocation import optimize_sensing_power
 from coisac_env.errors import InputError
+from coisac_env.physics.channels.expected import planning_channel
 from coisac_env.physics.comm import best_server_mask, channel_gains
 from coisac_env.physics.metrics import Evaluation, evaluate, flat_beams
 from coisac_env.physics.sensing import sensing_coefficients, sensing_sinr, slot_mi
@@ -35,8 +36,10 @@ from optimizer.blocks.trajectory import MIPrice, Reschedule, TrajectoryOptions, 
 from optimizer.reallocate import FAST_SCHEDULE, FULL_SCHEDULE, allocator_comm_power, reallocate
 from optimizer.schemes import SchemeConfig
 
-__all__ = ["AOOptions", "IterationRecord", "Result", "run_ao", "INIT_TRAJECTORIES", "start_names"]
+__all__ = ["AOOptions", "IterationRecord", "Result", "run_ao", "INIT_TRAJECTORIES", "PLAN_MODELS", "start_names"]
 
+#: the channel models :attr:`AOOptions.plan_model` can plan on
+PLAN_MODELS = ("nominal", "average")
 #: the named initial trajectories of :attr:`AOOptions.init`
 INIT_TRAJECTORIES = tuple(NAMED_TRAJECTORIES)
 
@@ -73,6 +76,13 @@ class AOOptions:
             LP, in every scheme that optimizes the sensing powers (one delta for all slots in
             ``uniform-time``). False: the paper's P2.3 then P3 only.
         trajectory: options of Algorithm 1.
+        plan_model: the channel the loop plans on: ``nominal`` (the paper's model, whatever
+            ``scenario.channel`` says) or ``average`` (``scenario.channel``'s expected power
+            factors, :mod:`coisac_env.physics.channels.expected`: every block and every
+            acceptance check then computes on the mean channel at its own trajectory; the
+            trajectory block's gradients take the factors frozen at its SCA point). The MI
+            budget stays ``scenario.mi_min_bits``; the expected MI of a fluctuating target is
+            handled by :func:`optimizer.solve` (it raises the budget the loop sees).
     """
 
     max_iter: int = 10
@@ -85,6 +95,11 @@ class AOOptions:
     allocator_start: bool = True
     sensing_time: bool = True
     trajectory: TrajectoryOptions = field(default_factory=TrajectoryOptions)
+    plan_model: str = "nominal"
+
+    def __post_init__(self) -> None:
+        if self.plan_model not in PLAN_MODELS:
+            raise InputError(f"plan_model: expected one of {', '.join(PLAN_MODELS)}, got {self.plan_model!r}")
 
 
 @dataclass(frozen=True)
@@ -127,6 +142,9 @@ class Result:
         start_histories: every start's history (``history`` is the winner's).
         search: the global search's record when one ran (:func:`optimizer.solve` with
             ``search="fast"|"full"``): level, sum rate, stages, time; empty otherwise.
+        planning: with a budget margin or ``plan_model="average"`` (:func:`optimizer.solve`):
+            the MI target, the budgets the loop was run on, the average model's figures and
+            whether the target was met; empty otherwise.
     """
 
     plan: Plan | None
@@ -140,6 +158,7 @@ class Result:
     starts: list[dict[str, Any]] = field(default_factory=list)
     start_histories: dict[str, list[IterationRecord]] = field(default_factory=dict)
     search: dict[str, Any] = field(default_factory=dict)
+    planning: dict[str, Any] = field(default_factory=dict)
 
     @property
     def feasible(self) -> bool:
@@ -421,7 +440,8 @@ def run_ao(
     Args:
         scenario: the system (its ``mi_min_bits`` is the budget).
         cfg: the scheme configuration.
-        options: :class:`AOOptions`.
+        options: :class:`AOOptions` (with ``plan_model="average"`` the evaluations, the
+            acceptance and the plan's metrics are the average model's).
         progress: called with each :class:`IterationRecord` as it completes (every start).
         init_plan: an extra start: a :class:`coisac_env.plan.Plan` or a plan file.
 
@@ -446,7 +466,8 @@ def run_ao(
     results: list[tuple[str, Result]] = []
     summary: list[dict[str, Any]] = []
     for name, make in starts:
-        res = _run_start(sc, cfg, opts, make, progress, name)
+        with planning_channel(sc.channel if opts.plan_model == "average" else None):  # nominal: no scope
+            res = _run_start(sc, cfg, opts, make, progress, name)
         results.append((name, res))
         summary.append(
             {

@@ -3,6 +3,8 @@
     coisac optimize --scenario paper-1 --scheme proposed --mi-min 100 --p-max 10 --out plan.json
     coisac optimize --scenario paper-1 --mi-min 60 --init-plan runs/ppo-paper1/best_plan.json --out plan.json
     coisac optimize --scenario paper-1 --mi-min 60 --search none --init straight   # the paper's AO-SCA alone
+    coisac optimize --scenario paper-1 --mi-min 60 --set channel.swerling=1 --plan-model average --out p.json
+    coisac optimize --scenario paper-1 --mi-min 60 --mi-margin 0.1 --out p.json    # 10 % above the budget
 
 Exit status 0 on success, 2 on bad input, 3 when the MI budget cannot be met (no plan written).
 """
@@ -40,6 +42,12 @@ def cmd_optimize(args: argparse.Namespace) -> int:
         raise InputError(f"--max-iter: must be >= 1, got {args.max_iter!r}")
     options = {} if args.max_iter is None else {"max_iter": args.max_iter}
     options["search"] = args.search
+    if args.plan_model != "nominal":
+        options["plan_model"] = args.plan_model
+    if not (0.0 <= args.mi_margin <= 10.0):  # also refuses nan
+        raise InputError(f"--mi-margin: expected a fraction in [0, 10], got {args.mi_margin!r}")
+    if args.mi_margin:
+        options["budget_margin"] = args.mi_margin
     if args.init:
         options["init"] = tuple(x.strip() for x in args.init.split(",") if x.strip())
     init_plan = None
@@ -62,14 +70,19 @@ def cmd_optimize(args: argparse.Namespace) -> int:
         res = solve(sc, args.scheme, progress=progress, init_plan=init_plan, search_log=search_log, **options)
     finally:
         bar.close()
+    planning = res.planning
     if res.plan is None:
+        raised = planning.get("steps", [{}])[-1].get("mi_min_bits", sc.mi_min_bits) if planning else sc.mi_min_bits
+        aim = f" (planned for {raised:g} bits)" if raised != sc.mi_min_bits else ""
         return fail(
-            f"infeasible: the radar-MI budget of {sc.mi_min_bits:g} bits cannot be met "
+            f"infeasible: the radar-MI budget of {sc.mi_min_bits:g} bits{aim} cannot be met "
             f"(largest MI found {res.best_mi:.4f} bits); no plan written",
             status=EXIT_INFEASIBLE,
         )
     bound_line = ""
-    if not args.no_bound:
+    if args.plan_model == "average" and not args.no_bound:
+        bound_line = "  no upper bound: the bound is the paper's model's, not the average model's"
+    elif not args.no_bound:
         from optimizer import certified_gap, upper_bound
 
         bound = upper_bound(sc, **QUICK_BOUND)
@@ -87,6 +100,16 @@ def cmd_optimize(args: argparse.Namespace) -> int:
         f"{len(res.history) - 1} iterations, {res.time_s:.1f} s ({times})"
         + (f"; wrote {safe_text(args.out)}" if args.out else "")
     )
+    if planning:
+        last = planning["steps"][-1]
+        what = "expected MI" if planning["expected_mi"] else f"{planning['plan_model']}-model MI"
+        reached = last["expected_radar_mi"] if planning["expected_mi"] else last["radar_mi"]
+        print(f"  planned on the {planning['plan_model']} model for an MI of {planning['mi_target_bits']:g} bits "
+              f"(margin {planning['budget_margin']:g}): {planning['plan_model']}-model sum rate "
+              f"{last['sum_rate']:.4f}, {what} {reached:.4f} bits"
+              + ("" if planning["target_met"] else " (target NOT met)")
+              + f", {len(planning['steps'])} run(s) of the oracle, last on a budget of {last['mi_min_bits']:.4f}"
+              "; the figures above are the paper's model's")  # fmt: skip
     if bound_line:
         print(bound_line)
     if res.search:
@@ -120,6 +143,7 @@ def cmd_schemes(args) -> int:
 
 def register(subparsers) -> None:
     """Add ``optimize`` and ``schemes`` to the ``coisac`` command line."""
+    from optimizer.ao import PLAN_MODELS
     from optimizer.schemes import SCHEMES
 
     q = subparsers.add_parser("schemes", help="list the schemes: which blocks each runs, which variables it fixes")
@@ -152,6 +176,20 @@ def register(subparsers) -> None:
         choices=["none", "fast", "full"],
         default="fast",
         help="global trajectory search before AO-SCA: none (the paper's algorithm alone), fast (default), full",
+    )
+    p.add_argument(
+        "--plan-model",
+        choices=list(PLAN_MODELS),
+        default="nominal",
+        help="plan on the paper's model (nominal) or on the scenario channel's average model: expected 3GPP "
+        "factors, expected MI of a Swerling target (docs/channels.md)",
+    )
+    p.add_argument(
+        "--mi-margin",
+        type=float,
+        default=0.0,
+        metavar="FRACTION",
+        help="plan for an MI of budget * (1 + FRACTION), to keep the budget under a random channel",
     )
     p.add_argument("--no-bound", action="store_true", help="do not compute the upper bound and the certified gap")
     p.add_argument("--out", metavar="PLAN.json", help="write the plan here (atomically)")

@@ -17,6 +17,7 @@ import numpy as np
 
 from coisac_env._kernel_calls import as_rows
 from coisac_env.physics import _kernels
+from coisac_env.physics.channels.expected import scoped_factor
 from coisac_env.physics.geometry import (
     SlotGeometry,
     direction_cosines,
@@ -57,7 +58,8 @@ def channel_gains(
         geometry: optional :func:`~coisac_env.physics.geometry.slot_geometry` of ``traj``
             (computed here if omitted; pass it to share it with the sensing gains).
         link_gain: optional (..., N, M, K) power factor on each beta_mk (a channel model's
-            draw, :mod:`coisac_env.physics.channels`); None: the paper's model.
+            draw, :mod:`coisac_env.physics.channels`); None: the paper's model (or, inside
+            :func:`~coisac_env.physics.channels.expected.planning_channel`, its expected factors).
         beam_traj: optional (..., N, M, K, 2) positions BS m's beams toward each UAV point at
             (imperfect CSI); None: at the true positions (MODEL.md).
 
@@ -68,6 +70,8 @@ def channel_gains(
     """
     geo = slot_geometry(traj, scenario) if geometry is None else geometry
     beta = path_gain(geo.dist, scenario.beta0)  # (..., N, M, K)
+    if link_gain is None:  # inside an optimizer's planning_channel scope: the average model's factors
+        link_gain = scoped_factor(geo.dist, scenario)
     if link_gain is not None:
         beta = beta * link_gain
     if beam_traj is not None:

@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from coisac_env.physics.channels.expected import scoped_factor
 from coisac_env.physics.geometry import codebook_cosines, direction_cosines, fejer, slant_distance, steering_vector
 from coisac_env.scenario import ArrayConfig, Scenario
 
@@ -235,6 +236,10 @@ def radar_terms_and_grad(traj: np.ndarray, scenario: Scenario) -> tuple[np.ndarr
         traj: (..., N, K, 2) metres.
         scenario: the system.
 
+    Inside :func:`~coisac_env.physics.channels.expected.planning_channel` the terms carry the
+    expected leg factors at ``traj`` (as ``sensing_coefficients`` does) and the gradients treat
+    them as constants (frozen at the SCA point: the factors' own slope is left out).
+
     Returns:
         terms: (..., N, M, J, B, K); grad: (..., N, M, J, B, K, 2), dT_mjbk / dq_k per metre.
     """
@@ -247,6 +252,9 @@ def radar_terms_and_grad(traj: np.ndarray, scenario: Scenario) -> tuple[np.ndarr
     diff = traj[..., None, :, :] - scenario.bs_xy[:, None, :]
     inv = 1.0 / dist**2  # (..., N, M, K)
     dinv = -2.0 * inv[..., None] ** 2 * diff  # d(1/D^2)/dq_k: (..., N, M, K, 2)
+    leg = scoped_factor(dist, scenario)  # planning on an average model: leg factors frozen at traj
+    if leg is not None:
+        inv, dinv = inv * leg, dinv * leg[..., None]
     ref = scenario.radar_ref_gain
     # beta^s_jmk = ref * inv_j * inv_m
     beta = ref * inv[..., :, None, :] * inv[..., None, :, :]  # (..., N, J, M, K)

@@ -22,6 +22,7 @@ import numpy as np
 
 from coisac_env._kernel_calls import as_rows, pick
 from coisac_env.physics import _kernels
+from coisac_env.physics.channels.expected import scoped_factor
 from coisac_env.physics.geometry import (
     Codebook,
     SlotGeometry,
@@ -126,7 +127,9 @@ def sensing_coefficients(
             channel model's draw): beta^s_jmk becomes beta^s_jmk leg_jk leg_mk.
         target_gain: optional RCS factor rho of each UAV (a Swerling draw): (..., N, K), the
             same over the slot's beams, or (..., N, K, B), one per beam dwell; beta^s_jmk
-            becomes rho_k beta^s_jmk. None for both: MODEL.md's model.
+            becomes rho_k beta^s_jmk. None for both: MODEL.md's model (inside
+            :func:`~coisac_env.physics.channels.expected.planning_channel`, ``leg_gain`` defaults
+            to the expected factors of its model).
     """
     geo = slot_geometry(traj, scenario) if geometry is None else geometry
     if codebook is None:
@@ -140,6 +143,8 @@ def sensing_coefficients(
     m, k = geo.dist.shape[-2:]
     arr = scenario.array
     inv_d2 = 1.0 / (geo.dist * geo.dist)
+    if leg_gain is None:  # inside an optimizer's planning_channel scope: the average model's factors
+        leg_gain = scoped_factor(geo.dist, scenario)
     # beta^s_jmk = g inv_jk inv_mk: a per-leg factor scales inv, a per-UAV one its square root
     if leg_gain is not None:
         inv_d2 = inv_d2 * leg_gain

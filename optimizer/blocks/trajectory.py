@@ -41,6 +41,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from coisac_env.errors import InputError
+from coisac_env.physics.channels.expected import scoped_factor
 from coisac_env.physics.geometry import slant_distance
 from coisac_env.physics.gradients import mrt_directional_gain_and_grad, radar_terms_and_grad
 from coisac_env.physics.metrics import Evaluation, evaluate, flat_beams
@@ -473,6 +474,11 @@ def trajectory_block(
         q_hat = q_best.copy()
         g, dgo, dgb = mrt_directional_gain_and_grad(q_hat, sc)
         dist2 = slant_distance(q_hat, sc.bs_xy, sc.altitudes) ** 2
+        # --- planning on an average channel model (issue 13): link factors frozen at q_hat
+        link = scoped_factor(np.sqrt(dist2), sc)
+        if link is not None:
+            g, dgo, dgb = g * link[..., None], dgo * link[..., None, None], dgb * link[..., None, None]
+        # ---
         if opts.distance == "epigraph":
             # z^(0) = (d + psi)^2 + H^2 >= D^2 over the whole trust region: UAVs may move away from a BS
             z = (np.sqrt(np.clip(dist2 - h2, 0.0, None)) + psi[:, None, None]) ** 2 + h2
