@@ -233,3 +233,23 @@ def test_carrier_is_the_arrays():
         expected.mean_factors(dist, sc), expected.mean_link_factor_3gpp(dist, sc.altitudes, carrier_ghz(sc), False)
     )
     assert ChannelConfig(model="3gpp-uma-av").random
+
+
+def test_robustness_bench_labels_the_plan_and_its_own_channel(tmp_path, capsys):
+    import importlib.util
+    from pathlib import Path
+
+    spec = importlib.util.spec_from_file_location("robustness", Path(__file__).parents[2] / "bench" / "robustness.py")
+    bench = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(bench)
+    sc = get_scenario("paper-1", **SMALL, channel={"swerling": 2})
+    plan = solve(sc, budget_margin=0.1, **FAST).plan
+    path = tmp_path / "p.json"
+    path.write_text(__import__("json").dumps(plan.to_dict()))
+    assert bench.main([str(path), "--draws", "40", "--own"]) == 0
+    rows = [r for r in capsys.readouterr().out.splitlines() if r.startswith("| proposed")]
+    assert len(rows) == 1
+    cells = [c.strip() for c in rows[0].strip("|").split("|")]
+    assert cells[1] == "nominal + 10 %" and cells[2] == "swerling=2"
+    draws = evaluate_draws(sc, *_arrays(plan), 40, seed=0)
+    assert cells[-2] == f"{draws.budget_met_probability:.3f}"
