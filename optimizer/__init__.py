@@ -53,6 +53,7 @@ def solve(
     search: str = "fast",
     search_log: Callable[[dict[str, Any]], None] | None = None,
     budget_margin: float = 0.0,
+    mi_confidence: float | None = None,
     **options: Any,
 ) -> Result:
     """Optimize one scenario with one scheme.
@@ -76,6 +77,12 @@ def solve(
         budget_margin: plan for an MI of ``mi_min_bits * (1 + budget_margin)`` (>= 0), so that
             the plan keeps the budget under a random channel (``coisac optimize --mi-margin``).
             Not :attr:`AOOptions.mi_margin`, the delta block's internal aim above the budget.
+        mi_confidence: a chance target p in (0, 1) (``coisac optimize --mi-confidence``): the
+            budget the loop sees is raised until the plan's MI meets ``mi_min_bits (1 +
+            budget_margin)`` in a share >= p of :data:`CHANCE_DRAWS` draws of
+            ``scenario.channel`` (seed :data:`CHANCE_SEED`): B' <- B' B_target / q, q the
+            draws' (1 - p)-quantile of the MI, at most :data:`BUDGET_STEPS` solves. None: no
+            chance target.
         **options: fields of :class:`AOOptions` (``max_iter``, ``tol``, ``mi_margin``,
             ``sensing_objective``, ``max_beams``, ``init``, ``allocator_start``,
             ``plan_model``) and of :class:`TrajectoryOptions` (``max_outer``, ``max_inner``,
@@ -116,10 +123,11 @@ def solve(
     cfg = SCHEMES[scheme]
     start_names(cfg, AOOptions(**ao), allow_empty=True)  # a bad ``init`` fails now, not after the search
     margin = _check_margin(budget_margin)
+    confidence = _check_confidence(mi_confidence)
     with serial_kernels():  # many mid-size batches: threads lose here (see _kernel_calls.serial)
-        if margin == 0.0 and ao.get("plan_model", "nominal") == "nominal":
+        if margin == 0.0 and confidence is None and ao.get("plan_model", "nominal") == "nominal":
             return _solve_once(scenario, cfg, search, ao, tr, progress, init_plan, search_log)
-        return _solve_for_budget(scenario, cfg, search, ao, tr, progress, init_plan, search_log, margin)
+        return _solve_for_budget(scenario, cfg, search, ao, tr, progress, init_plan, search_log, margin, confidence)
 
 
 def _solve_once(scenario, cfg, search, ao, tr, progress, init_plan, search_log) -> Result:
@@ -129,11 +137,24 @@ def _solve_once(scenario, cfg, search, ao, tr, progress, init_plan, search_log) 
     return _solve_with_search(scenario, cfg, search, ao, tr, progress, init_plan, search_log)
 
 
-#: most oracle runs of a Swerling average-model plan (each raises the budget the loop sees)
+#: most oracle runs of a Swerling average-model or a chance-target plan (each raises the budget the loop sees)
 BUDGET_STEPS = 4
+#: draws (and their seed) by which a chance target ``mi_confidence`` is judged; not seed 0, the
+#: default of ``coisac evaluate --draws`` and ``bench/robustness.py``, so that an evaluation
+#: with the defaults is out of sample
+CHANCE_DRAWS = 200
+CHANCE_SEED = 1
 #: a raised budget is set this much above the estimate B * MI / E[MI] (so the fixed point is
 #: reached from above rather than approached from below)
 BUDGET_STEP_SLACK = 1e-3
+
+
+def _check_confidence(value: Any) -> float | None:
+    if value is None:
+        return None
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not (0.0 < value < 1.0):  # nan too
+        raise InputError(f"mi_confidence: expected a probability in (0, 1) or None, got {value!r}")
+    return float(value)
 
 
 def _check_margin(value: Any) -> float:
@@ -146,21 +167,28 @@ def _check_margin(value: Any) -> float:
     return float(value)
 
 
-def _solve_for_budget(scenario, cfg, search, ao, tr, progress, init_plan, search_log, margin) -> Result:
-    """The oracle on a raised budget: ``mi_min_bits (1 + margin)``, and for the average model
-    of a Swerling target the budget that makes the expected MI meet it (see :func:`solve`)."""
+def _solve_for_budget(scenario, cfg, search, ao, tr, progress, init_plan, search_log, margin, confidence) -> Result:
+    """The oracle on a raised budget: ``mi_min_bits (1 + margin)``; for the average model of a
+    Swerling target the budget that makes the expected MI meet it; with ``confidence`` p the
+    budget whose plan meets the target in a share >= p of :data:`CHANCE_DRAWS` draws of
+    ``scenario.channel`` (seed :data:`CHANCE_SEED`). See :func:`solve`."""
     import time
     from dataclasses import asdict
 
+    import numpy as np
+
     from coisac_env.physics.channels.expected import expected_radar_mi
     from coisac_env.physics.constraints import REL_TOL
+    from coisac_env.physics.stochastic import evaluate_draws
 
     t0 = time.perf_counter()
     average = ao.get("plan_model", "nominal") == "average"
     target = scenario.mi_min_bits * (1.0 + margin)
     expected = average and scenario.channel.swerling != 0
+    chance = confidence is not None
+    judged = scenario.with_overrides(mi_min_bits=target)  # the draws' budget test is against the target
     planned, start, steps, res = target, init_plan, [], None
-    for step in range(BUDGET_STEPS if expected else 1):
+    for step in range(BUDGET_STEPS if expected or chance else 1):
         sc = scenario.with_overrides(mi_min_bits=planned)
         opts = ao if step == 0 else {**ao, "init": ()}  # later steps: from the previous plan only
         res = _solve_once(sc, cfg, search if step == 0 else "none", opts, tr, progress, start, search_log)
@@ -168,18 +196,33 @@ def _solve_for_budget(scenario, cfg, search, ao, tr, progress, init_plan, search
             steps.append({"mi_min_bits": planned, "sum_rate": None, "radar_mi": None, "expected_radar_mi": None})
             break
         p = res.plan
-        mi_exp = expected_radar_mi(scenario, p.trajectory, p.delta, p.sensing_power) if expected else None
-        steps.append({"mi_min_bits": planned, "sum_rate": res.evaluation.sum_rate,
-                      "radar_mi": res.evaluation.radar_mi, "expected_radar_mi": mi_exp})  # fmt: skip
-        if not expected or mi_exp >= target * (1 - REL_TOL):
+        rec = {"mi_min_bits": planned, "sum_rate": res.evaluation.sum_rate, "radar_mi": res.evaluation.radar_mi,
+               "expected_radar_mi": expected_radar_mi(scenario, p.trajectory, p.delta, p.sensing_power)
+               if expected else None}  # fmt: skip
+        steps.append(rec)
+        if chance:
+            draws = evaluate_draws(judged, p.trajectory, p.delta, p.comm_power, p.sensing_power, CHANCE_DRAWS,
+                                   CHANCE_SEED)  # fmt: skip
+            quantile = float(np.quantile(draws.radar_mi, 1.0 - confidence))
+            rec.update(budget_met_probability=draws.budget_met_probability, mi_quantile=quantile)
+            if draws.budget_met_probability >= confidence or not quantile > 0:
+                break
+            planned *= target / quantile * (1 + BUDGET_STEP_SLACK)
+        elif expected and rec["expected_radar_mi"] < target * (1 - REL_TOL):
+            planned *= target / rec["expected_radar_mi"] * (1 + BUDGET_STEP_SLACK)
+        else:
             break
-        planned *= target / mi_exp * (1 + BUDGET_STEP_SLACK)
         start = p
     last = steps[-1]
-    reached = last["expected_radar_mi"] if expected else last["radar_mi"]  # the MI the target is for
-    met = reached is not None and reached >= target * (1 - REL_TOL)
+    if chance:
+        met = last.get("budget_met_probability", 0.0) >= confidence
+    else:
+        reached = last["expected_radar_mi"] if expected else last["radar_mi"]  # the MI the target is for
+        met = reached is not None and reached >= target * (1 - REL_TOL)
     record = {"plan_model": "average" if average else "nominal", "channel": asdict(scenario.channel),
               "budget_margin": margin, "mi_target_bits": target, "expected_mi": expected,
+              "mi_confidence": confidence, "chance_draws": CHANCE_DRAWS if chance else None,
+              "chance_seed": CHANCE_SEED if chance else None,
               "target_met": bool(met), "steps": steps, "time_s": time.perf_counter() - t0}  # fmt: skip
     res.planning = record
     res.time_s = record["time_s"]

@@ -48,6 +48,10 @@ def cmd_optimize(args: argparse.Namespace) -> int:
         raise InputError(f"--mi-margin: expected a fraction in [0, 10], got {args.mi_margin!r}")
     if args.mi_margin:
         options["budget_margin"] = args.mi_margin
+    if args.mi_confidence is not None:
+        if not (0.0 < args.mi_confidence < 1.0):  # also refuses nan
+            raise InputError(f"--mi-confidence: expected a probability in (0, 1), got {args.mi_confidence!r}")
+        options["mi_confidence"] = args.mi_confidence
     if args.init:
         options["init"] = tuple(x.strip() for x in args.init.split(",") if x.strip())
     init_plan = None
@@ -104,6 +108,11 @@ def cmd_optimize(args: argparse.Namespace) -> int:
         last = planning["steps"][-1]
         what = "expected MI" if planning["expected_mi"] else f"{planning['plan_model']}-model MI"
         reached = last["expected_radar_mi"] if planning["expected_mi"] else last["radar_mi"]
+        if planning["mi_confidence"] is not None:
+            what = (
+                f"P(MI >= {planning['mi_target_bits']:g}) = {last.get('budget_met_probability', 0.0):.3f} "
+                f"(wanted {planning['mi_confidence']:g}, {planning['chance_draws']} draws), {what}"
+            )
         print(f"  planned on the {planning['plan_model']} model for an MI of {planning['mi_target_bits']:g} bits "
               f"(margin {planning['budget_margin']:g}): {planning['plan_model']}-model sum rate "
               f"{last['sum_rate']:.4f}, {what} {reached:.4f} bits"
@@ -190,6 +199,14 @@ def register(subparsers) -> None:
         default=0.0,
         metavar="FRACTION",
         help="plan for an MI of budget * (1 + FRACTION), to keep the budget under a random channel",
+    )
+    p.add_argument(
+        "--mi-confidence",
+        type=float,
+        default=None,
+        metavar="P",
+        help="chance target: raise the planned budget until the MI meets budget * (1 + margin) in a share >= P "
+        "of 200 draws of the scenario's channel (seed 1)",
     )
     p.add_argument("--no-bound", action="store_true", help="do not compute the upper bound and the certified gap")
     p.add_argument("--out", metavar="PLAN.json", help="write the plan here (atomically)")

@@ -253,3 +253,21 @@ def test_robustness_bench_labels_the_plan_and_its_own_channel(tmp_path, capsys):
     assert cells[1] == "nominal + 10 %" and cells[2] == "swerling=2"
     draws = evaluate_draws(sc, *_arrays(plan), 40, seed=0)
     assert cells[-2] == f"{draws.budget_met_probability:.3f}"
+
+
+def test_chance_target_meets_the_budget_in_the_wanted_share_of_fresh_draws():
+    sc = get_scenario("paper-1", **SMALL, channel={"swerling": 1})
+    res = solve(sc, mi_confidence=0.9, **FAST)
+    rec = res.planning
+    assert rec["target_met"] and rec["steps"][-1]["budget_met_probability"] >= 0.9
+    assert rec["chance_seed"] != 0  # judged on other draws than the evaluation's default seed
+    fresh = evaluate_draws(sc, *_arrays(res.plan), 400, seed=0)
+    assert fresh.budget_met_probability >= 0.8  # out of sample: near the 0.9 it was calibrated for
+    nominal = evaluate_draws(sc, *_arrays(solve(sc, **FAST).plan), 400, seed=0)
+    assert nominal.budget_met_probability < 0.2 < fresh.budget_met_probability
+
+
+@pytest.mark.parametrize("bad", [0.0, 1.0, float("nan"), True, "0.9"])
+def test_bad_confidence_is_refused(bad):
+    with pytest.raises(InputError, match="mi_confidence: expected a probability in"):
+        solve(get_scenario("paper-1", **SMALL), mi_confidence=bad, **FAST)
