@@ -47,12 +47,20 @@ def own_label(channel) -> str:
 
 
 def planned_label(plan) -> str:
-    """How the plan was made: ``nominal``, ``average``, with ``+ m %`` for an MI margin."""
+    """How the plan was made: ``nominal`` or ``average (its channel)``, ``+ m %`` for an MI margin,
+    ``P >= p`` for a chance target."""
     rec = plan.extra.get("optimizer", {}).get("planning") if isinstance(plan.extra.get("optimizer"), dict) else None
     if not isinstance(rec, dict):
         return "nominal"
+    label = str(rec.get("plan_model", "nominal"))
+    if label == "average":
+        label += f" ({own_label(plan.scenario.channel)})"
     margin = float(rec.get("budget_margin", 0.0))
-    return str(rec.get("plan_model", "nominal")) + (f" + {100 * margin:g} %" if margin else "")
+    if margin:
+        label += f" + {100 * margin:g} %"
+    if rec.get("mi_confidence") is not None:
+        label += f", P >= {rec['mi_confidence']:g}"
+    return label
 
 
 def main(argv: list[str] | None = None) -> int:
