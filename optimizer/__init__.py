@@ -99,7 +99,8 @@ def solve(
     returned plan's scenario and metrics are the true budget's, on the paper's model (what
     ``coisac evaluate`` prints); ``plan.extra["optimizer"]["planning"]`` and
     ``Result.planning`` hold the planning record (target, budgets tried, the average model's
-    sum rate and the expected MI). Nominal and no margin: exactly the plain oracle.
+    sum rate and the expected MI); ``Result.evaluation`` stays the last run's own (the
+    planning model's, on its raised budget). Nominal and no margin: exactly the plain oracle.
 
     Returns:
         A :class:`Result`: the best feasible result over the starts (``Result.start`` names
@@ -191,11 +192,12 @@ def _solve_for_budget(scenario, cfg, search, ao, tr, progress, init_plan, search
     for step in range(BUDGET_STEPS if expected or chance else 1):
         sc = scenario.with_overrides(mi_min_bits=planned)
         opts = ao if step == 0 else {**ao, "init": ()}  # later steps: from the previous plan only
-        res = _solve_once(sc, cfg, search if step == 0 else "none", opts, tr, progress, start, search_log)
-        if res.plan is None:
+        run = _solve_once(sc, cfg, search if step == 0 else "none", opts, tr, progress, start, search_log)
+        if run.plan is None:  # the raised budget is out of reach: keep the previous plan, if any
             steps.append({"mi_min_bits": planned, "sum_rate": None, "radar_mi": None, "expected_radar_mi": None})
+            res = run if res is None else res
             break
-        p = res.plan
+        res, p = run, run.plan
         rec = {"mi_min_bits": planned, "sum_rate": res.evaluation.sum_rate, "radar_mi": res.evaluation.radar_mi,
                "expected_radar_mi": expected_radar_mi(scenario, p.trajectory, p.delta, p.sensing_power)
                if expected else None}  # fmt: skip
@@ -213,7 +215,9 @@ def _solve_for_budget(scenario, cfg, search, ao, tr, progress, init_plan, search
         else:
             break
         start = p
-    last = steps[-1]
+    ran = [i for i, st in enumerate(steps) if st["sum_rate"] is not None]
+    plan_step = ran[-1] if ran else len(steps) - 1  # the run whose plan is returned
+    last = steps[plan_step]
     if chance:
         met = last.get("budget_met_probability", 0.0) >= confidence
     else:
@@ -223,7 +227,8 @@ def _solve_for_budget(scenario, cfg, search, ao, tr, progress, init_plan, search
               "budget_margin": margin, "mi_target_bits": target, "expected_mi": expected,
               "mi_confidence": confidence, "chance_draws": CHANCE_DRAWS if chance else None,
               "chance_seed": CHANCE_SEED if chance else None,
-              "target_met": bool(met), "steps": steps, "time_s": time.perf_counter() - t0}  # fmt: skip
+              "target_met": bool(met), "steps": steps, "plan_step": plan_step,
+              "time_s": time.perf_counter() - t0}  # fmt: skip
     res.planning = record
     res.time_s = record["time_s"]
     if res.plan is not None:

@@ -105,7 +105,7 @@ def cmd_optimize(args: argparse.Namespace) -> int:
         + (f"; wrote {safe_text(args.out)}" if args.out else "")
     )
     if planning:
-        last = planning["steps"][-1]
+        last = planning["steps"][planning["plan_step"]]
         what = "expected MI" if planning["expected_mi"] else f"{planning['plan_model']}-model MI"
         reached = last["expected_radar_mi"] if planning["expected_mi"] else last["radar_mi"]
         if planning["mi_confidence"] is not None:

@@ -271,3 +271,22 @@ def test_chance_target_meets_the_budget_in_the_wanted_share_of_fresh_draws():
 def test_bad_confidence_is_refused(bad):
     with pytest.raises(InputError, match="mi_confidence: expected a probability in"):
         solve(get_scenario("paper-1", **SMALL), mi_confidence=bad, **FAST)
+
+
+def test_a_raised_budget_out_of_reach_keeps_the_previous_plan(monkeypatch):
+    import optimizer as opt
+
+    real, calls = opt._solve_once, []
+
+    def second_out_of_reach(sc, *args):
+        calls.append(sc.mi_min_bits)
+        return real(sc.with_overrides(mi_min_bits=1e4) if len(calls) > 1 else sc, *args)
+
+    monkeypatch.setattr(opt, "_solve_once", second_out_of_reach)
+    sc = get_scenario("paper-1", **SMALL, channel={"swerling": 1})
+    res = solve(sc, mi_confidence=0.9, **FAST)
+    rec = res.planning
+    assert len(calls) == 2 and calls[1] > calls[0] == sc.mi_min_bits
+    assert res.plan is not None and not rec["target_met"] and rec["plan_step"] == 0
+    assert rec["steps"][1]["sum_rate"] is None
+    assert res.plan.metrics["radar_mi"] == pytest.approx(rec["steps"][0]["radar_mi"], rel=1e-12)
