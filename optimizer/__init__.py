@@ -37,6 +37,9 @@ __all__ = [
     "IterationRecord",
     "SEARCH_LEVELS",
     "PLAN_MODELS",
+    "BUDGET_STEPS",
+    "CHANCE_DRAWS",
+    "CHANCE_SEED",
     "upper_bound",
     "certified_gap",
 ]

@@ -152,7 +152,7 @@ def cmd_schemes(args) -> int:
 
 def register(subparsers) -> None:
     """Add ``optimize`` and ``schemes`` to the ``coisac`` command line."""
-    from optimizer.ao import PLAN_MODELS
+    from optimizer import CHANCE_DRAWS, CHANCE_SEED, PLAN_MODELS
     from optimizer.schemes import SCHEMES
 
     q = subparsers.add_parser("schemes", help="list the schemes: which blocks each runs, which variables it fixes")
@@ -206,7 +206,7 @@ def register(subparsers) -> None:
         default=None,
         metavar="P",
         help="chance target: raise the planned budget until the MI meets budget * (1 + margin) in a share >= P "
-        "of 200 draws of the scenario's channel (seed 1)",
+        f"of {CHANCE_DRAWS} draws of the scenario's channel (seed {CHANCE_SEED})",
     )
     p.add_argument("--no-bound", action="store_true", help="do not compute the upper bound and the certified gap")
     p.add_argument("--out", metavar="PLAN.json", help="write the plan here (atomically)")
