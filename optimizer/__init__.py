@@ -181,12 +181,15 @@ def _solve_for_budget(scenario, cfg, search, ao, tr, progress, init_plan, search
 
     import numpy as np
 
-    from coisac_env.physics.channels.expected import expected_radar_mi
+    from coisac_env.physics.channels import tgpp_uma_av
+    from coisac_env.physics.channels.expected import expected_radar_mi, has_mean_factors
     from coisac_env.physics.constraints import REL_TOL
     from coisac_env.physics.stochastic import evaluate_draws
 
     t0 = time.perf_counter()
     average = ao.get("plan_model", "nominal") == "average"
+    if average and has_mean_factors(scenario.channel):
+        tgpp_uma_av.check_heights(scenario.altitudes)  # the model's range: fail now, not in the search process
     target = scenario.mi_min_bits * (1.0 + margin)
     expected = average and scenario.channel.swerling != 0
     chance = confidence is not None

@@ -290,3 +290,10 @@ def test_a_raised_budget_out_of_reach_keeps_the_previous_plan(monkeypatch):
     assert res.plan is not None and not rec["target_met"] and rec["plan_step"] == 0
     assert rec["steps"][1]["sum_rate"] is None
     assert res.plan.metrics["radar_mi"] == pytest.approx(rec["steps"][0]["radar_mi"], rel=1e-12)
+
+
+def test_average_3gpp_plan_below_the_models_heights_is_refused():
+    sc = get_scenario("paper-1", **SMALL, altitude_m=20.0, channel={"model": "3gpp-uma-av"})
+    with pytest.raises(InputError, match=r"altitude_m = 20"):
+        solve(sc, plan_model="average", search="fast", max_iter=1)
+    solve(sc, **FAST)  # the nominal plan of the same scenario is fine: the paper's model has no height range
