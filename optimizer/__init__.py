@@ -19,9 +19,10 @@ from typing import Any
 
 from coisac_env._kernel_calls import serial as serial_kernels
 from coisac_env.errors import InputError
+from coisac_env.physics.channels.expected import planning_channel
 from coisac_env.plan import Plan
 from coisac_env.scenario import Scenario
-from optimizer.ao import AOOptions, IterationRecord, Result, load_init_plan, run_ao, start_names
+from optimizer.ao import PLAN_MODELS, AOOptions, IterationRecord, Result, load_init_plan, run_ao, start_names
 from optimizer.blocks.trajectory import TrajectoryOptions
 from optimizer.bound import certified_gap, upper_bound
 from optimizer.schemes import SCHEMES, SchemeConfig
@@ -35,6 +36,10 @@ __all__ = [
     "TrajectoryOptions",
     "IterationRecord",
     "SEARCH_LEVELS",
+    "PLAN_MODELS",
+    "BUDGET_STEPS",
+    "CHANCE_DRAWS",
+    "CHANCE_SEED",
     "upper_bound",
     "certified_gap",
 ]
@@ -50,6 +55,8 @@ def solve(
     init_plan: Plan | str | Path | None = None,
     search: str = "fast",
     search_log: Callable[[dict[str, Any]], None] | None = None,
+    budget_margin: float = 0.0,
+    mi_confidence: float | None = None,
     **options: Any,
 ) -> Result:
     """Optimize one scenario with one scheme.
@@ -70,9 +77,33 @@ def solve(
             first, so never below ``fast``). Schemes with a fixed trajectory (``static``)
             always run ``none``. ``Result.search`` records the stages.
         search_log: optional callback receiving each search stage's record.
+        budget_margin: plan for an MI of ``mi_min_bits * (1 + budget_margin)`` (>= 0), so that
+            the plan keeps the budget under a random channel (``coisac optimize --mi-margin``).
+            Not :attr:`AOOptions.mi_margin`, the delta block's internal aim above the budget.
+        mi_confidence: a chance target p in (0, 1) (``coisac optimize --mi-confidence``): the
+            budget the loop sees is raised until the plan's MI meets ``mi_min_bits (1 +
+            budget_margin)`` in a share >= p of :data:`CHANCE_DRAWS` draws of
+            ``scenario.channel`` (seed :data:`CHANCE_SEED`): B' <- B' B_target / q, q the
+            draws' (1 - p)-quantile of the MI, at most :data:`BUDGET_STEPS` solves. None: no
+            chance target.
         **options: fields of :class:`AOOptions` (``max_iter``, ``tol``, ``mi_margin``,
-            ``sensing_objective``, ``max_beams``, ``init``, ``allocator_start``) and of
-            :class:`TrajectoryOptions` (``max_outer``, ``max_inner``, ``psi0_m``, ...).
+            ``sensing_objective``, ``max_beams``, ``init``, ``allocator_start``,
+            ``plan_model``) and of :class:`TrajectoryOptions` (``max_outer``, ``max_inner``,
+            ``psi0_m``, ...).
+
+    ``plan_model="average"`` plans on ``scenario.channel``'s average model
+    (:mod:`coisac_env.physics.channels.expected`): the expected power factors of the 3GPP
+    model inside every block, and for a Swerling target the **expected** MI as the budget:
+    E[MI] (closed form, :func:`~coisac_env.physics.channels.expected.expected_radar_mi`) is
+    concave-lower than the MI the blocks see, so the loop is run on a raised budget
+    B' = B_target * MI / E[MI] (the ratio at the previous plan), warm-started from it, until
+    E[MI] >= B_target (at most :data:`BUDGET_STEPS` solves; the first with ``search``, the
+    others ``none`` from the previous plan). With a budget margin or the average model, the
+    returned plan's scenario and metrics are the true budget's, on the paper's model (what
+    ``coisac evaluate`` prints); ``plan.extra["optimizer"]["planning"]`` and
+    ``Result.planning`` hold the planning record (target, budgets tried, the average model's
+    sum rate and the expected MI); ``Result.evaluation`` stays the last run's own (the
+    planning model's, on its raised budget). Nominal and no margin: exactly the plain oracle.
 
     Returns:
         A :class:`Result`: the best feasible result over the starts (``Result.start`` names
@@ -95,10 +126,123 @@ def solve(
         raise InputError(f"search: expected one of {', '.join(SEARCH_LEVELS)}, got {search!r}")
     cfg = SCHEMES[scheme]
     start_names(cfg, AOOptions(**ao), allow_empty=True)  # a bad ``init`` fails now, not after the search
+    margin = _check_margin(budget_margin)
+    confidence = _check_confidence(mi_confidence)
     with serial_kernels():  # many mid-size batches: threads lose here (see _kernel_calls.serial)
-        if search == "none" or not cfg.optimize_trajectory:
-            return run_ao(scenario, cfg, AOOptions(**ao, trajectory=tr), progress, init_plan=init_plan)
-        return _solve_with_search(scenario, cfg, search, ao, tr, progress, init_plan, search_log)
+        if margin == 0.0 and confidence is None and ao.get("plan_model", "nominal") == "nominal":
+            return _solve_once(scenario, cfg, search, ao, tr, progress, init_plan, search_log)
+        return _solve_for_budget(scenario, cfg, search, ao, tr, progress, init_plan, search_log, margin, confidence)
+
+
+def _solve_once(scenario, cfg, search, ao, tr, progress, init_plan, search_log) -> Result:
+    """One oracle run: AO-SCA alone, or with the global search."""
+    if search == "none" or not cfg.optimize_trajectory:
+        return run_ao(scenario, cfg, AOOptions(**ao, trajectory=tr), progress, init_plan=init_plan)
+    return _solve_with_search(scenario, cfg, search, ao, tr, progress, init_plan, search_log)
+
+
+#: most oracle runs of a Swerling average-model or a chance-target plan (each raises the budget the loop sees)
+BUDGET_STEPS = 4
+#: draws (and their seed) by which a chance target ``mi_confidence`` is judged; not seed 0, the
+#: default of ``coisac evaluate --draws`` and ``bench/robustness.py``, so that an evaluation
+#: with the defaults is out of sample
+CHANCE_DRAWS = 200
+CHANCE_SEED = 1
+#: a raised budget is set this much above the estimate B * MI / E[MI] (so the fixed point is
+#: reached from above rather than approached from below)
+BUDGET_STEP_SLACK = 1e-3
+
+
+def _check_confidence(value: Any) -> float | None:
+    if value is None:
+        return None
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not (0.0 < value < 1.0):  # nan too
+        raise InputError(f"mi_confidence: expected a probability in (0, 1) or None, got {value!r}")
+    return float(value)
+
+
+def _check_margin(value: Any) -> float:
+    import math
+
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) or value < 0:
+        raise InputError(f"budget_margin: expected a finite number >= 0, got {value!r}")
+    if value > 10:
+        raise InputError(f"budget_margin: expected at most 10 (an MI of 11 times the budget), got {value!r}")
+    return float(value)
+
+
+def _solve_for_budget(scenario, cfg, search, ao, tr, progress, init_plan, search_log, margin, confidence) -> Result:
+    """The oracle on a raised budget: ``mi_min_bits (1 + margin)``; for the average model of a
+    Swerling target the budget that makes the expected MI meet it; with ``confidence`` p the
+    budget whose plan meets the target in a share >= p of :data:`CHANCE_DRAWS` draws of
+    ``scenario.channel`` (seed :data:`CHANCE_SEED`). See :func:`solve`."""
+    import time
+    from dataclasses import asdict
+
+    import numpy as np
+
+    from coisac_env.physics.channels import tgpp_uma_av
+    from coisac_env.physics.channels.expected import expected_radar_mi, has_mean_factors
+    from coisac_env.physics.constraints import REL_TOL
+    from coisac_env.physics.stochastic import evaluate_draws
+
+    t0 = time.perf_counter()
+    average = ao.get("plan_model", "nominal") == "average"
+    if average and has_mean_factors(scenario.channel):
+        tgpp_uma_av.check_heights(scenario.altitudes)  # the model's range: fail now, not in the search process
+    target = scenario.mi_min_bits * (1.0 + margin)
+    expected = average and scenario.channel.swerling != 0
+    chance = confidence is not None
+    judged = scenario.with_overrides(mi_min_bits=target)  # the draws' budget test is against the target
+    planned, start, steps, res = target, init_plan, [], None
+    for step in range(BUDGET_STEPS if expected or chance else 1):
+        sc = scenario.with_overrides(mi_min_bits=planned)
+        opts = ao if step == 0 else {**ao, "init": ()}  # later steps: from the previous plan only
+        run = _solve_once(sc, cfg, search if step == 0 else "none", opts, tr, progress, start, search_log)
+        if run.plan is None:  # the raised budget is out of reach: keep the previous plan, if any
+            steps.append({"mi_min_bits": planned, "sum_rate": None, "radar_mi": None, "expected_radar_mi": None})
+            res = run if res is None else res
+            break
+        res, p = run, run.plan
+        rec = {"mi_min_bits": planned, "sum_rate": res.evaluation.sum_rate, "radar_mi": res.evaluation.radar_mi,
+               "expected_radar_mi": expected_radar_mi(scenario, p.trajectory, p.delta, p.sensing_power)
+               if expected else None}  # fmt: skip
+        steps.append(rec)
+        if chance:
+            draws = evaluate_draws(judged, p.trajectory, p.delta, p.comm_power, p.sensing_power, CHANCE_DRAWS,
+                                   CHANCE_SEED)  # fmt: skip
+            quantile = float(np.quantile(draws.radar_mi, 1.0 - confidence))
+            rec.update(budget_met_probability=draws.budget_met_probability, mi_quantile=quantile)
+            if draws.budget_met_probability >= confidence or not quantile > 0:
+                break
+            planned *= target / quantile * (1 + BUDGET_STEP_SLACK)
+        elif expected and rec["expected_radar_mi"] < target * (1 - REL_TOL):
+            planned *= target / rec["expected_radar_mi"] * (1 + BUDGET_STEP_SLACK)
+        else:
+            break
+        start = p
+    ran = [i for i, st in enumerate(steps) if st["sum_rate"] is not None]
+    plan_step = ran[-1] if ran else len(steps) - 1  # the run whose plan is returned
+    last = steps[plan_step]
+    if chance:
+        met = last.get("budget_met_probability", 0.0) >= confidence
+    else:
+        reached = last["expected_radar_mi"] if expected else last["radar_mi"]  # the MI the target is for
+        met = reached is not None and reached >= target * (1 - REL_TOL)
+    record = {"plan_model": "average" if average else "nominal", "channel": asdict(scenario.channel),
+              "budget_margin": margin, "mi_target_bits": target, "expected_mi": expected,
+              "mi_confidence": confidence, "chance_draws": CHANCE_DRAWS if chance else None,
+              "chance_seed": CHANCE_SEED if chance else None,
+              "target_met": bool(met), "steps": steps, "plan_step": plan_step,
+              "time_s": time.perf_counter() - t0}  # fmt: skip
+    res.planning = record
+    res.time_s = record["time_s"]
+    if res.plan is not None:
+        p = res.plan
+        extra = {**p.extra, "optimizer": {**p.extra.get("optimizer", {}), "planning": record}}
+        res.plan = Plan(scenario, p.trajectory, p.delta, p.comm_power, p.sensing_power, p.scheme, {}, extra)
+        res.plan = res.plan.with_metrics()
+    return res
 
 
 def _solve_with_search(scenario, cfg, level, ao, tr, progress, init_plan, search_log) -> Result:
@@ -115,14 +259,15 @@ def _solve_with_search(scenario, cfg, level, ao, tr, progress, init_plan, search
     if init_plan is not None:  # read (and checked) once: AO-SCA and the search both start from it
         init_plan = load_init_plan(scenario, init_plan)
     extra = [] if init_plan is None else [init_plan.trajectory]
+    channel = scenario.channel if ao.get("plan_model", "nominal") == "average" else None  # None: the paper's
     pool = _search_pool()
     if pool is None:
         base = run_ao(scenario, cfg, AOOptions(**ao, trajectory=tr), progress, init_plan=init_plan)
-        seed, stages = _search_levels(scenario, cfg, level, extra, search_log)
+        seed, stages = _search_levels(scenario, cfg, level, extra, search_log, channel)
     else:  # the search in a forked process while AO-SCA runs here: one core each
         with pool:
             # by name: the forked child has the registry, and a scheme's own rule need not pickle
-            job = pool.submit(_search_levels, scenario, cfg.name, level, extra, None)
+            job = pool.submit(_search_levels, scenario, cfg.name, level, extra, None, channel)
             base = run_ao(scenario, cfg, AOOptions(**ao, trajectory=tr), progress, init_plan=init_plan)
             seed, stages = job.result()
         for rec in stages if search_log else ():
@@ -133,7 +278,8 @@ def _solve_with_search(scenario, cfg, level, ao, tr, progress, init_plan, search
     res = base
     base_rate = base.evaluation.sum_rate if base.plan is not None else float("-inf")
     if seed is not None:
-        plan = allocation_plan(scenario, seed, cfg.name)
+        with planning_channel(channel):
+            plan = allocation_plan(scenario, seed, cfg.name)
         polish = run_ao(scenario, cfg, AOOptions(**{**ao, "init": ()}, trajectory=tr), progress, init_plan=plan)
         if polish.plan is not None and polish.evaluation.sum_rate > base_rate:
             rename = {"init_plan": "search"}
@@ -154,10 +300,11 @@ def _solve_with_search(scenario, cfg, level, ao, tr, progress, init_plan, search
     return res
 
 
-def _search_levels(scenario, cfg, level, extra, search_log):
+def _search_levels(scenario, cfg, level, extra, search_log, channel=None):
     """The search of one level for scheme ``cfg``, a config or a registered name (``full``: the
     ``fast`` search, then the ``full`` stages from its plan): (best allocation or None, stage
-    records)."""
+    records). ``channel``: plan on its average model
+    (:func:`~coisac_env.physics.channels.expected.planning_channel`); None: the paper's."""
     import dataclasses
     import time
 
@@ -167,13 +314,14 @@ def _search_levels(scenario, cfg, level, extra, search_log):
     cfg = SCHEMES[cfg] if isinstance(cfg, str) else cfg
     t0 = time.perf_counter()
     seed, stages, found = None, [], None
-    for lv in ("fast",) if level == "fast" else ("fast", "full"):
-        opts = SearchOptions.level(lv)
-        left = opts.time_limit_s - (time.perf_counter() - t0)
-        opts = dataclasses.replace(opts, time_limit_s=max(left, 0.0))
-        found = run_search(scenario, cfg, opts, log=search_log, starts=extra if found is None else (), seed=seed)
-        stages += [{**st, "level": lv} for st in found.stages]
-        seed = found.allocation or seed
+    with planning_channel(channel):
+        for lv in ("fast",) if level == "fast" else ("fast", "full"):
+            opts = SearchOptions.level(lv)
+            left = opts.time_limit_s - (time.perf_counter() - t0)
+            opts = dataclasses.replace(opts, time_limit_s=max(left, 0.0))
+            found = run_search(scenario, cfg, opts, log=search_log, starts=extra if found is None else (), seed=seed)
+            stages += [{**st, "level": lv} for st in found.stages]
+            seed = found.allocation or seed
     return seed, stages
 
 
