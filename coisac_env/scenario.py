@@ -181,8 +181,10 @@ CHANNEL_MODELS = ("paper", "rician", "3gpp-uma-av")
 class ChannelConfig:
     """The channel and sensing model the plans are evaluated under (``docs/channels.md``).
 
-    The optimizer and the environments plan on the paper's model; a random model is drawn by
-    :func:`coisac_env.physics.stochastic.evaluate_draws` (``coisac evaluate --draws N``).
+    A random model is drawn by :func:`coisac_env.physics.stochastic.evaluate_draws`
+    (``coisac evaluate --draws N``) and by the environments (per slot or per episode); the
+    optimizer plans on the paper's model, or with ``plan_model="average"`` on this model's
+    average (:mod:`coisac_env.physics.channels.expected`).
 
     Attributes:
         model: ``paper`` (MODEL.md: beta0 / D^2, line of sight), ``rician`` (the paper's path
