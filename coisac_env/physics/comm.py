@@ -48,6 +48,7 @@ def channel_gains(
     geometry: SlotGeometry | None = None,
     link_gain: np.ndarray | None = None,
     beam_traj: np.ndarray | None = None,
+    bs_xy: np.ndarray | None = None,
 ) -> np.ndarray:
     """All BS-to-UAV gains under MRT beamforming.
 
@@ -60,6 +61,8 @@ def channel_gains(
             draw, :mod:`coisac_env.physics.channels`); None: the paper's model.
         beam_traj: optional (..., N, M, K, 2) positions BS m's beams toward each UAV point at
             (imperfect CSI); None: at the true positions (MODEL.md).
+        bs_xy: with ``beam_traj``, the BS positions of ``geometry`` when they are not the
+            scenario's: (M, 2) or (..., N, M, 2) (the batched simulator's layouts).
 
     Returns:
         gains: (..., N, M, K, K) linear; gains[..., n, m, k, i] = |h_mk^H w^c_mi|^2 is the gain
@@ -71,7 +74,7 @@ def channel_gains(
     if link_gain is not None:
         beta = beta * link_gain
     if beam_traj is not None:
-        return _mismatched_gains(geo, beta, np.asarray(beam_traj, dtype=float), scenario)
+        return _mismatched_gains(geo, beta, np.asarray(beam_traj, dtype=float), scenario, bs_xy)
     arr = scenario.array
     m, k = beta.shape[-2:]
     out = np.empty((*beta.shape, k))
@@ -87,16 +90,23 @@ def channel_gains(
     return out
 
 
-def _mismatched_gains(geo: SlotGeometry, beta: np.ndarray, beam_traj: np.ndarray, scenario: Scenario) -> np.ndarray:
+def _mismatched_gains(
+    geo: SlotGeometry, beta: np.ndarray, beam_traj: np.ndarray, scenario: Scenario, bs_xy: np.ndarray | None = None
+) -> np.ndarray:
     """beta_mk |a_mk^H a(beam_mi)|^2 / Np with beams at other positions than the UAVs (imperfect CSI).
 
     ``beam_traj``: (..., N, M, K, 2); BS m's beam toward UAV i points at beam_traj[..., m, i].
+    ``bs_xy``: (M, 2) or (..., N, M, 2) BS positions (default: the scenario's).
     """
     arr = scenario.array
     m = beta.shape[-2]
     # direction cosines of each BS's own estimates: BS m as the only BS of leading row m
     per_bs = np.moveaxis(beam_traj, -3, 0)  # (M, ..., N, K, 2)
-    bs = scenario.bs_xy.reshape(m, *([1] * (per_bs.ndim - 3)), 1, 2)  # (M, 1.., 1, 2)
+    if bs_xy is None or np.ndim(bs_xy) == 2:
+        xy = scenario.bs_xy if bs_xy is None else np.asarray(bs_xy, dtype=float)
+        bs = xy.reshape(m, *([1] * (per_bs.ndim - 3)), 1, 2)  # (M, 1.., 1, 2)
+    else:  # a layout per leading row: (..., N, M, 2) -> (M, ..., N, 1, 2)
+        bs = np.moveaxis(np.broadcast_to(bs_xy, (*per_bs.shape[1:-2], m, 2)), -2, 0)[..., None, :]
     phi, omega, _ = direction_cosines(per_bs, bs, scenario.altitudes)  # (M, ..., N, 1, K)
     phi, omega = np.moveaxis(phi[..., 0, :], 0, -2), np.moveaxis(omega[..., 0, :], 0, -2)  # (..., N, M, K)
     beams = direction_phases(phi, omega, arr)  # (8, ..., N, M, K)

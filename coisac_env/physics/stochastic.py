@@ -15,15 +15,15 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from coisac_env.physics.channels import draw_channel
+from coisac_env.physics.channels import ChannelDraw, draw_channel
 from coisac_env.physics.comm import channel_gains, comm_sinr, uav_rates
 from coisac_env.physics.constraints import REL_TOL
-from coisac_env.physics.geometry import slot_geometry
+from coisac_env.physics.geometry import SlotGeometry, slot_geometry
 from coisac_env.physics.metrics import flat_beams
 from coisac_env.physics.sensing import sensing_coefficients, sensing_sinr, slot_mi
 from coisac_env.scenario import Scenario
 
-__all__ = ["StochasticEvaluation", "evaluate_draws", "mean_interval"]
+__all__ = ["StochasticEvaluation", "draw_metrics", "evaluate_draws", "mean_interval"]
 
 
 def mean_interval(values: np.ndarray, level: float = 0.95) -> tuple[float, float]:
@@ -75,6 +75,33 @@ class StochasticEvaluation:
         }  # fmt: skip
 
 
+def draw_metrics(
+    scenario: Scenario,
+    traj: np.ndarray,
+    delta: np.ndarray,
+    comm_power: np.ndarray,
+    sensing_power: np.ndarray,
+    draw: ChannelDraw,
+    geometry: SlotGeometry | None = None,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Per-slot figures of a fixed plan under one realization ``draw``.
+
+    Args:
+        traj: (N, K, 2) metres; delta: (N,); comm_power: (N, M, K) W; sensing_power: (N, M, B) W.
+        draw: a :class:`~coisac_env.physics.channels.ChannelDraw` of the trajectory.
+        geometry: optional :func:`~coisac_env.physics.geometry.slot_geometry` of ``traj``.
+
+    Returns:
+        (rate (N, K) bits/s/Hz, (1 - delta) log2(1 + gamma_k); radar MI (N,) bits): the
+        physics' own functions with the draw's factors.
+    """
+    geo = slot_geometry(traj, scenario) if geometry is None else geometry
+    gains = channel_gains(traj, scenario, geo, link_gain=draw.link_gain, beam_traj=draw.beam_traj)
+    rate = uav_rates(comm_sinr(gains, comm_power, scenario.noise_uav_w), delta)
+    coef = sensing_coefficients(traj, scenario, geometry=geo, leg_gain=draw.leg_gain, target_gain=draw.target_gain)
+    return rate, slot_mi(sensing_sinr(coef, sensing_power), delta)
+
+
 def evaluate_draws(
     scenario: Scenario,
     traj: np.ndarray,
@@ -107,11 +134,8 @@ def evaluate_draws(
     with np.errstate(over="ignore", invalid="ignore", divide="ignore", under="ignore"):
         for d, child in enumerate(children):
             draw = draw_channel(traj, scenario, np.random.default_rng(child), geo)
-            gains = channel_gains(traj, scenario, geo, link_gain=draw.link_gain, beam_traj=draw.beam_traj)
-            rates[d] = uav_rates(comm_sinr(gains, comm_power, scenario.noise_uav_w), delta).sum()
-            coef = sensing_coefficients(traj, scenario, geometry=geo, leg_gain=draw.leg_gain,
-                                        target_gain=draw.target_gain)  # fmt: skip
-            mis[d] = slot_mi(sensing_sinr(coef, sp), delta).sum()
+            rate, mi = draw_metrics(scenario, traj, delta, comm_power, sp, draw, geo)
+            rates[d], mis[d] = rate.sum(), mi.sum()
     from dataclasses import asdict
 
     return StochasticEvaluation(asdict(scenario.channel), int(seed), rates, mis, scenario.mi_min_bits)

@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["k_factor_linear", "rician_power"]
+__all__ = ["k_factor_linear", "rician_normals", "rician_power", "rician_power_from"]
 
 
 def k_factor_linear(elevation_rad: np.ndarray, k0_db: float, k90_db: float | None) -> np.ndarray:
@@ -22,11 +22,23 @@ def k_factor_linear(elevation_rad: np.ndarray, k0_db: float, k90_db: float | Non
     return 10.0 ** (k_db / 10.0)
 
 
-def rician_power(k_factor: np.ndarray, rng: np.random.Generator) -> np.ndarray:
-    """One draw of |h|^2 per link (K linear, any shape): mean 1, Rician with that K-factor."""
+def rician_normals(shape: tuple[int, ...], rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    """The random numbers of one fading draw: two standard normal arrays of ``shape`` (real
+    part first, then imaginary part)."""
+    return rng.standard_normal(shape), rng.standard_normal(shape)
+
+
+def rician_power_from(k_factor: np.ndarray, re_normal: np.ndarray, im_normal: np.ndarray) -> np.ndarray:
+    """|h|^2 per link from K (linear) and the normals of :func:`rician_normals` (broadcastable)."""
     k = np.asarray(k_factor, dtype=float)
     los = np.sqrt(k / (k + 1.0))
     scatter = np.sqrt(0.5 / (k + 1.0))
-    re = los + scatter * rng.standard_normal(k.shape)
-    im = scatter * rng.standard_normal(k.shape)
+    re = los + scatter * re_normal
+    im = scatter * im_normal
     return re * re + im * im
+
+
+def rician_power(k_factor: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    """One draw of |h|^2 per link (K linear, any shape): mean 1, Rician with that K-factor."""
+    k = np.asarray(k_factor, dtype=float)
+    return rician_power_from(k, *rician_normals(k.shape, rng))

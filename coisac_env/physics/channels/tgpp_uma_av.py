@@ -37,6 +37,8 @@ __all__ = [
     "shadowing_std_db",
     "free_space_loss_db",
     "excess_loss_db",
+    "excess_loss_from",
+    "large_scale_variates",
 ]
 
 #: h_UT range of the aerial UMa model, metres (lower bound open).
@@ -87,6 +89,32 @@ def free_space_loss_db(d_3d: np.ndarray, fc_ghz: float) -> np.ndarray:
     return 20.0 * np.log10(4.0 * np.pi * np.asarray(d_3d, dtype=float) * fc_ghz * 1e9 / SPEED_OF_LIGHT)
 
 
+def large_scale_variates(
+    shape: tuple[int, ...], rng: np.random.Generator, shadowing: bool = True
+) -> tuple[np.ndarray, np.ndarray | None]:
+    """The random numbers of one draw of ``shape`` links: uniforms in [0, 1) that decide the
+    LoS states, then (with ``shadowing``) standard normals of the shadowing, else None."""
+    uniform = rng.random(shape)
+    return uniform, (rng.standard_normal(shape) if shadowing else None)
+
+
+def excess_loss_from(
+    d_3d: np.ndarray, h_ut: np.ndarray, fc_ghz: float, uniform: np.ndarray, normal: np.ndarray | None
+) -> tuple[np.ndarray, np.ndarray]:
+    """The excess loss over free space (dB) and the LoS state of every link from the variates
+    of :func:`large_scale_variates` (broadcastable against ``d_3d``): LoS where
+    uniform < P_LOS(d_2D, h_UT), shadowing sigma(h_UT, LoS) * normal dB (none if normal is None)."""
+    d = np.asarray(d_3d, dtype=float)
+    h = np.broadcast_to(np.asarray(h_ut, dtype=float), d.shape)
+    check_heights(h)
+    d_2d = np.sqrt(np.maximum(d * d - h * h, 0.0))
+    los = uniform < los_probability(d_2d, h)
+    pl = np.where(los, path_loss_los_db(d, fc_ghz), path_loss_nlos_db(d, h, fc_ghz))
+    if normal is not None:
+        pl = pl + shadowing_std_db(h, los) * normal
+    return pl - free_space_loss_db(d, fc_ghz), los
+
+
 def excess_loss_db(
     d_3d: np.ndarray, h_ut: np.ndarray, fc_ghz: float, rng: np.random.Generator, shadowing: bool = True
 ) -> tuple[np.ndarray, np.ndarray]:
@@ -103,11 +131,5 @@ def excess_loss_db(
         (loss_db, los): each of ``d_3d``'s shape; loss_db = PL - FSPL (+ X_sigma), dB.
     """
     d = np.asarray(d_3d, dtype=float)
-    h = np.broadcast_to(np.asarray(h_ut, dtype=float), d.shape)
-    check_heights(h)
-    d_2d = np.sqrt(np.maximum(d * d - h * h, 0.0))
-    los = rng.random(d.shape) < los_probability(d_2d, h)
-    pl = np.where(los, path_loss_los_db(d, fc_ghz), path_loss_nlos_db(d, h, fc_ghz))
-    if shadowing:
-        pl = pl + shadowing_std_db(h, los) * rng.standard_normal(d.shape)
-    return pl - free_space_loss_db(d, fc_ghz), los
+    check_heights(np.broadcast_to(np.asarray(h_ut, dtype=float), d.shape))
+    return excess_loss_from(d, h_ut, fc_ghz, *large_scale_variates(d.shape, rng, shadowing))
