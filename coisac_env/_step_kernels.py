@@ -410,7 +410,7 @@ def slot_physics(
     pos, bs, alt, phase_half, nx_f, ny_f, nx, ny, inv_np, beta0, weights, radar_gain,
     p_comm, noise_uav, subsets, starts, comm_iters, optimized, delta, budget_num, delta_floor, noise_bs, rounds,
     phi, omega, dist, phases, sq, beta, inv_d2, gains, signal, cross, comm, comm_val, budget, sense, sense_val,
-    sinr_s,
+    sinr_s, link, leg, rho_sqrt,
 ):  # fmt: skip
     """One slot of every environment up to the sensing SINRs, in one call, serial loops: the
     compiled loops that :meth:`coisac_env.sim.Simulator.step` reaches through
@@ -436,6 +436,12 @@ def slot_physics(
         phi, omega, dist, sq, beta, inv_d2: (E, M, K) scratch and outputs; phases: (8, E M K);
             gains: (E, M, K, K); signal, sense, sinr_s: (E, M, B); cross: (E, M, M, B);
             comm: (E, M, K) W; comm_val, budget, sense_val: (E,). All written.
+        link, leg: (E, M, K) a channel model's power factors on beta_mk and on the radar legs'
+            1 / D_mk^2, and rho_sqrt: (E, K) the square roots of a Swerling I draw's RCS
+            factors (:mod:`coisac_env.physics.channels`), applied as ``channel_gains(link_gain=)``
+            and ``sensing_coefficients(leg_gain=, target_gain=)`` apply them (the same products,
+            in the same order); each an empty array (first axis 0) for the paper's model, which
+            then runs exactly as without them.
     """
     _phys.cosines_table(pos, bs, alt, phi, omega, dist)
     _phys.phases_table(phi.reshape(-1), omega.reshape(-1), phase_half, phase_half, nx_f, ny_f, phases)
@@ -445,6 +451,19 @@ def slot_physics(
         sq1[i] = d[i] * d[i]
         beta1[i] = beta0 / sq1[i]
         inv1[i] = 1.0 / sq1[i]
+    if link.shape[0] > 0:  # a channel draw (see the docstring); skipped for the paper's model
+        link1 = link.reshape(-1)
+        for i in range(d.shape[0]):
+            beta1[i] = beta1[i] * link1[i]
+    if leg.shape[0] > 0:
+        leg1 = leg.reshape(-1)
+        for i in range(d.shape[0]):
+            inv1[i] = inv1[i] * leg1[i]
+    if rho_sqrt.shape[0] > 0:
+        for e in range(inv_d2.shape[0]):
+            for m in range(inv_d2.shape[1]):
+                for k in range(inv_d2.shape[2]):
+                    inv_d2[e, m, k] = inv_d2[e, m, k] * rho_sqrt[e, k]
     _phys.pair_gain_table(phases, beta, nx, ny, inv_np, gains)
     _phys.coefficient_table(phases, inv_d2, weights, nx, ny, inv_np, radar_gain, signal, cross)
     if optimized:

@@ -16,7 +16,7 @@ from coisac_env.allocation import POWER_MODES
 from coisac_env.errors import InputError
 from coisac_env.plan import Plan
 from coisac_env.scenario import Scenario, get_scenario
-from coisac_env.sim import REPLAY_MODES, Randomizer, Simulator, SlotResult, mi_shield_mode
+from coisac_env.sim import CHANNEL_REDRAW_MODES, REPLAY_MODES, Randomizer, Simulator, SlotResult, mi_shield_mode
 
 __all__ = [
     "CoISACEnv",
@@ -40,7 +40,7 @@ POS_BOUND = 10.0
 
 #: The keyword options of every view of the simulator (CoISAC-v0, the PettingZoo env, the VecEnvs).
 ENV_OPTIONS = ("scenario", "mi_min_bits", "power", "mi_shield", "randomize", "render_mode", "replay", "replay_mode",
-               "rate_scale", "separation_penalty", "mi_penalty")  # fmt: skip
+               "rate_scale", "separation_penalty", "mi_penalty", "channel_redraw")  # fmt: skip
 RENDER_MODES = ("rgb_array",)
 
 
@@ -71,7 +71,8 @@ def check_env_options(options: Mapping[str, Any], extra: tuple[str, ...] = ()) -
             neither a bool nor a mode of :data:`coisac_env.sim.MI_SHIELD_MODES`, a
             ``randomize`` that is neither a bool nor a :class:`~coisac_env.sim.Randomizer`, or a
             ``mi_min_bits``, ``rate_scale``, ``separation_penalty`` or ``mi_penalty`` that is not a finite number >= 0
-            (``mi_min_bits`` and ``rate_scale`` may be None: the defaults).
+            (``mi_min_bits`` and ``rate_scale`` may be None: the defaults), or a
+            ``channel_redraw`` not in :data:`coisac_env.sim.CHANNEL_REDRAW_MODES`.
     """
     for name, value in options.items():
         if name not in ENV_OPTIONS and name not in extra:
@@ -85,6 +86,10 @@ def check_env_options(options: Mapping[str, Any], extra: tuple[str, ...] = ()) -
         raise InputError(f"render_mode: expected one of {', '.join(RENDER_MODES)} or None, got {o['render_mode']!r}")
     if "mi_shield" in o:
         mi_shield_mode(o["mi_shield"])
+    if "channel_redraw" in o and (not isinstance(o["channel_redraw"], str) or o["channel_redraw"] not in
+                                  CHANNEL_REDRAW_MODES):  # fmt: skip
+        raise InputError(f"channel_redraw: expected one of {', '.join(CHANNEL_REDRAW_MODES)}, "
+                         f"got {o['channel_redraw']!r}")  # fmt: skip
     if "randomize" in o and not isinstance(o["randomize"], (bool, np.bool_, Randomizer)):
         raise InputError(f"randomize: expected true, false or a Randomizer, got {o['randomize']!r}")
     if o.get("replay") is not None and not isinstance(o["replay"], (Plan, Mapping)):
@@ -117,7 +122,7 @@ def resolve_scenario(scenario: str | Scenario) -> Scenario:
 
 #: The keyword options of :func:`make_simulator` (the rest of an env's options are reward weights
 #: and view settings); the batched views pick these out of their keyword arguments.
-SIM_OPTIONS = ("scenario", "mi_min_bits", "power", "mi_shield", "randomize", "replay", "replay_mode")
+SIM_OPTIONS = ("scenario", "mi_min_bits", "power", "mi_shield", "randomize", "replay", "replay_mode", "channel_redraw")
 
 
 def make_simulator(
@@ -129,6 +134,7 @@ def make_simulator(
     randomize: bool | Randomizer = False,
     replay: Plan | dict | None = None,
     replay_mode: str = "powers",
+    channel_redraw: str = "slot",
 ) -> Simulator:
     """The :class:`~coisac_env.sim.Simulator` every env builds from its keyword arguments."""
     sc = resolve_scenario(scenario)
@@ -144,6 +150,7 @@ def make_simulator(
         replay=replay,
         replay_mode=replay_mode,
         randomizer=randomizer,
+        channel_redraw=channel_redraw,
     )
 
 
@@ -369,7 +376,7 @@ class CoISACEnv(gym.Env):
 
     ``gym.make("CoISAC-v0", scenario="paper-1", mi_min_bits=None, power="optimized",
     mi_shield=False, randomize=False, render_mode=None, replay=None, replay_mode="powers",
-    rate_scale=None, separation_penalty=1.0, mi_penalty=50.0)``
+    rate_scale=None, separation_penalty=1.0, mi_penalty=50.0, channel_redraw="slot")``
 
     * ``scenario``: a preset name (``paper-1``, ``paper-2``), a scenario/plan JSON path or a
       :class:`~coisac_env.scenario.Scenario`.
@@ -382,6 +389,10 @@ class CoISACEnv(gym.Env):
     * ``replay``: a :class:`~coisac_env.plan.Plan` (or its dict): delta and powers come from
       it; with ``replay_mode="full"`` the trajectory too (actions ignored).
     * ``rate_scale``, ``separation_penalty``, ``mi_penalty``: the reward weights (finite, >= 0).
+    * ``channel_redraw``: with a random ``scenario.channel`` (``--set channel.model=rician``),
+      ``"slot"`` (fresh random numbers every slot) or ``"episode"`` (one set per episode);
+      drawn from the generator seeded by ``reset(seed=...)`` (docs/channels.md, "In the
+      environments"). The paper's model draws nothing.
 
     An unknown option or a bad value (``power="foo"``, ``mi_min_bits=nan``, ``mi_penalty=inf``)
     raises :class:`~coisac_env.errors.InputError` naming it (:func:`check_env_options`).
@@ -406,15 +417,18 @@ class CoISACEnv(gym.Env):
         rate_scale: float | None = None,
         separation_penalty: float = 1.0,
         mi_penalty: float = 50.0,
+        channel_redraw: str = "slot",
         **unknown: Any,
     ) -> None:
         check_env_options({
             "mi_min_bits": mi_min_bits, "power": power, "mi_shield": mi_shield, "randomize": randomize,
             "render_mode": render_mode, "replay": replay, "replay_mode": replay_mode, "rate_scale": rate_scale,
-            "separation_penalty": separation_penalty, "mi_penalty": mi_penalty, **unknown,
+            "separation_penalty": separation_penalty, "mi_penalty": mi_penalty, "channel_redraw": channel_redraw,
+            **unknown,
         })  # fmt: skip
         self.render_mode = render_mode
-        self.sim = make_simulator(scenario, 1, mi_min_bits, power, mi_shield, randomize, replay, replay_mode)
+        self.sim = make_simulator(scenario, 1, mi_min_bits, power, mi_shield, randomize, replay, replay_mode,
+                                  channel_redraw=channel_redraw)  # fmt: skip
         sc = self.sim.scenario
         self.rate_scale = 1.0 / (10.0 * sc.num_uavs) if rate_scale is None else float(rate_scale)
         self.separation_penalty = float(separation_penalty)

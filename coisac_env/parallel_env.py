@@ -137,7 +137,7 @@ class CoISACParallelEnv(ParallelEnv):
 
     Args: as :class:`coisac_env.gym_env.CoISACEnv` (``scenario``, ``mi_min_bits``, ``power``,
     ``mi_shield``, ``randomize``, ``render_mode``, ``replay``, ``replay_mode``,
-    ``rate_scale``, ``separation_penalty``, ``mi_penalty``).
+    ``rate_scale``, ``separation_penalty``, ``mi_penalty``, ``channel_redraw``).
 
     Every agent receives the same team reward (CoISAC-v0's reward); ``infos`` carry
     CoISAC-v0's info for every agent; all agents terminate together after N steps and
@@ -159,14 +159,17 @@ class CoISACParallelEnv(ParallelEnv):
         rate_scale: float | None = None,
         separation_penalty: float = 1.0,
         mi_penalty: float = 50.0,
+        channel_redraw: str = "slot",
         **unknown: Any,
     ) -> None:
         check_env_options({
             "mi_min_bits": mi_min_bits, "power": power, "mi_shield": mi_shield, "randomize": randomize,
             "render_mode": render_mode, "replay": replay, "replay_mode": replay_mode, "rate_scale": rate_scale,
-            "separation_penalty": separation_penalty, "mi_penalty": mi_penalty, **unknown,
+            "separation_penalty": separation_penalty, "mi_penalty": mi_penalty, "channel_redraw": channel_redraw,
+            **unknown,
         })  # fmt: skip
-        self.sim = make_simulator(scenario, 1, mi_min_bits, power, mi_shield, randomize, replay, replay_mode)
+        self.sim = make_simulator(scenario, 1, mi_min_bits, power, mi_shield, randomize, replay, replay_mode,
+                                  channel_redraw=channel_redraw)  # fmt: skip
         sc = self.sim.scenario
         self.render_mode = render_mode
         self.rate_scale = 1.0 / (10.0 * sc.num_uavs) if rate_scale is None else float(rate_scale)

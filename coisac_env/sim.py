@@ -52,6 +52,8 @@ from coisac_env.allocation import (
 )
 from coisac_env.errors import InputError
 from coisac_env.physics import _kernels as _physics_kernels
+from coisac_env.physics.channels import ChannelDraw, ChannelVariates, apply_variates, draw_variates
+from coisac_env.physics.channels.csi import estimated_gains
 from coisac_env.physics.comm import channel_gains, comm_sinr, uav_rates
 from coisac_env.physics.geometry import codebook_directions, slot_geometry
 from coisac_env.physics.sensing import SensingCoefficients, sensing_coefficients, sensing_sinr, slot_mi
@@ -65,6 +67,7 @@ __all__ = [
     "project_two_discs",
     "REPLAY_MODES",
     "MI_SHIELD_MODES",
+    "CHANNEL_REDRAW_MODES",
     "mi_shield_mode",
 ]
 
@@ -72,6 +75,10 @@ REPLAY_MODES = ("powers", "full")
 #: The MI shield's modes: ``off``, ``latest`` (latest-safe, the default of ``mi_shield=True``)
 #: and ``paced`` (the earlier front-loaded pacing, kept for comparison).
 MI_SHIELD_MODES = ("off", "latest", "paced")
+#: When the environments draw the random numbers of ``scenario.channel`` (docs/channels.md,
+#: "In the environments"): fresh ones for every slot (the default, as ``evaluate_draws``) or one
+#: set per episode, applied at every slot's geometry.
+CHANNEL_REDRAW_MODES = ("slot", "episode")
 
 
 def mi_shield_mode(value: bool | str) -> str:
@@ -204,6 +211,9 @@ class Simulator:
             ``"full"`` (the trajectory from the plan too; actions ignored).
         randomizer: per-reset start/end (and BS) randomization, or None.
         comm_iterations, comm_starts: the optimized communication allocator's effort.
+        channel_redraw: with a random ``scenario.channel``, ``"slot"`` (fresh random numbers
+            every slot) or ``"episode"`` (one set per episode, applied at each slot's geometry);
+            see :meth:`_channel_reset`. Ignored for the paper's model.
 
     State (all with the environment axis first): ``pos`` (E, K, 2) m, ``bs`` (E, M, 2) m (the
     BS layout of each environment: the scenario's, or drawn by the randomizer), ``slot`` (E,),
@@ -238,6 +248,7 @@ class Simulator:
         comm_iterations: int = 8,
         comm_starts: int = 2,
         separation_shield: bool = True,
+        channel_redraw: str = "slot",
     ) -> None:
         if power not in POWER_MODES:
             raise InputError(f"power: expected one of {POWER_MODES}, got {power!r}")
@@ -301,6 +312,7 @@ class Simulator:
         # the latest-safe MI shield's backup waypoints (E, C, K, 2), set at reset
         self._waypoints = np.zeros((e, len(self.BACKUPS), k, 2))
         self._best_backup = np.full(e, self.BACKUPS.index("visit"))
+        self._channel_init(channel_redraw)
         self.reset()
 
     # --- state ---------------------------------------------------------------------------
@@ -338,6 +350,7 @@ class Simulator:
         self.total_rate[idx] = 0.0
         self.last_rate[idx] = 0.0
         self.last_delta[idx] = 0.0
+        self._channel_reset(idx, rngs)
         self._set_waypoints(idx)
         # history_* rows are not cleared: slots >= slot hold an earlier episode's values
 
@@ -492,7 +505,7 @@ class Simulator:
         policy would split over threads (there each kernel's threaded variant is faster than
         one parallel loop over the environments running the whole slot: measured 24k against
         14k env-steps/s at 256 envs, two threads)."""
-        if self.replay is not None or self.mi_shield:
+        if self.replay is not None or self.mi_shield or not self._channel_compiled():
             return None
         if self._fast is None or self._fast["power"] != self.power:
             self._fast = self._fast_buffers()
@@ -500,7 +513,7 @@ class Simulator:
         if self.n_envs >= f["threaded_from"] and _kernel_calls.num_threads() > 1:
             return None
         pos = np.ascontiguousarray(self.pos, dtype=np.float64)  # no copy: it always is
-        _kernels.slot_physics(pos, self.bs, *f["consts"], delta, *f["after_delta"])
+        _kernels.slot_physics(pos, self.bs, *f["consts"], delta, *f["after_delta"], *self._channel_factors())
         return f["result"]
 
     # --- one slot ------------------------------------------------------------------------
@@ -570,8 +583,12 @@ class Simulator:
             delta = self.replay.delta[n]
         # fmax/fmin: NaN reads as 0 (as non-finite velocities do), so delta is always in [0, 1]
         delta = np.fmin(np.fmax(np.asarray(delta, dtype=float).reshape(self.n_envs), 0.0), 1.0)
+        geo = self._channel_slot(n)  # this slot's channel realization, if scenario.channel is random
         fast = self._fast_slot(delta)
-        if fast is None:
+        alloc_gains = None  # the gains the comm allocator sees, when not the true ones (CSI error)
+        if fast is None and self._draw is not None:
+            gains, coef, alloc_gains = self._channel_slot_gains(geo)
+        elif fast is None:
             # the environments' current positions (E, K, 2) take the place of the slot axis
             geo = slot_geometry(self.pos, sc, self.bs)  # shared by the comm and the sensing gains
             gains = channel_gains(self.pos, sc, geo)  # (E, M, K, K)
@@ -595,7 +612,7 @@ class Simulator:
             comm = self.replay.comm_power[n]
             sense = self._replay_sense[n]
         elif fast is None:
-            comm = self._comm(gains)
+            comm = self._comm(gains if alloc_gains is None else alloc_gains)
             if self.mi_shield:
                 ones = np.ones(self.n_envs)
                 sense1 = self._sensing(coef, ones)
@@ -697,6 +714,111 @@ class Simulator:
             nxt[stuck] = step_to
             need[stuck] = np.maximum(remaining[stuck] - keep * (own[np.arange(len(stuck)), best] - here), 0.0)
         return need, nxt, shield_m
+
+    # --- channel realizations (scenario.channel; docs/channels.md, "In the environments") ---
+    def _channel_init(self, redraw: str) -> None:
+        """Check ``channel_redraw`` and prepare the channel's state (the random numbers are
+        drawn at every reset, :meth:`_channel_reset`)."""
+        if not isinstance(redraw, str) or redraw not in CHANNEL_REDRAW_MODES:
+            raise InputError(f"channel_redraw: expected one of {', '.join(CHANNEL_REDRAW_MODES)}, got {redraw!r}")
+        self.channel_redraw = redraw
+        #: True when ``scenario.channel`` is random: then every step applies a realization.
+        self.channel_random = self.scenario.channel.random
+        self._variates: ChannelVariates | None = None  # per field (E, S, ...), S = N ("slot") or 1
+        self._draw: ChannelDraw | None = None  # the current slot's realization, fields (E, ...)
+        self._channel_rng = np.random.default_rng()  # for resets without generators
+        #: The realizations of the slots played, fields (E, N, ...) (None: the paper's model).
+        self.history_channel: ChannelDraw | None = None
+        self._no_channel = (np.empty((0, 0, 0)), np.empty((0, 0, 0)), np.empty((0, 0)))
+
+    def _channel_reset(self, idx: np.ndarray, rngs) -> None:
+        """Draw the random numbers of the new episodes of environments ``idx``.
+
+        :func:`~coisac_env.physics.channels.draw_variates` for slots (N,) with
+        ``channel_redraw="slot"`` (independent per slot: slot n's realization is slot n of
+        ``draw_channel`` of the episode's trajectory with the same generator state), or (1,)
+        with ``"episode"`` (the same numbers at every slot: Rician block fading, the 3GPP
+        LoS variate and shadowing, a CSI position error and the RCS factors held for the
+        episode; the factors still follow each slot's geometry). Drawn from the environment's
+        generator (after the randomizer), so the same reset seed gives the same realization;
+        nothing is drawn for the paper's model (its generator stream is untouched).
+        """
+        if not self.channel_random:
+            return
+        if rngs is None or isinstance(rngs, np.random.Generator):
+            gens = [self._channel_rng if rngs is None else rngs] * self.n_envs
+        else:
+            gens = [self._channel_rng if g is None else g for g in rngs]
+        length = self.num_slots if self.channel_redraw == "slot" else 1
+        for i in idx:
+            v = draw_variates((length,), self.scenario, gens[i])
+            if self._variates is None:
+                self._variates = ChannelVariates(*(None if a is None else np.zeros((self.n_envs, *a.shape)) for a in v))
+            for store, a in zip(self._variates, v, strict=True):
+                if a is not None:
+                    store[i] = a
+
+    def _channel_slot(self, n: np.ndarray):
+        """Set this slot's realization of every environment (``self._draw``; recorded in
+        :attr:`history_channel`) from the episode's random numbers at the current positions.
+        Returns the geometry it used (None when the model needs none or is the paper's)."""
+        self._draw = None
+        if not self.channel_random:
+            return None
+        sc, rows = self.scenario, self._rows
+        col = n if self.channel_redraw == "slot" else np.zeros_like(n)
+        v = ChannelVariates(*(None if a is None else a[rows, col] for a in self._variates))
+        geo = slot_geometry(self.pos, sc, self.bs) if sc.channel.model != "paper" else None
+        draw = apply_variates(v, self.pos, sc, geo)
+        if self.history_channel is None:
+            n_slots = self.num_slots
+            self.history_channel = ChannelDraw(
+                *(None if a is None else np.zeros((self.n_envs, n_slots, *a.shape[1:])) for a in draw)
+            )
+        for store, a in zip(self.history_channel, draw, strict=True):
+            if a is not None:
+                store[rows, n] = a
+        self._draw = draw
+        return geo
+
+    def _channel_compiled(self) -> bool:
+        """False when this slot's draw needs the Python path: a CSI error (allocation on the
+        estimates, mispointed beams) or a Swerling II target (an RCS per beam dwell)."""
+        d = self._draw
+        return d is None or (d.beam_traj is None and (d.target_gain is None or d.target_gain.ndim == 2))
+
+    def _channel_factors(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The channel inputs of :func:`coisac_env._step_kernels.slot_physics`: link (E, M, K),
+        leg (E, M, K) and sqrt(rho) (E, K), empty arrays where the draw has none."""
+        d = self._draw
+        if d is None:
+            return self._no_channel
+        none = self._no_channel
+        link = none[0] if d.link_gain is None else np.ascontiguousarray(d.link_gain, dtype=np.float64)
+        leg = none[1] if d.leg_gain is None else np.ascontiguousarray(d.leg_gain, dtype=np.float64)
+        rho = none[2] if d.target_gain is None else np.ascontiguousarray(np.sqrt(d.target_gain), dtype=np.float64)
+        return link, leg, rho
+
+    def _channel_slot_gains(self, geo):
+        """(true gains (E, M, K, K), sensing coefficients, the gains the comm allocator sees or
+        None) of the current slot under its draw, on the Python path. With a CSI error the
+        beams point at each BS's estimates (the true, mispointed gains give the rates) and the
+        allocator sees :func:`~coisac_env.physics.channels.csi.estimated_gains`."""
+        sc, d = self.scenario, self._draw
+        geo = slot_geometry(self.pos, sc, self.bs) if geo is None else geo
+        gains = channel_gains(self.pos, sc, geo, link_gain=d.link_gain, beam_traj=d.beam_traj, bs_xy=self.bs)
+        alloc = None if d.beam_traj is None else estimated_gains(d.beam_traj, sc, self.bs, d.link_gain)
+        coef = sensing_coefficients(self.pos, sc, self._codebook, geo, self._coef_buf, leg_gain=d.leg_gain,
+                                    target_gain=d.target_gain)  # fmt: skip
+        return gains, coef, alloc
+
+    def channel_draw(self, env: int = 0) -> ChannelDraw | None:
+        """Environment ``env``'s channel realization of its episode, fields with a slot axis
+        (N, ...) as :func:`~coisac_env.physics.channels.draw_channel` returns them (rows of
+        slots not yet played hold an earlier episode's); None for the paper's model."""
+        if self.history_channel is None:
+            return None
+        return ChannelDraw(*(None if a is None else a[env].copy() for a in self.history_channel))
 
     # --- plans ---------------------------------------------------------------------------
     def episode_scenario(self, env: int = 0) -> Scenario:

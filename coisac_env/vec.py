@@ -185,7 +185,7 @@ class CoISACVecEnv(_BatchedBase):
         n_envs: number of environments.
         **kwargs: CoISAC-v0's keyword arguments (``scenario``, ``mi_min_bits``, ``power``,
             ``mi_shield``, ``randomize``, ``replay``, ``replay_mode``, ``rate_scale``,
-            ``separation_penalty``, ``mi_penalty``); no rendering.
+            ``separation_penalty``, ``mi_penalty``, ``channel_redraw``); no rendering.
 
     ``infos[i]`` has ``sum_rate``, ``rate_per_uav``, ``mi_slot_bits``, ``mi_bits``, ``delta``,
     ``separation_m``, ``mi_shortfall_bits``, ``episode_sum_rate`` (CoISAC-v0's meanings),

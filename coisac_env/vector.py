@@ -19,7 +19,7 @@ with the same transitions as ``gym.vector.SyncVectorEnv`` of ``n`` CoISAC-v0 env
 
 Keyword arguments are CoISAC-v0's (``scenario``, ``mi_min_bits``, ``power``, ``mi_shield``,
 ``randomize``, ``replay``, ``replay_mode``, ``rate_scale``, ``separation_penalty``,
-``mi_penalty``), checked the same way; ``render_mode`` must be None. Actions are checked
+``mi_penalty``, ``channel_redraw``), checked the same way; ``render_mode`` must be None. Actions are checked
 before anything changes (shape ``(n, 2K + 1)`` exactly, real dtype, finite), as in the other
 views. ``reset(options=...)`` takes no options: anything but None or ``{}`` raises
 :class:`~coisac_env.errors.InputError` naming it.
