@@ -214,3 +214,104 @@ def test_cli_evaluate_draws(tmp_path, capsys):
     assert main(["evaluate", str(path), "--draws", "0"]) == 2
     assert main(["evaluate", str(path), "--channel", "model=nosuch"]) == 2
     assert "channel.model" in capsys.readouterr().err
+
+
+# --- the two-step draw the environments use (draw_variates, then apply_variates) -------------
+
+SPLIT_CHANNELS = [
+    {"model": "rician", "k_factor_db": 4.0, "k_factor_90_db": 12.0},
+    {"model": "3gpp-uma-av"},
+    {"model": "3gpp-uma-av", "shadowing": False, "csi_error_m": 2.0},
+    {"model": "rician", "swerling": 1},
+    {"swerling": 2, "csi_error_m": 1.0},
+]
+
+
+def _one_step_draw(traj, sc, rng):
+    """draw_channel as it was written before the split (commit ad8e4ae), the reference."""
+    from coisac_env.physics.geometry import slot_geometry
+
+    cfg = sc.channel
+    geo = slot_geometry(traj, sc)
+    alt = sc.altitudes
+    link = leg = None
+    if cfg.model == "rician":
+        elevation = np.arcsin(np.clip(alt / geo.dist, 0.0, 1.0))
+        k = fading.k_factor_linear(elevation, cfg.k_factor_db, cfg.k_factor_90_db)
+        los, scatter = np.sqrt(k / (k + 1.0)), np.sqrt(0.5 / (k + 1.0))
+        re = los + scatter * rng.standard_normal(k.shape)
+        im = scatter * rng.standard_normal(k.shape)
+        link = re * re + im * im
+    elif cfg.model == "3gpp-uma-av":
+        d = geo.dist
+        h = np.broadcast_to(alt, d.shape)
+        d_2d = np.sqrt(np.maximum(d * d - h * h, 0.0))
+        los = rng.random(d.shape) < tgpp_uma_av.los_probability(d_2d, h)
+        fc = carrier_ghz(sc)
+        pl = np.where(los, tgpp_uma_av.path_loss_los_db(d, fc), tgpp_uma_av.path_loss_nlos_db(d, h, fc))
+        if cfg.shadowing:
+            pl = pl + tgpp_uma_av.shadowing_std_db(h, los) * rng.standard_normal(d.shape)
+        link = leg = 10.0 ** (-(pl - tgpp_uma_av.free_space_loss_db(d, fc)) / 10.0)
+    beams = None
+    if cfg.csi_error_m > 0:
+        shape = (*traj.shape[:-2], sc.num_bs, *traj.shape[-2:])
+        beams = traj[..., None, :, :] + cfg.csi_error_m * rng.standard_normal(shape)
+    rcs = None
+    if cfg.swerling == 1:
+        rcs = rng.exponential(1.0, size=(*traj.shape[:-2], sc.num_uavs))
+    elif cfg.swerling == 2:
+        rcs = rng.exponential(1.0, size=(*traj.shape[:-2], sc.num_uavs, sc.num_beams))
+    return ChannelDraw(link, leg, rcs, beams)
+
+
+@pytest.mark.parametrize("channel", SPLIT_CHANNELS)
+def test_two_step_draw_equals_the_one_step_draw(channel):
+    sc = get_scenario("paper-1", **SMALL).with_overrides(channel=channel)
+    traj = greedy_trajectory(sc)
+    got = draw_channel(traj, sc, np.random.default_rng(17))
+    want = _one_step_draw(traj, sc, np.random.default_rng(17))
+    for a, b in zip(got, want, strict=True):
+        assert (a is None) == (b is None)
+        if b is not None:
+            np.testing.assert_array_equal(a, b)
+
+
+@pytest.mark.parametrize("channel", SPLIT_CHANNELS)
+def test_slot_n_of_a_draw_depends_only_on_slot_n(channel):
+    """What the envs rely on: the variates of slot n applied at slot n's positions alone give
+    slot n of the whole trajectory's draw."""
+    from coisac_env.physics.channels import apply_variates, draw_variates
+
+    sc = get_scenario("paper-1", **SMALL).with_overrides(channel=channel)
+    traj = greedy_trajectory(sc)
+    v = draw_variates((sc.num_slots,), sc, np.random.default_rng(3))
+    whole = apply_variates(v, traj, sc)
+    for n in (0, 3, sc.num_slots - 1):
+        part = apply_variates(type(v)(*(None if a is None else a[n : n + 1] for a in v)), traj[n : n + 1], sc)
+        for a, b in zip(part, whole, strict=True):
+            if b is not None:
+                np.testing.assert_allclose(a[0], b[n], rtol=1e-15, atol=0)
+
+
+def test_estimated_gains_at_the_true_positions_are_the_perfect_gains():
+    """csi.estimated_gains (what a BS allocates on) with estimates at the true positions equals
+    channel_gains bit for bit, with per-environment BS layouts too; and the mispointed gains of
+    channel_gains(beam_traj=, bs_xy=) with a layout per row equal those of a scenario with that layout."""
+    from coisac_env.physics.channels.csi import estimated_gains
+    from coisac_env.physics.geometry import slot_geometry
+
+    sc = get_scenario("paper-1", **SMALL)
+    rng = np.random.default_rng(8)
+    pos = greedy_trajectory(sc)[2:5]  # (E = 3, K, 2)
+    bs = sc.bs_xy + rng.uniform(-40, 40, (3, sc.num_bs, 2))
+    link = rng.uniform(0.5, 2.0, (3, sc.num_bs, sc.num_uavs))
+    true = channel_gains(pos, sc, slot_geometry(pos, sc, bs), link_gain=link)
+    est = np.broadcast_to(pos[:, None], (3, sc.num_bs, sc.num_uavs, 2))
+    np.testing.assert_array_equal(estimated_gains(est, sc, bs, link), true)
+    beams = est + rng.normal(0, 3.0, est.shape)
+    batched = channel_gains(pos, sc, slot_geometry(pos, sc, bs), beam_traj=beams, bs_xy=bs)
+    for e in range(3):
+        sce = sc.with_overrides(bs_positions_m=bs[e].tolist())
+        one = channel_gains(pos[e : e + 1], sce, beam_traj=beams[e : e + 1])
+        np.testing.assert_allclose(batched[e], one[0], rtol=1e-13)
+        assert not np.allclose(batched[e], true[e] / link[e][..., None])  # mispointed: not the perfect gains
