@@ -181,8 +181,9 @@ CHANNEL_MODELS = ("paper", "rician", "3gpp-uma-av")
 class ChannelConfig:
     """The channel and sensing model the plans are evaluated under (``docs/channels.md``).
 
-    The optimizer and the environments plan on the paper's model; a random model is drawn by
-    :func:`coisac_env.physics.stochastic.evaluate_draws` (``coisac evaluate --draws N``).
+    The optimizer plans on the paper's model; a random model is drawn by
+    :func:`coisac_env.physics.stochastic.evaluate_draws` (``coisac evaluate --draws N``) and
+    by the environments (their ``channel_redraw`` option; docs/channels.md, "In the environments").
 
     Attributes:
         model: ``paper`` (MODEL.md: beta0 / D^2, line of sight), ``rician`` (the paper's path

@@ -636,6 +636,7 @@ _ENV_OPTION_NOTES = {
     "rate_scale": "reward per bit/s/Hz of sum rate (null: 1 / (10 K))",
     "separation_penalty": "reward penalty per D_min of separation shortfall",
     "mi_penalty": "reward penalty for missing the whole MI budget",
+    "channel_redraw": "with a random scenario channel (--set channel.model=...): slot or episode (docs/channels.md)",
 }
 
 
