@@ -558,8 +558,9 @@ class Simulator:
         1e-9 and rounding), whatever the actions. A budget above that is pursued by the same
         rule (delta = 1 and the best backup motion), without a guarantee.
         Under a random ``scenario.channel``, V is the nominal (paper) model's while this slot's
-        m1 is its realization's, so the invariant still holds slot by slot but the guarantee
-        does not: later slots may realize less than V (docs/channels.md, "In the environments").
+        m1 is its realization's: each slot still collects what the nominal remainder asks of it
+        when its realization can, but the guarantee is lost, since later slots may realize less
+        than V (docs/channels.md, "In the environments").
 
         With ``mi_shield="paced"``, delta is raised, when needed, to collect at least this slot's share
         of the remaining budget, need = remaining / ceil(MI_SHIELD_PACE (N - n)) with
