@@ -731,7 +731,8 @@ class Simulator:
         self._variates: ChannelVariates | None = None  # per field (E, S, ...), S = N ("slot") or 1
         self._draw: ChannelDraw | None = None  # the current slot's realization, fields (E, ...)
         self._channel_rng = np.random.default_rng()  # for resets without generators
-        #: The realizations of the slots played, fields (E, N, ...) (None: the paper's model).
+        #: The realizations of the slots played, fields (E, N, ...) (None: the paper's model, or
+        #: no step yet).
         self.history_channel: ChannelDraw | None = None
         self._no_channel = (np.empty((0, 0, 0)), np.empty((0, 0, 0)), np.empty((0, 0)))
 
@@ -819,7 +820,8 @@ class Simulator:
     def channel_draw(self, env: int = 0) -> ChannelDraw | None:
         """Environment ``env``'s channel realization of its episode, fields with a slot axis
         (N, ...) as :func:`~coisac_env.physics.channels.draw_channel` returns them (rows of
-        slots not yet played hold an earlier episode's); None for the paper's model."""
+        slots not yet played hold an earlier episode's); None for the paper's model (and
+        before the first step)."""
         if self.history_channel is None:
             return None
         return ChannelDraw(*(None if a is None else a[env].copy() for a in self.history_channel))

@@ -68,7 +68,7 @@ from coisac_env.physics.sensing import (
     sensing_sinr,
     slot_mi,
 )
-from coisac_env.physics.stochastic import StochasticEvaluation, evaluate_draws, mean_interval
+from coisac_env.physics.stochastic import StochasticEvaluation, draw_metrics, evaluate_draws, mean_interval
 
 __all__ = [
     "CONSTRAINTS",
@@ -96,6 +96,7 @@ __all__ = [
     "direction_cosine_jacobian",
     "direction_cosines",
     "direction_phases",
+    "draw_metrics",
     "directional_gain_and_grad",
     "directional_gain_gradient",
     "evaluate",

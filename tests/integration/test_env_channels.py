@@ -21,6 +21,7 @@ from coisac_env.physics.stochastic import draw_metrics
 from coisac_env.scenario import get_scenario
 from coisac_env.sim import Simulator
 from coisac_env.vec import CoISACVecEnv
+from coisac_env.vector import CoISACVectorEnv
 
 CHANNELS = {
     "rician-elevation": {"model": "rician", "k_factor_db": 3.0, "k_factor_90_db": 15.0},
@@ -245,11 +246,15 @@ def test_vec_and_parallel_envs_draw_the_gym_envs_realization():
     vec.seed(seed)
     vec.reset()
     vec.step(np.zeros((3, 2 * sc.num_uavs + 1), dtype=np.float32))
+    gvec = CoISACVectorEnv(3, scenario=sc, power="uniform", channel_redraw="slot")
+    gvec.reset(seed=seed)
+    gvec.step(np.zeros((3, 2 * sc.num_uavs + 1), dtype=np.float32))
     par = CoISACParallelEnv(scenario=sc, power="uniform")
     par.reset(seed=seed)
     par.step({a: np.zeros(par.action_space(a).shape, dtype=np.float32) for a in par.agents})
     for i in range(3):
         np.testing.assert_array_equal(vec.sim.channel_draw(i).link_gain[0], gym_draws[i].link_gain[0])
+        np.testing.assert_array_equal(gvec.sim.channel_draw(i).target_gain[0], gym_draws[i].target_gain[0])
     np.testing.assert_array_equal(par.sim.channel_draw(0).target_gain[0], gym_draws[0].target_gain[0])
 
 
