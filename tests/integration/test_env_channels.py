@@ -265,3 +265,27 @@ def test_bad_channel_redraw_is_refused():
         CoISACVecEnv(2, channel_redraw=1)
     with pytest.raises(InputError, match="channel_redraw"):
         Simulator(small(), channel_redraw="Slot")
+
+
+@pytest.mark.parametrize("channel", [{"model": "3gpp-uma-av", "swerling": 1}, {"model": "rician", "csi_error_m": 3.0,
+                                                                             "swerling": 2}])  # fmt: skip
+def test_played_episodes_under_randomized_layouts_report_their_draws_numbers(channel):
+    """Random actions, randomized start/end points and BS layouts (per environment), the
+    compiled path (first channel) and the Python path (second): every episode's rates and MI
+    are draw_metrics' of its own realization on its own scenario."""
+    from coisac_env.sim import Randomizer
+
+    sc = small(channel)
+    sim = Simulator(sc, n_envs=3, randomizer=Randomizer(bs=True))
+    sim.reset(rngs=[np.random.default_rng(40 + i) for i in range(3)])
+    assert not np.array_equal(sim.bs[0], sim.bs[1])
+    rng = np.random.default_rng(1)
+    for _ in range(sc.num_slots):
+        sim.step(rng.uniform(-30, 30, (3, sc.num_uavs, 2)), rng.uniform(0, 1, 3))
+    for e in range(3):
+        plan = sim.episode_plan(e)
+        sense = plan.sensing_power.reshape(sc.num_slots, sc.num_bs, -1)
+        rate, mi = draw_metrics(plan.scenario, plan.trajectory, plan.delta, plan.comm_power, sense,
+                                sim.channel_draw(e))  # fmt: skip
+        np.testing.assert_allclose(sim.history_rate[e], rate, rtol=1e-9, atol=1e-12)
+        np.testing.assert_allclose(sim.history_mi[e], mi, rtol=1e-9, atol=1e-12)
