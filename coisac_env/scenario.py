@@ -182,9 +182,10 @@ class ChannelConfig:
     """The channel and sensing model the plans are evaluated under (``docs/channels.md``).
 
     A random model is drawn by :func:`coisac_env.physics.stochastic.evaluate_draws`
-    (``coisac evaluate --draws N``) and by the environments (per slot or per episode); the
-    optimizer plans on the paper's model, or with ``plan_model="average"`` on this model's
-    average (:mod:`coisac_env.physics.channels.expected`).
+    (``coisac evaluate --draws N``) and by the environments (their ``channel_redraw`` option;
+    docs/channels.md, "In the environments"); the optimizer plans on the paper's model, or
+    with ``plan_model="average"`` on this model's average
+    (:mod:`coisac_env.physics.channels.expected`).
 
     Attributes:
         model: ``paper`` (MODEL.md: beta0 / D^2, line of sight), ``rician`` (the paper's path
