@@ -511,3 +511,108 @@ def local_observation(pos, end, bs, slot, mi_bits, last_rate, last_delta, consts
             row[c + 3] = last_delta[e]
             for i in range(out.shape[2]):
                 out[e, k, i] = min(max(row[i], low[i]), high[i])
+
+
+@njit(cache=True)
+def slot_tail(gains, comm, noise_uav, sinr_s, delta, log_rate, rate, sum_rate, mi):
+    """The rates and the radar MI of a slot from its gains and powers (the numpy formulas of
+    :func:`~coisac_env.physics.comm.comm_sinr`, :func:`~coisac_env.physics.comm.uav_rates`
+    and :func:`~coisac_env.physics.sensing.slot_mi`, as plain loops).
+
+    The gains are an input array, so that multipliers (channel models) can be applied to them
+    before this function. The sums run in another order than numpy's (and log2 is libm's), so
+    the results equal the numpy ones to about 1e-15 relative, not bit for bit.
+
+    Args:
+        gains: (E, M, K, K) MRT gains (gains[m, k, i]: BS m's beam for UAV i at UAV k);
+            comm: (E, M, K) W; noise_uav: W; sinr_s: (E, M, B) sensing SINRs; delta: (E,).
+        log_rate: (E, K) log2(1 + gamma_k), written; rate: (E, K) (1 - delta) log2(1 + gamma_k),
+            bits/s/Hz, written; sum_rate, mi: (E,) R[n] bits/s/Hz and the slot's MI
+            delta / B sum_mb log2(1 + gamma^s_mb) bits, written.
+    """
+    e_, m_, k_ = comm.shape
+    b_ = sinr_s.shape[2]
+    for e in range(e_):
+        total = 0.0
+        for k in range(k_):
+            sig = 0.0
+            interf = 0.0
+            for m in range(m_):
+                sig += gains[e, m, k, k] * comm[e, m, k]
+                for i in range(k_):
+                    if i != k:
+                        interf += gains[e, m, k, i] * comm[e, m, i]
+            lr = math.log2(1.0 + sig / (max(interf, 0.0) + noise_uav))
+            log_rate[e, k] = lr
+            rate[e, k] = (1.0 - delta[e]) * lr
+            total += rate[e, k]
+        sum_rate[e] = total
+        bits = 0.0
+        for m in range(m_):
+            for b in range(b_):
+                bits += math.log2(1.0 + sinr_s[e, m, b])
+        mi[e] = delta[e] / b_ * bits
+
+
+@njit(cache=True)
+def clip_delta(delta_in, out):
+    """out = delta_in clipped to [0, 1], NaN read as 0 (np.fmin(np.fmax(x, 0), 1))."""
+    for e in range(delta_in.shape[0]):
+        d = delta_in[e]
+        out[e] = 0.0 if math.isnan(d) else min(max(d, 0.0), 1.0)
+
+
+@njit(cache=True)
+def fused_step(
+    pos, bs, end, slot, vel, delta_in, consts, after_delta, motion, state, history,
+    delta, nxt, shield, log_rate, rate, sum_rate, mi, separation, new_slot, done, shortfall,
+):  # fmt: skip
+    """One whole :meth:`coisac_env.sim.Simulator.step` of every environment without a replay or
+    an MI shield, serial: delta clipped, :func:`slot_physics`, :func:`shielded_move`,
+    :func:`slot_tail`, :func:`separation_shortfall` and the bookkeeping, in one call.
+
+    Args:
+        pos, end: (E, K, 2) m; bs: (E, M, 2) m; slot: (E,) n; vel: (E, K, 2) m/s; delta_in: (E,).
+        consts, after_delta: the arguments of :func:`slot_physics` before and after delta.
+        motion: (num_slots, v_max, slot_s, step_max, hreq (K, K), separate, sweeps, altitudes
+            (K,), D_min, R^MI_min, noise_uav).
+        state: (mi_bits (E,), total_rate (E,)), updated in place.
+        history: (traj (E, N, K, 2), delta (E, N), comm (E, N, M, K), sense (E, N, M, B),
+            rate (E, N, K), mi (E, N)), slot n of each environment written.
+        delta, shield, sum_rate, mi, separation, shortfall: (E,); nxt: (E, K, 2); log_rate,
+            rate: (E, K); new_slot: (E,) int64 n + 1; done: (E,) bool. All written.
+    """
+    num_slots, v_max, slot_s, step_max, hreq, separate, sweeps, alt, d_min, mi_min, noise_uav = motion
+    mi_bits, total_rate = state
+    h_traj, h_delta, h_comm, h_sense, h_rate, h_mi = history
+    clip_delta(delta_in, delta)
+    (
+        alt_, phase_half, nx_f, ny_f, nx, ny, inv_np, beta0, weights, radar_gain,
+        p_comm, noise_u, subsets, starts, comm_iters, optimized,
+    ) = consts  # fmt: skip
+    (
+        budget_num, delta_floor, noise_bs, rounds, phi, omega, dist, phases, sq, beta, inv_d2, gains, signal, cross,
+        comm, comm_val, budget, sense, sense_val, sinr_s,
+    ) = after_delta  # fmt: skip
+    slot_physics(
+        pos, bs, alt_, phase_half, nx_f, ny_f, nx, ny, inv_np, beta0, weights, radar_gain,
+        p_comm, noise_u, subsets, starts, comm_iters, optimized, delta, budget_num, delta_floor, noise_bs, rounds,
+        phi, omega, dist, phases, sq, beta, inv_d2, gains, signal, cross, comm, comm_val, budget, sense, sense_val,
+        sinr_s,
+    )  # fmt: skip
+    shielded_move(pos, vel, end, slot, num_slots, v_max, slot_s, step_max, hreq, separate, sweeps, nxt, shield)
+    slot_tail(gains, comm, noise_uav, sinr_s, delta, log_rate, rate, sum_rate, mi)
+    separation_shortfall(pos, alt, d_min, separation)
+    for e in range(pos.shape[0]):
+        n = slot[e]
+        h_traj[e, n] = pos[e]
+        h_delta[e, n] = delta[e]
+        h_comm[e, n] = comm[e]
+        h_sense[e, n] = sense[e]
+        h_rate[e, n] = rate[e]
+        h_mi[e, n] = mi[e]
+        mi_bits[e] += mi[e]
+        total_rate[e] += sum_rate[e]
+        new_slot[e] = n + 1
+        done[e] = n + 1 >= num_slots
+        shortfall[e] = max(mi_min - mi_bits[e], 0.0) if done[e] else 0.0

@@ -286,6 +286,18 @@ def step_rewards(
     return reward
 
 
+def step_reward_one(res: SlotResult, sim: Simulator, rate_scale: float, separation_penalty: float,
+                    mi_penalty: float) -> float:  # fmt: skip
+    """:func:`step_rewards` of environment 0 as a Python float: the same IEEE operations in the
+    same order (so the same bits), without numpy's per-call cost on one-element arrays."""
+    reward = rate_scale * float(res.sum_rate[0]) - separation_penalty * float(res.separation_m[0]) / max(
+        sim.scenario.d_min_m, 1e-9
+    )
+    if sim.mi_min_bits > 0:
+        reward = reward - mi_penalty * float(res.mi_shortfall_bits[0]) / sim.mi_min_bits
+    return reward
+
+
 class CoISACEnv(gym.Env):
     """Cooperative ISAC mission of K UAVs served and sensed by M base stations, one slot per step.
 
@@ -442,7 +454,7 @@ class CoISACEnv(gym.Env):
         vel, delta = action_to_controls(a[None], self.sim.scenario, _describe_single)
         res = self.sim.step(vel, delta)
         self._last = res
-        reward = float(step_rewards(res, self.sim, self.rate_scale, self.separation_penalty, self.mi_penalty)[0])
+        reward = step_reward_one(res, self.sim, self.rate_scale, self.separation_penalty, self.mi_penalty)
         obs = self.layout.build(self.sim)[0]
         return obs, reward, bool(res.done[0]), False, self._info(res)
 

@@ -75,7 +75,7 @@ from coisac_env.gym_env import (
     action_to_controls,
     check_env_options,
     make_simulator,
-    step_rewards,
+    step_reward_one,
 )
 from coisac_env.plan import Plan
 from coisac_env.scenario import Scenario
@@ -243,7 +243,7 @@ class CoISACParallelEnv(ParallelEnv):
         vel, delta = action_to_controls(self._flat_action(actions)[None], self.sim.scenario, self._describe)
         res = self.sim.step(vel, delta)
         self._last = res
-        reward = float(step_rewards(res, self.sim, self.rate_scale, self.separation_penalty, self.mi_penalty)[0])
+        reward = step_reward_one(res, self.sim, self.rate_scale, self.separation_penalty, self.mi_penalty)
         done = bool(res.done[0])
         info = {
             "slot": int(res.slot[0]),

@@ -487,11 +487,9 @@ class Simulator:
         return buf
 
     def _fast_slot(self, delta: np.ndarray):
-        """(gains, coef, comm, sense, sensing SINR) of the current slot in one compiled call,
-        or None where the Python path runs: a replay, the MI shield, or a batch that the thread
-        policy would split over threads (there each kernel's threaded variant is faster than
-        one parallel loop over the environments running the whole slot: measured 24k against
-        14k env-steps/s at 256 envs, two threads)."""
+        """(gains, coef, comm, sense, sensing SINR) of the current slot in one compiled call
+        (:func:`coisac_env._step_kernels.slot_physics`, the first part of the one-call step; for
+        profiles), or None where :meth:`step` takes the Python path (see :meth:`_fused_ok`)."""
         if self.replay is not None or self.mi_shield:
             return None
         if self._fast is None or self._fast["power"] != self.power:
@@ -502,6 +500,53 @@ class Simulator:
         pos = np.ascontiguousarray(self.pos, dtype=np.float64)  # no copy: it always is
         _kernels.slot_physics(pos, self.bs, *f["consts"], delta, *f["after_delta"])
         return f["result"]
+
+    def _fused_ok(self) -> bool:
+        """Whether :meth:`step` runs as one compiled call (:func:`coisac_env._step_kernels.fused_step`):
+        no replay, no MI shield, and a batch that the thread policy keeps on one thread (a
+        batch it would split over threads takes the Python path, where each kernel's threaded
+        variant is faster than one parallel loop over the environments running the whole
+        slot: measured 24k against 14k env-steps/s at 256 envs, two threads)."""
+        if self.replay is not None or self.mi_shield:
+            return False
+        if self._fast is None or self._fast["power"] != self.power:
+            self._fast = self._fast_buffers()
+        return self.n_envs < self._fast["threaded_from"] or _kernel_calls.num_threads() <= 1
+
+    def _step_fused(self, velocity: np.ndarray, delta: np.ndarray) -> SlotResult:
+        """:meth:`step` in one compiled call (the same rules; the rates and the MI to about
+        1e-15 relative of the numpy formulas, see :func:`coisac_env._step_kernels.slot_tail`)."""
+        sc, f, e = self.scenario, self._fast, self.n_envs
+        n = self.slot
+        if n.max() >= self.num_slots:
+            raise RuntimeError("step: episode is over; call reset() first")
+        vel = velocity
+        if not (type(vel) is np.ndarray and vel.dtype == np.float64 and vel.shape == self.pos.shape):
+            vel = as_rows(velocity, np.shape(velocity), self.pos.shape)
+        din = delta
+        if not (type(din) is np.ndarray and din.dtype == np.float64 and din.shape == (e,)):
+            din = np.asarray(delta, dtype=float).reshape(e)
+        motion = (
+            self.num_slots, sc.v_max_mps, sc.slot_s, sc.max_step_m, self._hreq, self.separation_shield,
+            self.SEPARATION_SWEEPS, self._altitudes, sc.d_min_m, self.mi_min_bits, float(sc.noise_uav_w),
+        )  # fmt: skip
+        history = (
+            self.history_traj, self.history_delta, self.history_comm, self.history_sense, self.history_rate,
+            self.history_mi,
+        )  # fmt: skip
+        out_delta, shield_m, sum_rate, mi, separation, shortfall = (np.empty(e) for _ in range(6))
+        nxt, log_rate, rate = np.empty_like(self.pos), np.empty((e, sc.num_uavs)), np.empty((e, sc.num_uavs))
+        new_slot, done = np.empty(e, dtype=np.int64), np.empty(e, dtype=bool)
+        _kernels.fused_step(
+            self.pos, self.bs, self.end, n, np.ascontiguousarray(vel), din, f["consts"], f["after_delta"], motion,
+            (self.mi_bits, self.total_rate), history,
+            out_delta, nxt, shield_m, log_rate, rate, sum_rate, mi, separation, new_slot, done, shortfall,
+        )  # fmt: skip
+        self.last_rate = log_rate
+        self.last_delta = out_delta
+        self.pos = nxt
+        self.slot = new_slot
+        return SlotResult(n, rate, sum_rate, mi, out_delta, np.zeros(e), shield_m, separation, done, shortfall)
 
     # --- one slot ------------------------------------------------------------------------
     def step(self, velocity: np.ndarray, delta: np.ndarray) -> SlotResult:
@@ -561,6 +606,8 @@ class Simulator:
         Raises:
             RuntimeError: if an environment's episode is already over (call :meth:`reset`).
         """
+        if self._fused_ok():
+            return self._step_fused(velocity, delta)
         sc = self.scenario
         n = self.slot
         if (n >= self.num_slots).any():
@@ -570,14 +617,10 @@ class Simulator:
             delta = self.replay.delta[n]
         # fmax/fmin: NaN reads as 0 (as non-finite velocities do), so delta is always in [0, 1]
         delta = np.fmin(np.fmax(np.asarray(delta, dtype=float).reshape(self.n_envs), 0.0), 1.0)
-        fast = self._fast_slot(delta)
-        if fast is None:
-            # the environments' current positions (E, K, 2) take the place of the slot axis
-            geo = slot_geometry(self.pos, sc, self.bs)  # shared by the comm and the sensing gains
-            gains = channel_gains(self.pos, sc, geo)  # (E, M, K, K)
-            coef = sensing_coefficients(self.pos, sc, self._codebook, geo, self._coef_buf)  # (E, M, B), (E, M, J, B)
-        else:  # the same numbers in one compiled call
-            gains, coef, comm, sense, sinr_s = fast
+        # the environments' current positions (E, K, 2) take the place of the slot axis
+        geo = slot_geometry(self.pos, sc, self.bs)  # shared by the comm and the sensing gains
+        gains = channel_gains(self.pos, sc, geo)  # (E, M, K, K)
+        coef = sensing_coefficients(self.pos, sc, self._codebook, geo, self._coef_buf)  # (E, M, B), (E, M, J, B)
         # motion to slot n + 1, shielded (environments on their last slot stay put)
         if self.replay is not None and self.replay_mode == "full":
             moving = (n < self.num_slots - 1)[:, None, None]
@@ -594,7 +637,7 @@ class Simulator:
         if self.replay is not None:
             comm = self.replay.comm_power[n]
             sense = self._replay_sense[n]
-        elif fast is None:
+        else:
             comm = self._comm(gains)
             if self.mi_shield:
                 ones = np.ones(self.n_envs)
@@ -623,7 +666,7 @@ class Simulator:
                 sense = self._sensing(coef, delta, self._sense_buf)
         sinr = comm_sinr(gains, comm, sc.noise_uav_w)  # (E, K)
         rate = uav_rates(sinr, delta)  # (E, K)
-        mi = slot_mi(sensing_sinr(coef, sense, self._sinr_buf) if fast is None else sinr_s, delta)  # (E,)
+        mi = slot_mi(sensing_sinr(coef, sense, self._sinr_buf), delta)  # (E,)
         slot_rate = rate.sum(axis=-1)
         # bookkeeping
         if self.n_envs == 1:  # plain indices: fancy indexing costs microseconds per array

@@ -124,38 +124,113 @@ def write_fixture(path: Path = FIXTURE) -> None:
     tmp.replace(path)
 
 
+#: Info entries (and the rewards) computed from the rates and the MI, which the one-call step
+#: sums in another order than numpy (and takes log2 from libm): equal to this relative tolerance.
+RATE_KEYS = ("rate_per_uav", "sum_rate", "mi_slot_bits", "mi_bits", "mi_remaining_bits", "episode_sum_rate",
+             "mi_shortfall_bits")  # fmt: skip
+RTOL = 1e-12
+
+
+def value_paths(sig: str) -> list[str]:
+    """The path (keys from the outside in, joined by /) of every value of a flattened rollout."""
+    stack: list[str] = []
+    paths: list[str] = []
+    for tok in sig.split("|"):
+        if tok.endswith("{") or ("[" in tok and ":" not in tok and "=" not in tok):
+            stack.append(tok.rstrip("{").split("[")[0])
+        elif tok in ("}", "]"):
+            stack.pop()
+        elif "=" in tok:
+            continue
+        elif tok.endswith(":b"):
+            paths.append("/".join([*stack, tok[:-2]]))
+        else:
+            key, _, shape = tok.partition(":")
+            count = int(np.prod(eval(shape[1:]))) if shape[1:] != "()" else 1  # shape as recorded: a tuple
+            paths.extend(["/".join([*stack, key])] * count)
+    return paths
+
+
+def _kind(path: str) -> str:
+    """``rate`` (relative tolerance), ``obs`` (float32 observations: one float32 ulp) or ``exact``."""
+    parts = path.split("/")
+    if any(p in RATE_KEYS for p in parts):
+        return "rate"
+    if len(parts) >= 2 and parts[0] == "step" and parts[1] == "1":  # rewards (gym, VecEnv, or the per-agent dict)
+        return "rate"
+    if parts[0] == "state" or (len(parts) >= 2 and parts[0] in ("step", "reset") and parts[1] == "0"):
+        return "obs"
+    if parts[0] == "reset" and len(parts) == 1:  # VecEnv.reset(): the observations only
+        return "obs"
+    return "exact"
+
+
 @pytest.mark.parametrize("name", CONFIGS)
 def test_transitions_equal_the_recorded_ones(name):
+    """Exact except where the one-call step sums the rates and the MI in another order: those
+    entries (and the rewards) to rtol 1e-12, the float32 observations (which carry the MI
+    fraction and the last rates) to one float32 ulp. Positions, deltas, shields, separations
+    and terminations exactly."""
     ref = np.load(FIXTURE)
     values, sig = rollout(name)
     assert sig == str(ref[f"{name}.sig"])
-    assert values.shape == ref[f"{name}.values"].shape
-    np.testing.assert_array_equal(values, ref[f"{name}.values"])
+    want = ref[f"{name}.values"]
+    assert values.shape == want.shape
+    kinds = np.array([_kind(p) for p in value_paths(sig)])
+    assert kinds.shape == values.shape
+    assert (kinds == "rate").any() and (kinds == "exact").any() and (kinds == "obs").any()
+    exact, rate, obs = kinds == "exact", kinds == "rate", kinds == "obs"
+    np.testing.assert_array_equal(values[exact], want[exact])
+    np.testing.assert_allclose(values[rate], want[rate], rtol=RTOL, atol=0)
+    ulp = np.spacing(np.abs(want[obs]).astype(np.float32)).astype(np.float64)
+    assert np.all(np.abs(values[obs] - want[obs]) <= ulp)
+    assert np.mean(values[obs] == want[obs]) > 0.99  # almost every observation entry bit for bit
 
 
-@pytest.mark.parametrize("n_envs, power", [(1, "optimized"), (3, "uniform"), (20, "optimized"), (70, "uniform")])
-def test_one_call_slot_equals_the_python_path(n_envs, power, monkeypatch):
-    """The compiled one-call slot (Simulator._fast_slot) against the functions of
-    coisac_env.physics and coisac_env.allocation it stands for, bit for bit, over an episode
-    with random actions and a BS layout per environment (one thread: where the slot runs)."""
+@pytest.mark.parametrize("n_envs, power", [(1, "optimized"), (3, "uniform"), (15, "optimized"), (70, "uniform")])
+def test_one_call_step_equals_the_python_path(n_envs, power, monkeypatch):
+    """The compiled one-call step (Simulator._step_fused) against the functions of
+    coisac_env.physics and coisac_env.allocation it stands for, over an episode with random
+    actions and a BS layout per environment (one thread: where the one-call step runs), with
+    the separation shield on: motion, deltas, powers, shields and separations bit for bit, the
+    rates and the MI to rtol 1e-12 (another summation order)."""
     from coisac_env import _kernel_calls
     from coisac_env.sim import Randomizer, Simulator
 
     sims = [Simulator(get_scenario("paper-1"), n_envs, power=power, randomizer=Randomizer(bs=True)) for _ in (0, 1)]
-    monkeypatch.setattr(sims[1], "_fast_slot", lambda delta: None)  # the Python path
+    monkeypatch.setattr(sims[1], "_fused_ok", lambda: False)  # the Python path
     for sim in sims:
         sim.reset(rngs=[np.random.default_rng(g) for g in range(n_envs)])
     rng = np.random.default_rng(n_envs)
+    rate_fields = {"rate_per_uav", "sum_rate", "mi_bits"}
     with _kernel_calls.serial():
-        assert sims[0]._fast_slot(np.full(n_envs, 0.5)) is not None
-        for _ in range(sims[0].num_slots):
+        assert sims[0]._fused_ok()
+        for n in range(sims[0].num_slots):
             vel = rng.uniform(-40, 40, size=(n_envs, 3, 2))
             delta = rng.uniform(-0.1, 1.1, size=n_envs)
+            if n % 5 == 0:
+                delta[0] = np.nan  # read as 0 by both
             a, b = (sim.step(vel, delta) for sim in sims)
-            for x, y in zip(a, b, strict=True):
-                np.testing.assert_array_equal(x, y)
-    for name in ("history_traj", "history_delta", "history_comm", "history_sense", "history_rate", "history_mi"):
+            for field in a._fields:
+                x, y = getattr(a, field), getattr(b, field)
+                assert x.dtype == y.dtype and x.shape == y.shape, field
+                if field in rate_fields:
+                    np.testing.assert_allclose(x, y, rtol=RTOL, atol=0, err_msg=field)
+                elif field == "mi_shortfall_bits":  # a difference of two MIs: relative to the budget
+                    np.testing.assert_allclose(x, y, rtol=0, atol=RTOL * sims[0].mi_min_bits, err_msg=field)
+                else:
+                    np.testing.assert_array_equal(x, y, err_msg=field)
+            for name in ("pos", "slot", "last_delta"):
+                np.testing.assert_array_equal(getattr(sims[0], name), getattr(sims[1], name))
+            for name in ("mi_bits", "total_rate", "last_rate"):
+                np.testing.assert_allclose(getattr(sims[0], name), getattr(sims[1], name), rtol=RTOL, atol=0)
+    assert sims[0].mi_bits.min() > 0 and sims[0].total_rate.min() > 0
+    for name in ("history_traj", "history_delta", "history_comm", "history_sense"):
         np.testing.assert_array_equal(getattr(sims[0], name), getattr(sims[1], name))
+    for name in ("history_rate", "history_mi"):
+        np.testing.assert_allclose(getattr(sims[0], name), getattr(sims[1], name), rtol=RTOL, atol=0)
+    with pytest.raises(RuntimeError, match="episode is over"):
+        sims[0].step(vel, delta)
 
 
 def test_threaded_batches_take_the_python_path():
@@ -165,6 +240,8 @@ def test_threaded_batches_take_the_python_path():
 
     sim = Simulator(get_scenario("paper-1"), 16)
     with _kernel_calls.threads(2):
-        assert sim._fast_slot(np.full(16, 0.5)) is None
+        assert not sim._fused_ok()
     with _kernel_calls.serial():
-        assert sim._fast_slot(np.full(16, 0.5)) is not None
+        assert sim._fused_ok()
+    assert Simulator(get_scenario("paper-1"), 15)._fused_ok()
+    assert not Simulator(get_scenario("paper-1"), 1, mi_shield=True)._fused_ok()
