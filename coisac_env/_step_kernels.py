@@ -616,3 +616,33 @@ def fused_step(
         new_slot[e] = n + 1
         done[e] = n + 1 >= num_slots
         shortfall[e] = max(mi_min - mi_bits[e], 0.0) if done[e] else 0.0
+
+
+@njit(cache=True)
+def uniform_sensing_sinr(pos, bs, alt, phase_half, nx_f, ny_f, nx, ny, inv_np, weights, radar_gain, power, noise_bs,
+                         out):  # fmt: skip
+    """Sensing SINRs (P, M, B) at the positions pos (P, K, 2) m with BS layouts bs (P, M, 2) m
+    and the same sensing powers ``power`` (M, B) W everywhere (the latest-safe MI shield's
+    uniform powers at delta = 1): the loops of :func:`slot_physics` up to the coefficients,
+    then :func:`~coisac_env.physics._kernels.sensing_sinr_table`, one position at a time (small
+    scratch), so the numbers are bit for bit those of
+    :func:`~coisac_env.physics.sensing.sensing_coefficients` and
+    :func:`~coisac_env.physics.sensing.sensing_sinr`. The other arguments as :func:`slot_physics`'s.
+    """
+    p_, k_ = pos.shape[0], pos.shape[1]
+    m_, b_ = bs.shape[1], power.shape[1]
+    phi, omega, dist = np.empty((1, m_, k_)), np.empty((1, m_, k_)), np.empty((1, m_, k_))
+    inv_d2 = np.empty((1, m_, k_))
+    phases = np.empty((8, m_ * k_))
+    signal, cross = np.empty((1, m_, b_)), np.empty((1, m_, m_, b_))
+    pw = np.empty((1, m_, b_))
+    pw[0] = power
+    for p in range(p_):
+        _phys.cosines_table(pos[p : p + 1], bs[p : p + 1], alt, phi, omega, dist)
+        _phys.phases_table(phi.reshape(-1), omega.reshape(-1), phase_half, phase_half, nx_f, ny_f, phases)
+        d = dist.reshape(-1)
+        inv1 = inv_d2.reshape(-1)
+        for i in range(d.shape[0]):
+            inv1[i] = 1.0 / (d[i] * d[i])
+        _phys.coefficient_table(phases, inv_d2, weights, nx, ny, inv_np, radar_gain, signal, cross)
+        _phys.sensing_sinr_table(signal, cross, pw, noise_bs, out[p : p + 1])

@@ -40,7 +40,7 @@ import numpy as np
 
 from coisac_env import _allocation_kernels, _kernel_calls
 from coisac_env import _step_kernels as _kernels
-from coisac_env._kernel_calls import as_rows, serial
+from coisac_env._kernel_calls import as_rows
 from coisac_env.allocation import (
     DELTA_FLOOR,
     POWER_MODES,
@@ -224,6 +224,8 @@ class Simulator:
     MI_SHIELD_MARGIN = 1e-9
     #: Rounds of pairwise pushes of the separation shield.
     SEPARATION_SWEEPS = 50
+    #: Entries of the latest-safe shield's memo of unit MIs (:meth:`_unit_mi`) before it is cleared.
+    UNIT_MEMO_MAX = 200_000
 
     def __init__(
         self,
@@ -301,6 +303,9 @@ class Simulator:
         # the latest-safe MI shield's backup waypoints (E, C, K, 2), set at reset
         self._waypoints = np.zeros((e, len(self.BACKUPS), k, 2))
         self._best_backup = np.full(e, self.BACKUPS.index("visit"))
+        # the uniform sensing powers at delta = 1 (M, B) W, as uniform_sensing_power gives them
+        self._unit_power = np.ascontiguousarray(uniform_sensing_power(np.ones(1), scenario)[0])
+        self._unit_memo: dict[bytes, float] = {}  # (positions, BS layout) bytes -> unit MI, bits
         self.reset()
 
     # --- state ---------------------------------------------------------------------------
@@ -367,13 +372,34 @@ class Simulator:
         """Radar MI at delta = 1 with uniform sensing powers, (P,) bits, at positions (P, K, 2)
         with BS layouts (P, M, 2): a lower bound of what the shielded slot collects there."""
         sc = self.scenario
-        if len(pos) == 0:
+        p = len(pos)
+        if p == 0:
             return np.zeros(0)
-        with serial():  # mid-size batches every step: numba's threads would mostly wait
-            geo = slot_geometry(pos, sc, bs)
-            coef = sensing_coefficients(pos, sc, self._codebook, geo)
-            ones = np.ones(len(pos))
-            return slot_mi(sensing_sinr(coef, uniform_sensing_power(ones, sc)), ones)
+        if self._fast is None or self._fast["power"] != self.power:
+            self._fast = self._fast_buffers()
+        # a memo keyed by the exact (positions, BS layout) bytes: the backup paths of successive
+        # steps revisit many configurations (hovering at a BS, the forced legs to the end)
+        rows = np.concatenate([np.reshape(pos, (p, -1)), np.reshape(bs, (p, -1))], axis=1, dtype=np.float64)
+        keys = rows.view(np.dtype((np.void, rows.shape[1] * 8))).ravel().tolist()
+        memo = self._unit_memo
+        if len(memo) > self.UNIT_MEMO_MAX:
+            memo.clear()
+        out = np.array([memo.get(key, np.nan) for key in keys])
+        new = np.flatnonzero(np.isnan(out))
+        if len(new):
+            c = self._fast["consts"]
+            sinr = np.empty((len(new), sc.num_bs, sc.num_beams))
+            # one compiled loop over the positions (serial: mid-size batches every step), the same
+            # numbers as sensing_coefficients and sensing_sinr of the uniform powers at delta = 1
+            _kernels.uniform_sensing_sinr(
+                np.ascontiguousarray(np.reshape(pos, (p, -1, 2))[new], dtype=np.float64),
+                np.ascontiguousarray(np.reshape(bs, (p, -1, 2))[new], dtype=np.float64), *c[:7], c[8], c[9],
+                self._unit_power, float(sc.noise_bs_w), sinr,
+            )  # fmt: skip
+            mi = slot_mi(sinr, np.ones(len(new)))
+            out[new] = mi
+            memo.update(zip([keys[i] for i in new], mi.tolist(), strict=True))
+        return out
 
     def _backup_mi(
         self, envs: np.ndarray, first: np.ndarray, first_slot: np.ndarray, only: np.ndarray | None = None

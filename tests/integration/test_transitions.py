@@ -245,3 +245,66 @@ def test_threaded_batches_take_the_python_path():
         assert sim._fused_ok()
     assert Simulator(get_scenario("paper-1"), 15)._fused_ok()
     assert not Simulator(get_scenario("paper-1"), 1, mi_shield=True)._fused_ok()
+
+
+def _reference_unit_mi(sim, pos, bs):
+    """The latest-safe shield's unit MI as the physics functions give it (no compiled loop, no memo)."""
+    from coisac_env.allocation import uniform_sensing_power
+    from coisac_env.physics.geometry import slot_geometry
+    from coisac_env.physics.sensing import sensing_coefficients, sensing_sinr, slot_mi
+
+    sc = sim.scenario
+    if len(pos) == 0:
+        return np.zeros(0)
+    geo = slot_geometry(pos, sc, bs)
+    coef = sensing_coefficients(pos, sc, sim._codebook, geo)
+    ones = np.ones(len(pos))
+    return slot_mi(sensing_sinr(coef, uniform_sensing_power(ones, sc)), ones)
+
+
+@pytest.mark.parametrize("mode", ["latest", "paced"])
+def test_mi_shield_decisions_equal_the_reference(mode, monkeypatch):
+    """The MI shield with the compiled, memoized unit MI (Simulator._unit_mi) takes the same
+    decisions, bit for bit, as with the physics functions: three episodes of 6 environments with
+    a BS layout each, random actions (two of them replayed, so the memo is hit across
+    episodes), every SlotResult field and the positions compared exactly."""
+    from coisac_env.sim import Randomizer, Simulator
+
+    e = 6
+    sims = [Simulator(get_scenario("paper-1"), e, mi_shield=mode, randomizer=Randomizer(bs=True)) for _ in (0, 1)]
+    monkeypatch.setattr(sims[1], "_unit_mi", lambda pos, bs: _reference_unit_mi(sims[1], pos, bs))
+    rng = np.random.default_rng(11)
+    episodes = [[(rng.uniform(-40, 40, size=(e, 3, 2)), rng.uniform(0, 0.3, size=e)) for _ in range(40)]] * 2
+    episodes.append([(rng.uniform(-40, 40, size=(e, 3, 2)), rng.uniform(0, 0.2, size=e)) for _ in range(40)])
+    raised = 0.0
+    for acts in episodes:
+        for sim in sims:
+            sim.reset(rngs=[np.random.default_rng(g) for g in range(e)])
+        for vel, delta in acts:
+            a, b = (sim.step(vel, delta) for sim in sims)
+            for field in a._fields:
+                np.testing.assert_array_equal(getattr(a, field), getattr(b, field), err_msg=field)
+            np.testing.assert_array_equal(sims[0].pos, sims[1].pos)
+            raised += float(a.delta_raised.sum())
+    assert raised > 0  # the shield did act
+    if mode == "latest":
+        assert len(sims[0]._unit_memo) > 0
+        np.testing.assert_array_equal(sims[0].mi_backup_bits(), sims[1].mi_backup_bits())
+
+
+def test_unit_mi_memo_is_exact():
+    """The compiled unit MI equals the physics functions bit for bit, fresh and from the memo."""
+    from coisac_env.sim import Simulator
+
+    sim = Simulator(get_scenario("paper-1"), 2, mi_shield=True)
+    rng = np.random.default_rng(3)
+    pos = rng.uniform(-300, 300, size=(25, 3, 2))
+    bs = np.broadcast_to(sim.bs[0], (25, *sim.bs.shape[1:])) + rng.uniform(-20, 20, size=(25, *sim.bs.shape[1:]))
+    want = _reference_unit_mi(sim, pos, bs)
+    assert np.all(want > 0)
+    np.testing.assert_array_equal(sim._unit_mi(pos, bs), want)
+    assert len(sim._unit_memo) == 25
+    both = np.concatenate([pos[:10], pos[:10] + 1.0])
+    again = sim._unit_mi(both, np.concatenate([bs[:10], bs[:10]]))
+    np.testing.assert_array_equal(again, np.concatenate([want[:10], _reference_unit_mi(sim, pos[:10] + 1.0, bs[:10])]))
+    assert len(sim._unit_memo) == 35
