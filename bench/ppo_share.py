@@ -133,8 +133,9 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         return out
     import coisac_env
 
-    print(f"CoISAC from {Path(coisac_env.__file__).resolve().parent.parent}; ppo, {args.timesteps} steps, "
-          f"{args.n_envs} envs, torch threads {out['torch_threads']}, load average {out['load_average']:.2f}")  # fmt: skip
+    where = Path(coisac_env.__file__).resolve().parent.parent
+    print(f"CoISAC from {where}; ppo, {args.timesteps} steps, {args.n_envs} envs, "
+          f"torch threads {out['torch_threads']}, load average {out['load_average']:.2f}")  # fmt: skip
     print(f"  {'part':26s} {'wall s':>8s} {'CPU s':>8s} {'calls':>7s}")
     for name in ("learn", "env", "sim_step", "mi_shield"):
         t = out[name]

@@ -50,11 +50,29 @@ def parallel_env(**kwargs):
     return CoISACParallelEnv(**kwargs)
 
 
-def make_vec(n_envs: int, **kwargs):
-    """A batched SB3 VecEnv of ``n_envs`` CoISAC-v0 envs (:class:`coisac_env.vec.CoISACVecEnv`)."""
-    from coisac_env.vec import CoISACVecEnv
+def make_vec(n_envs: int, sb3: bool | None = None, **kwargs):
+    """``n_envs`` CoISAC-v0 envs in one batched simulator, with SB3's VecEnv contract.
 
-    return CoISACVecEnv(n_envs, **kwargs)
+    Args:
+        n_envs: the number of environments.
+        sb3: True: an SB3 ``VecEnv`` (:class:`coisac_env.vec.CoISACVecEnv`; imports SB3 and
+            torch); False: the same env without SB3's base class
+            (:class:`coisac_env.batched.CoISACBatchedEnv`; imports neither); None (default):
+            the SB3 one when ``stable_baselines3`` is already imported (training code imports
+            it first), else the other. Both give the same transitions.
+        **kwargs: CoISAC-v0's keyword arguments.
+    """
+    import sys
+
+    if sb3 is None:
+        sb3 = "stable_baselines3" in sys.modules
+    if sb3:
+        from coisac_env.vec import CoISACVecEnv
+
+        return CoISACVecEnv(n_envs, **kwargs)
+    from coisac_env.batched import CoISACBatchedEnv
+
+    return CoISACBatchedEnv(n_envs, **kwargs)
 
 
 def _register() -> None:

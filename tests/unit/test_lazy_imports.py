@@ -86,3 +86,49 @@ def test_an_unindexed_command_loads_every_extension():
     assert cli._extensions_for("scenario") == ()
     full = next(a for a in cli.build_parser()._actions if a.dest == "command")
     assert set(full.choices) >= {*cli.CORE_COMMANDS, *cli.COMMAND_MODULES}
+
+
+def test_make_vec_steps_without_torch():
+    """make_vec without SB3 imported: the batched env (same contract), no torch, no SB3."""
+    code = (
+        "import numpy as np, coisac_env\n"
+        "from coisac_env.batched import CoISACBatchedEnv\n"
+        "v = coisac_env.make_vec(2, power='uniform')\n"
+        "assert type(v) is CoISACBatchedEnv\n"
+        "v.seed(1); v.reset()\n"
+        "obs, rew, done, infos = v.step(np.zeros((2, v.action_space.shape[0]), np.float32))\n"
+        "assert obs.shape == (2, v.observation_space.shape[0]) and len(infos) == 2\n"
+    )
+    loaded = _loaded_after(code)
+    assert "torch" not in loaded and "stable_baselines3" not in loaded, loaded
+
+
+def test_make_vec_is_an_sb3_vecenv_once_sb3_is_imported():
+    """With SB3 imported (as training does first) or sb3=True, make_vec gives SB3's VecEnv, with
+    the same transitions as the torch-free class."""
+    import numpy as np
+    from stable_baselines3.common.vec_env import VecEnv
+
+    import coisac_env
+    from coisac_env.batched import CoISACBatchedEnv
+    from coisac_env.vec import CoISACVecEnv
+
+    a, b = coisac_env.make_vec(3, power="uniform"), coisac_env.make_vec(3, sb3=False, power="uniform")
+    assert isinstance(a, VecEnv) and type(a) is CoISACVecEnv
+    assert not isinstance(b, VecEnv) and type(b) is CoISACBatchedEnv
+    assert isinstance(coisac_env.make_vec(1, sb3=True), VecEnv)
+    rng = np.random.default_rng(0)
+    for env in (a, b):
+        env.seed(4)
+    np.testing.assert_array_equal(a.reset(), b.reset())
+    assert a.reset_infos == b.reset_infos
+    for _ in range(45):  # past an episode end (auto-reset)
+        act = rng.uniform(-1, 1, size=(3, a.action_space.shape[0])).astype(np.float32)
+        (oa, ra, da, ia), (ob, rb, db, ib) = a.step(act), b.step(act)
+        for x, y in ((oa, ob), (ra, rb), (da, db)):
+            np.testing.assert_array_equal(x, y)
+        assert [sorted(i) for i in ia] == [sorted(i) for i in ib]
+        for x, y in zip(ia, ib, strict=True):
+            for key in x:
+                np.testing.assert_array_equal(x[key], y[key])
+    assert a.seed(7) == b.seed(7) == [7, 8, 9]
