@@ -302,6 +302,7 @@ class Simulator:
         np.fill_diagonal(self._hreq, 0.0)
         # the latest-safe MI shield's backup waypoints (E, C, K, 2), set at reset
         self._waypoints = np.zeros((e, len(self.BACKUPS), k, 2))
+        self._waypoints_due = np.ones(e, dtype=bool)  # set on first use after a reset (_backup_paths)
         self._best_backup = np.full(e, self.BACKUPS.index("visit"))
         # the uniform sensing powers at delta = 1 (M, B) W, as uniform_sensing_power gives them
         self._unit_power = np.ascontiguousarray(uniform_sensing_power(np.ones(1), scenario)[0])
@@ -343,7 +344,7 @@ class Simulator:
         self.total_rate[idx] = 0.0
         self.last_rate[idx] = 0.0
         self.last_delta[idx] = 0.0
-        self._set_waypoints(idx)
+        self._waypoints_due[idx] = True  # the backup waypoints follow on first use
         # history_* rows are not cleared: slots >= slot hold an earlier episode's values
 
     def mi_remaining(self) -> np.ndarray:
@@ -409,6 +410,10 @@ class Simulator:
         (I, C, N, K, 2) (rows first_slot.. valid). ``only`` (I,): one rule per environment
         instead of all (then C = 1)."""
         sc, n_slots = self.scenario, self.num_slots
+        due = envs[self._waypoints_due[envs]]
+        if len(due):
+            self._set_waypoints(due)
+            self._waypoints_due[due] = False
         wp = self._waypoints[envs] if only is None else self._waypoints[envs, only][:, None]
         c = wp.shape[1]
         paths = np.zeros((len(envs), c, n_slots, sc.num_uavs, 2))
