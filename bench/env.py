@@ -8,8 +8,9 @@ the best of ``--repeat`` runs, in wall-clock time and in this process's CPU time
 machine the CPU-time figure is the steadier one for one env; it counts every thread, and the
 batched figures use numba's threads, so there wall clock is the figure to read).
 ``--breakdown`` also times the parts of one step in CPU time on one thread (the compiled
-kernels are warmed up first): the one-call slot, the numpy part of the physics after it, the
-whole ``Simulator.step`` and the env's action mapping, reward and observation.
+kernels are warmed up first): the slot physics and the rates-and-MI tail (both inside the
+one-call step, timed alone), the whole ``Simulator.step`` and the env's action mapping,
+reward and observation.
 """
 
 from __future__ import annotations
@@ -66,9 +67,8 @@ def breakdown(n_envs: int, repeat: int = 3) -> dict[str, float]:
     """Microseconds per call of each part of a step for ``n_envs`` environments mid-episode
     (the serial one-call slot: timed with one thread)."""
     from coisac_env import _kernel_calls
+    from coisac_env import _step_kernels as kernels
     from coisac_env.gym_env import action_to_controls, step_rewards
-    from coisac_env.physics.comm import comm_sinr, uav_rates
-    from coisac_env.physics.sensing import slot_mi
 
     vec = coisac_env.make_vec(n_envs)
     vec.reset()
@@ -87,11 +87,12 @@ def breakdown(n_envs: int, repeat: int = 3) -> dict[str, float]:
         sim.slot[:] = slot
         sim.step(vel, delta)
 
+    k = sc.num_uavs
+    tail_out = (np.empty((n_envs, k)), np.empty((n_envs, k)), np.empty(n_envs), np.empty(n_envs))
     parts = {
-        "one-call slot (compiled)": lambda: sim._fast_slot(delta),
-        "comm SINR, rates, MI (numpy)": lambda: (
-            uav_rates(comm_sinr(gains, comm, sc.noise_uav_w), delta),
-            slot_mi(sinr_s, delta),
+        "slot physics (compiled, in the step)": lambda: sim._fast_slot(delta),
+        "rates and MI (compiled, in the step)": lambda: kernels.slot_tail(
+            gains, comm, float(sc.noise_uav_w), sinr_s, delta, *tail_out
         ),
         "Simulator.step (all of it)": whole_step,
         "action mapping": lambda: action_to_controls(acts, sc),

@@ -514,7 +514,7 @@ def local_observation(pos, end, bs, slot, mi_bits, last_rate, last_delta, consts
 
 
 @njit(cache=True)
-def slot_tail(gains, comm, noise_uav, sinr_s, delta, log_rate, rate, sum_rate, mi):
+def slot_tail(gains, comm, noise_uav, sinr_s, delta, log_rate, rate, sum_rate, mi, with_mi=True):
     """The rates and the radar MI of a slot from its gains and powers (the numpy formulas of
     :func:`~coisac_env.physics.comm.comm_sinr`, :func:`~coisac_env.physics.comm.uav_rates`
     and :func:`~coisac_env.physics.sensing.slot_mi`, as plain loops).
@@ -528,7 +528,7 @@ def slot_tail(gains, comm, noise_uav, sinr_s, delta, log_rate, rate, sum_rate, m
             comm: (E, M, K) W; noise_uav: W; sinr_s: (E, M, B) sensing SINRs; delta: (E,).
         log_rate: (E, K) log2(1 + gamma_k), written; rate: (E, K) (1 - delta) log2(1 + gamma_k),
             bits/s/Hz, written; sum_rate, mi: (E,) R[n] bits/s/Hz and the slot's MI
-            delta / B sum_mb log2(1 + gamma^s_mb) bits, written.
+            delta / B sum_mb log2(1 + gamma^s_mb) bits, written (mi only ``with_mi``).
     """
     e_, m_, k_ = comm.shape
     b_ = sinr_s.shape[2]
@@ -547,6 +547,8 @@ def slot_tail(gains, comm, noise_uav, sinr_s, delta, log_rate, rate, sum_rate, m
             rate[e, k] = (1.0 - delta[e]) * lr
             total += rate[e, k]
         sum_rate[e] = total
+        if not with_mi:
+            continue
         bits = 0.0
         for m in range(m_):
             for b in range(b_):
@@ -565,7 +567,7 @@ def clip_delta(delta_in, out):
 @njit(cache=True)
 def fused_step(
     pos, bs, end, slot, vel, delta_in, consts, after_delta, motion, state, history,
-    delta, nxt, shield, log_rate, rate, sum_rate, mi, separation, new_slot, done, shortfall,
+    delta, nxt, shield, log_rate, rate, sum_rate, mi, separation, new_slot, done, shortfall, with_mi,
 ):  # fmt: skip
     """One whole :meth:`coisac_env.sim.Simulator.step` of every environment without a replay or
     an MI shield, serial: delta clipped, :func:`slot_physics`, :func:`shielded_move`,
@@ -581,6 +583,8 @@ def fused_step(
             rate (E, N, K), mi (E, N)), slot n of each environment written.
         delta, shield, sum_rate, mi, separation, shortfall: (E,); nxt: (E, K, 2); log_rate,
             rate: (E, K); new_slot: (E,) int64 n + 1; done: (E,) bool. All written.
+        with_mi: also the slot's MI (mi, its history, the totals, the shortfall); else the
+            caller computes those from the sensing SINRs (after_delta's last array).
     """
     num_slots, v_max, slot_s, step_max, hreq, separate, sweeps, alt, d_min, mi_min, noise_uav = motion
     mi_bits, total_rate = state
@@ -601,7 +605,7 @@ def fused_step(
         sinr_s,
     )  # fmt: skip
     shielded_move(pos, vel, end, slot, num_slots, v_max, slot_s, step_max, hreq, separate, sweeps, nxt, shield)
-    slot_tail(gains, comm, noise_uav, sinr_s, delta, log_rate, rate, sum_rate, mi)
+    slot_tail(gains, comm, noise_uav, sinr_s, delta, log_rate, rate, sum_rate, mi, with_mi)
     separation_shortfall(pos, alt, d_min, separation)
     for e in range(pos.shape[0]):
         n = slot[e]
@@ -610,12 +614,13 @@ def fused_step(
         h_comm[e, n] = comm[e]
         h_sense[e, n] = sense[e]
         h_rate[e, n] = rate[e]
-        h_mi[e, n] = mi[e]
-        mi_bits[e] += mi[e]
         total_rate[e] += sum_rate[e]
         new_slot[e] = n + 1
         done[e] = n + 1 >= num_slots
-        shortfall[e] = max(mi_min - mi_bits[e], 0.0) if done[e] else 0.0
+        if with_mi:
+            h_mi[e, n] = mi[e]
+            mi_bits[e] += mi[e]
+            shortfall[e] = max(mi_min - mi_bits[e], 0.0) if done[e] else 0.0
 
 
 @njit(cache=True)

@@ -226,6 +226,10 @@ class Simulator:
     SEPARATION_SWEEPS = 50
     #: Entries of the latest-safe shield's memo of unit MIs (:meth:`_unit_mi`) before it is cleared.
     UNIT_MEMO_MAX = 200_000
+    #: Batches from which the one-call step leaves the slot MI (336 log2 per environment on
+    #: paper-1) to numpy, whose vectorized log2 is faster there (measured 1.8 against 0.75 us
+    #: per environment at 256 environments; the compiled sum wins for one environment).
+    MI_NUMPY_FROM = 8
 
     def __init__(
         self,
@@ -545,8 +549,9 @@ class Simulator:
         return self.n_envs < self._fast["threaded_from"] or _kernel_calls.num_threads() <= 1
 
     def _step_fused(self, velocity: np.ndarray, delta: np.ndarray) -> SlotResult:
-        """:meth:`step` in one compiled call (the same rules; the rates and the MI to about
-        1e-15 relative of the numpy formulas, see :func:`coisac_env._step_kernels.slot_tail`)."""
+        """:meth:`step` in one compiled call (the same rules; the rates, and below
+        :data:`MI_NUMPY_FROM` environments the MI, to about 1e-15 relative of the numpy
+        formulas, see :func:`coisac_env._step_kernels.slot_tail`)."""
         sc, f, e = self.scenario, self._fast, self.n_envs
         n = self.slot
         if n.max() >= self.num_slots:
@@ -568,11 +573,17 @@ class Simulator:
         out_delta, shield_m, sum_rate, mi, separation, shortfall = (np.empty(e) for _ in range(6))
         nxt, log_rate, rate = np.empty_like(self.pos), np.empty((e, sc.num_uavs)), np.empty((e, sc.num_uavs))
         new_slot, done = np.empty(e, dtype=np.int64), np.empty(e, dtype=bool)
+        with_mi = e < self.MI_NUMPY_FROM
         _kernels.fused_step(
             self.pos, self.bs, self.end, n, np.ascontiguousarray(vel), din, f["consts"], f["after_delta"], motion,
             (self.mi_bits, self.total_rate), history,
-            out_delta, nxt, shield_m, log_rate, rate, sum_rate, mi, separation, new_slot, done, shortfall,
+            out_delta, nxt, shield_m, log_rate, rate, sum_rate, mi, separation, new_slot, done, shortfall, with_mi,
         )  # fmt: skip
+        if not with_mi:  # numpy's vectorized log2 is faster on large batches (and these are its bits)
+            mi = slot_mi(self._sinr_buf, out_delta)
+            self.history_mi[self._rows, n] = mi
+            self.mi_bits += mi
+            shortfall = np.where(done, self.mi_remaining(), 0.0)
         self.last_rate = log_rate
         self.last_delta = out_delta
         self.pos = nxt
