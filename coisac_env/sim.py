@@ -536,6 +536,21 @@ class Simulator:
         _kernels.slot_physics(pos, self.bs, *f["consts"], delta, *f["after_delta"])
         return f["result"]
 
+    def _shield_slot_at_one(self):
+        """With the MI shield (no replay), the slot's (gains, coef, comm, sensing powers and
+        SINRs at delta = 1) from one compiled call (:func:`coisac_env._step_kernels.slot_physics`
+        at delta = 1, bit for bit the functions the Python path calls), where the thread policy
+        keeps the batch on one thread; else None."""
+        if not self.mi_shield or self.replay is not None:
+            return None
+        if self._fast is None or self._fast["power"] != self.power:
+            self._fast = self._fast_buffers()
+        f = self._fast
+        if self.n_envs >= f["threaded_from"] and _kernel_calls.num_threads() > 1:
+            return None
+        _kernels.slot_physics(self.pos, self.bs, *f["consts"], np.ones(self.n_envs), *f["after_delta"])
+        return f["result"]
+
     def _fused_ok(self) -> bool:
         """Whether :meth:`step` runs as one compiled call (:func:`coisac_env._step_kernels.fused_step`):
         no replay, no MI shield, and a batch that the thread policy keeps on one thread (a
@@ -659,10 +674,14 @@ class Simulator:
             delta = self.replay.delta[n]
         # fmax/fmin: NaN reads as 0 (as non-finite velocities do), so delta is always in [0, 1]
         delta = np.fmin(np.fmax(np.asarray(delta, dtype=float).reshape(self.n_envs), 0.0), 1.0)
-        # the environments' current positions (E, K, 2) take the place of the slot axis
-        geo = slot_geometry(self.pos, sc, self.bs)  # shared by the comm and the sensing gains
-        gains = channel_gains(self.pos, sc, geo)  # (E, M, K, K)
-        coef = sensing_coefficients(self.pos, sc, self._codebook, geo, self._coef_buf)  # (E, M, B), (E, M, J, B)
+        at_one = self._shield_slot_at_one()
+        if at_one is None:
+            # the environments' current positions (E, K, 2) take the place of the slot axis
+            geo = slot_geometry(self.pos, sc, self.bs)  # shared by the comm and the sensing gains
+            gains = channel_gains(self.pos, sc, geo)  # (E, M, K, K)
+            coef = sensing_coefficients(self.pos, sc, self._codebook, geo, self._coef_buf)  # (E, M, B), (E, M, J, B)
+        else:  # the same numbers, and the comm powers and sensing at delta = 1, in one compiled call
+            gains, coef, comm_at_one, sense_at_one, sinr_at_one = at_one
         # motion to slot n + 1, shielded (environments on their last slot stay put)
         if self.replay is not None and self.replay_mode == "full":
             moving = (n < self.num_slots - 1)[:, None, None]
@@ -680,11 +699,15 @@ class Simulator:
             comm = self.replay.comm_power[n]
             sense = self._replay_sense[n]
         else:
-            comm = self._comm(gains)
+            comm = self._comm(gains) if at_one is None else comm_at_one.copy()
             if self.mi_shield:
                 ones = np.ones(self.n_envs)
-                sense1 = self._sensing(coef, ones)
-                m1 = slot_mi(sensing_sinr(coef, sense1), ones)
+                if at_one is None:
+                    sense1 = self._sensing(coef, ones)
+                    m1 = slot_mi(sensing_sinr(coef, sense1), ones)
+                else:
+                    sense1 = sense_at_one.copy()
+                    m1 = slot_mi(sinr_at_one, ones)
                 remaining = self.mi_remaining()
                 if self.mi_shield_mode == "paced":
                     need = remaining / np.ceil(self.MI_SHIELD_PACE * (self.num_slots - n))

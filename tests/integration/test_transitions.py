@@ -264,15 +264,19 @@ def _reference_unit_mi(sim, pos, bs):
 
 @pytest.mark.parametrize("mode", ["latest", "paced"])
 def test_mi_shield_decisions_equal_the_reference(mode, monkeypatch):
-    """The MI shield with the compiled, memoized unit MI (Simulator._unit_mi) takes the same
-    decisions, bit for bit, as with the physics functions: three episodes of 6 environments with
+    """The MI shield with the compiled, memoized unit MI (Simulator._unit_mi) and the compiled
+    slot at delta = 1 (Simulator._shield_slot_at_one) takes the same decisions, bit for bit, as
+    with the physics functions: three episodes of 6 environments with
     a BS layout each, random actions (two of them replayed, so the memo is hit across
     episodes), every SlotResult field and the positions compared exactly."""
+    from coisac_env import _kernel_calls
     from coisac_env.sim import Randomizer, Simulator
 
     e = 6
     sims = [Simulator(get_scenario("paper-1"), e, mi_shield=mode, randomizer=Randomizer(bs=True)) for _ in (0, 1)]
     monkeypatch.setattr(sims[1], "_unit_mi", lambda pos, bs: _reference_unit_mi(sims[1], pos, bs))
+    monkeypatch.setattr(sims[1], "_shield_slot_at_one", lambda: None)  # the physics functions' slot
+    assert sims[0]._shield_slot_at_one() is not None or _kernel_calls.num_threads() > 1
     rng = np.random.default_rng(11)
     episodes = [[(rng.uniform(-40, 40, size=(e, 3, 2)), rng.uniform(0, 0.3, size=e)) for _ in range(40)]] * 2
     episodes.append([(rng.uniform(-40, 40, size=(e, 3, 2)), rng.uniform(0, 0.2, size=e)) for _ in range(40)])
