@@ -589,8 +589,11 @@ class Simulator:
         nxt, log_rate, rate = np.empty_like(self.pos), np.empty((e, sc.num_uavs)), np.empty((e, sc.num_uavs))
         new_slot, done = np.empty(e, dtype=np.int64), np.empty(e, dtype=bool)
         with_mi = e < self.MI_NUMPY_FROM
+        pos = self.pos
+        if not (pos.dtype == np.float64 and pos.flags.c_contiguous):  # e.g. assigned from outside
+            pos = self.pos = np.ascontiguousarray(pos, dtype=np.float64)
         _kernels.fused_step(
-            self.pos, self.bs, self.end, n, np.ascontiguousarray(vel), din, f["consts"], f["after_delta"], motion,
+            pos, self.bs, self.end, n, np.ascontiguousarray(vel), din, f["consts"], f["after_delta"], motion,
             (self.mi_bits, self.total_rate), history,
             out_delta, nxt, shield_m, log_rate, rate, sum_rate, mi, separation, new_slot, done, shortfall, with_mi,
         )  # fmt: skip
