@@ -1,6 +1,7 @@
 """Steps per second of the CoISAC environments (prints figures; not a test).
 
     python bench/env.py [--steps 2000] [--n-envs 256] [--vec-steps 40] [--repeat 1] [--breakdown]
+    python bench/env.py --shield [--delta-max 1.0]
 
 One CoISAC-v0 env (env.step directly, optimized and uniform power) and the batched VecEnv
 (env-steps/s = n_envs * vec steps/s), random actions, auto-reset included. Each figure is
@@ -10,7 +11,8 @@ batched figures use numba's threads, so there wall clock is the figure to read).
 ``--breakdown`` also times the parts of one step in CPU time on one thread (the compiled
 kernels are warmed up first): the slot physics and the rates-and-MI tail (both inside the
 one-call step, timed alone), the whole ``Simulator.step`` and the env's action mapping,
-reward and observation.
+reward and observation. ``--shield`` only times ``Simulator.step`` of 8 environments with
+each MI shield mode (:func:`bench_shield`).
 """
 
 from __future__ import annotations
@@ -109,6 +111,35 @@ def breakdown(n_envs: int, repeat: int = 3) -> dict[str, float]:
     return out
 
 
+def bench_shield(n_envs: int = 8, episodes: int = 4, delta_max: float = 1.0) -> dict[str, float]:
+    """CPU milliseconds per batched ``Simulator.step`` of ``n_envs`` environments with each MI
+    shield mode (``off``, ``paced``, ``latest``), random velocities (uniform in +-V_max per axis)
+    and deltas (uniform in [0, delta_max]), fresh actions every episode (the latest-safe
+    shield's memo is warm from the first, untimed, episode only)."""
+    from coisac_env.scenario import get_scenario
+    from coisac_env.sim import Simulator
+
+    sc = get_scenario("paper-1")
+    out = {}
+    for mode in ("off", "paced", "latest"):
+        sim = Simulator(sc, n_envs, mi_shield=mode)
+        rng = np.random.default_rng(0)
+        total = 0.0
+        for ep in range(episodes + 1):
+            acts = [
+                (rng.uniform(-sc.v_max_mps, sc.v_max_mps, (n_envs, sc.num_uavs, 2)), rng.uniform(0, delta_max, n_envs))
+                for _ in range(sc.num_slots)
+            ]
+            sim.reset()
+            c0 = time.process_time()
+            for vel, delta in acts:
+                sim.step(vel, delta)
+            if ep > 0:
+                total += time.process_time() - c0
+        out[mode] = total / (episodes * sc.num_slots) * 1e3
+    return out
+
+
 def main(argv: list[str] | None = None) -> dict[str, float]:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--steps", type=int, default=2000, help="single-env steps")
@@ -116,8 +147,16 @@ def main(argv: list[str] | None = None) -> dict[str, float]:
     parser.add_argument("--vec-steps", type=int, default=40)
     parser.add_argument("--repeat", type=int, default=1, help="report the best of this many runs")
     parser.add_argument("--breakdown", action="store_true", help="also time the parts of a step")
+    parser.add_argument("--shield", action="store_true", help="only the MI shield modes' cost (8 envs)")
+    parser.add_argument("--delta-max", type=float, default=1.0, help="random deltas in [0, this] (--shield)")
     args = parser.parse_args(argv)
     out = {}
+    if args.shield:
+        coisac_env.make_vec(2, mi_shield=True).reset()
+        for mode, ms in bench_shield(8, max(args.repeat, 4), args.delta_max).items():
+            out[f"shield_{mode}_ms"] = ms
+            print(f"MI shield {mode:7s}: {ms:6.3f} ms of CPU per batched step of 8 envs")
+        return out
     coisac_env.make_vec(2).reset()  # compile (or load) the kernels outside the timings
     CoISACEnv().reset(seed=0)
     for power in ("optimized", "uniform"):
