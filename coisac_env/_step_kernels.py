@@ -565,45 +565,29 @@ def clip_delta(delta_in, out):
 
 
 @njit(cache=True)
-def fused_step(
-    pos, bs, end, slot, vel, delta_in, consts, after_delta, motion, state, history,
-    delta, nxt, shield, log_rate, rate, sum_rate, mi, separation, new_slot, done, shortfall, with_mi,
+def finish_step(
+    pos, end, slot, vel, delta, gains, comm, sense, sinr_s, num_slots, v_max, slot_s, step_max, hreq, separate,
+    sweeps, alt, d_min, mi_min, noise_uav, mi_bits, total_rate, h_traj, h_delta, h_comm, h_sense, h_rate, h_mi,
+    nxt, shield, log_rate, rate, sum_rate, mi, separation, new_slot, done, shortfall, with_mi,
 ):  # fmt: skip
-    """One whole :meth:`coisac_env.sim.Simulator.step` of every environment without a replay or
-    an MI shield, serial: delta clipped, :func:`slot_physics`, :func:`shielded_move`,
-    :func:`slot_tail`, :func:`separation_shortfall` and the bookkeeping, in one call.
+    """The rest of one :meth:`coisac_env.sim.Simulator.step` (no replay, no MI shield) after
+    :func:`slot_physics`, in one call: :func:`shielded_move`, :func:`slot_tail`,
+    :func:`separation_shortfall` and the bookkeeping (a separate kernel from
+    :func:`slot_physics`, so that neither compiles the other's loops again).
 
     Args:
-        pos, end: (E, K, 2) m; bs: (E, M, 2) m; slot: (E,) n; vel: (E, K, 2) m/s; delta_in: (E,).
-        consts, after_delta: the arguments of :func:`slot_physics` before and after delta.
-        motion: (num_slots, v_max, slot_s, step_max, hreq (K, K), separate, sweeps, altitudes
-            (K,), D_min, R^MI_min, noise_uav).
-        state: (mi_bits (E,), total_rate (E,)), updated in place.
-        history: (traj (E, N, K, 2), delta (E, N), comm (E, N, M, K), sense (E, N, M, B),
-            rate (E, N, K), mi (E, N)), slot n of each environment written.
-        delta, shield, sum_rate, mi, separation, shortfall: (E,); nxt: (E, K, 2); log_rate,
-            rate: (E, K); new_slot: (E,) int64 n + 1; done: (E,) bool. All written.
+        pos, end, vel: (E, K, 2) m, m, m/s; slot: (E,) n; delta: (E,) clipped.
+        gains, comm, sense, sinr_s: :func:`slot_physics`'s outputs.
+        num_slots .. sweeps: :func:`shielded_move`'s constants; alt: (K,) m; d_min: m;
+            mi_min: R^MI_min bits; noise_uav: W.
+        mi_bits, total_rate: (E,), updated in place.
+        h_traj (E, N, K, 2), h_delta (E, N), h_comm (E, N, M, K), h_sense (E, N, M, B), h_rate
+            (E, N, K), h_mi (E, N): the history, slot n of each environment written.
+        nxt: (E, K, 2); shield, sum_rate, mi, separation, shortfall: (E,); log_rate, rate:
+            (E, K); new_slot: (E,) int64 n + 1; done: (E,) bool. All written.
         with_mi: also the slot's MI (mi, its history, the totals, the shortfall); else the
-            caller computes those from the sensing SINRs (after_delta's last array).
+            caller computes those from sinr_s.
     """
-    num_slots, v_max, slot_s, step_max, hreq, separate, sweeps, alt, d_min, mi_min, noise_uav = motion
-    mi_bits, total_rate = state
-    h_traj, h_delta, h_comm, h_sense, h_rate, h_mi = history
-    clip_delta(delta_in, delta)
-    (
-        alt_, phase_half, nx_f, ny_f, nx, ny, inv_np, beta0, weights, radar_gain,
-        p_comm, noise_u, subsets, starts, comm_iters, optimized,
-    ) = consts  # fmt: skip
-    (
-        budget_num, delta_floor, noise_bs, rounds, phi, omega, dist, phases, sq, beta, inv_d2, gains, signal, cross,
-        comm, comm_val, budget, sense, sense_val, sinr_s,
-    ) = after_delta  # fmt: skip
-    slot_physics(
-        pos, bs, alt_, phase_half, nx_f, ny_f, nx, ny, inv_np, beta0, weights, radar_gain,
-        p_comm, noise_u, subsets, starts, comm_iters, optimized, delta, budget_num, delta_floor, noise_bs, rounds,
-        phi, omega, dist, phases, sq, beta, inv_d2, gains, signal, cross, comm, comm_val, budget, sense, sense_val,
-        sinr_s,
-    )  # fmt: skip
     shielded_move(pos, vel, end, slot, num_slots, v_max, slot_s, step_max, hreq, separate, sweeps, nxt, shield)
     slot_tail(gains, comm, noise_uav, sinr_s, delta, log_rate, rate, sum_rate, mi, with_mi)
     separation_shortfall(pos, alt, d_min, separation)

@@ -552,8 +552,10 @@ class Simulator:
         return f["result"]
 
     def _fused_ok(self) -> bool:
-        """Whether :meth:`step` runs as one compiled call (:func:`coisac_env._step_kernels.fused_step`):
-        no replay, no MI shield, and a batch that the thread policy keeps on one thread (a
+        """Whether :meth:`step` runs as compiled calls (delta clipping,
+        :func:`~coisac_env._step_kernels.slot_physics`, then everything else in
+        :func:`~coisac_env._step_kernels.finish_step`): no replay, no MI shield, and a batch
+        that the thread policy keeps on one thread (a
         batch it would split over threads takes the Python path, where each kernel's threaded
         variant is faster than one parallel loop over the environments running the whole
         slot: measured 24k against 14k env-steps/s at 256 envs, two threads)."""
@@ -564,7 +566,7 @@ class Simulator:
         return self.n_envs < self._fast["threaded_from"] or _kernel_calls.num_threads() <= 1
 
     def _step_fused(self, velocity: np.ndarray, delta: np.ndarray) -> SlotResult:
-        """:meth:`step` in one compiled call (the same rules; the rates, and below
+        """:meth:`step` in three compiled calls (the same rules; the rates, and below
         :data:`MI_NUMPY_FROM` environments the MI, to about 1e-15 relative of the numpy
         formulas, see :func:`coisac_env._step_kernels.slot_tail`)."""
         sc, f, e = self.scenario, self._fast, self.n_envs
@@ -577,14 +579,6 @@ class Simulator:
         din = delta
         if not (type(din) is np.ndarray and din.dtype == np.float64 and din.shape == (e,)):
             din = np.asarray(delta, dtype=float).reshape(e)
-        motion = (
-            self.num_slots, sc.v_max_mps, sc.slot_s, sc.max_step_m, self._hreq, self.separation_shield,
-            self.SEPARATION_SWEEPS, self._altitudes, sc.d_min_m, self.mi_min_bits, float(sc.noise_uav_w),
-        )  # fmt: skip
-        history = (
-            self.history_traj, self.history_delta, self.history_comm, self.history_sense, self.history_rate,
-            self.history_mi,
-        )  # fmt: skip
         out_delta, shield_m, sum_rate, mi, separation, shortfall = (np.empty(e) for _ in range(6))
         nxt, log_rate, rate = np.empty_like(self.pos), np.empty((e, sc.num_uavs)), np.empty((e, sc.num_uavs))
         new_slot, done = np.empty(e, dtype=np.int64), np.empty(e, dtype=bool)
@@ -592,10 +586,16 @@ class Simulator:
         pos = self.pos
         if not (pos.dtype == np.float64 and pos.flags.c_contiguous):  # e.g. assigned from outside
             pos = self.pos = np.ascontiguousarray(pos, dtype=np.float64)
-        _kernels.fused_step(
-            pos, self.bs, self.end, n, np.ascontiguousarray(vel), din, f["consts"], f["after_delta"], motion,
-            (self.mi_bits, self.total_rate), history,
-            out_delta, nxt, shield_m, log_rate, rate, sum_rate, mi, separation, new_slot, done, shortfall, with_mi,
+        _kernels.clip_delta(din, out_delta)
+        _kernels.slot_physics(pos, self.bs, *f["consts"], out_delta, *f["after_delta"])
+        gains, coef, comm, sense, sinr_s = f["result"]
+        _kernels.finish_step(
+            pos, self.end, n, np.ascontiguousarray(vel), out_delta, gains, comm, sense, sinr_s, self.num_slots,
+            sc.v_max_mps, sc.slot_s, sc.max_step_m, self._hreq, self.separation_shield, self.SEPARATION_SWEEPS,
+            self._altitudes, sc.d_min_m, self.mi_min_bits, float(sc.noise_uav_w), self.mi_bits, self.total_rate,
+            self.history_traj, self.history_delta, self.history_comm, self.history_sense, self.history_rate,
+            self.history_mi, nxt, shield_m, log_rate, rate, sum_rate, mi, separation, new_slot, done, shortfall,
+            with_mi,
         )  # fmt: skip
         if not with_mi:  # numpy's vectorized log2 is faster on large batches (and these are its bits)
             mi = slot_mi(self._sinr_buf, out_delta)
