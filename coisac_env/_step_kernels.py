@@ -530,3 +530,127 @@ def local_observation(pos, end, bs, slot, mi_bits, last_rate, last_delta, consts
             row[c + 3] = last_delta[e]
             for i in range(out.shape[2]):
                 out[e, k, i] = min(max(row[i], low[i]), high[i])
+
+
+@njit(cache=True)
+def slot_tail(gains, comm, noise_uav, sinr_s, delta, log_rate, rate, sum_rate, mi, with_mi=True):
+    """The rates and the radar MI of a slot from its gains and powers (the numpy formulas of
+    :func:`~coisac_env.physics.comm.comm_sinr`, :func:`~coisac_env.physics.comm.uav_rates`
+    and :func:`~coisac_env.physics.sensing.slot_mi`, as plain loops).
+
+    The gains are an input array, so that multipliers (channel models) can be applied to them
+    before this function. The sums run in another order than numpy's (and log2 is libm's), so
+    the results equal the numpy ones to about 1e-15 relative, not bit for bit.
+
+    Args:
+        gains: (E, M, K, K) MRT gains (gains[m, k, i]: BS m's beam for UAV i at UAV k);
+            comm: (E, M, K) W; noise_uav: W; sinr_s: (E, M, B) sensing SINRs; delta: (E,).
+        log_rate: (E, K) log2(1 + gamma_k), written; rate: (E, K) (1 - delta) log2(1 + gamma_k),
+            bits/s/Hz, written; sum_rate, mi: (E,) R[n] bits/s/Hz and the slot's MI
+            delta / B sum_mb log2(1 + gamma^s_mb) bits, written (mi only ``with_mi``).
+    """
+    e_, m_, k_ = comm.shape
+    b_ = sinr_s.shape[2]
+    for e in range(e_):
+        total = 0.0
+        for k in range(k_):
+            sig = 0.0
+            interf = 0.0
+            for m in range(m_):
+                sig += gains[e, m, k, k] * comm[e, m, k]
+                for i in range(k_):
+                    if i != k:
+                        interf += gains[e, m, k, i] * comm[e, m, i]
+            lr = math.log2(1.0 + sig / (max(interf, 0.0) + noise_uav))
+            log_rate[e, k] = lr
+            rate[e, k] = (1.0 - delta[e]) * lr
+            total += rate[e, k]
+        sum_rate[e] = total
+        if not with_mi:
+            continue
+        bits = 0.0
+        for m in range(m_):
+            for b in range(b_):
+                bits += math.log2(1.0 + sinr_s[e, m, b])
+        mi[e] = delta[e] / b_ * bits
+
+
+@njit(cache=True)
+def clip_delta(delta_in, out):
+    """out = delta_in clipped to [0, 1], NaN read as 0 (np.fmin(np.fmax(x, 0), 1))."""
+    for e in range(delta_in.shape[0]):
+        d = delta_in[e]
+        out[e] = 0.0 if math.isnan(d) else min(max(d, 0.0), 1.0)
+
+
+@njit(cache=True)
+def finish_step(
+    pos, end, slot, vel, delta, gains, comm, sense, sinr_s, num_slots, v_max, slot_s, step_max, hreq, separate,
+    sweeps, alt, d_min, mi_min, noise_uav, mi_bits, total_rate, h_traj, h_delta, h_comm, h_sense, h_rate, h_mi,
+    nxt, shield, log_rate, rate, sum_rate, mi, separation, new_slot, done, shortfall, with_mi,
+):  # fmt: skip
+    """The rest of one :meth:`coisac_env.sim.Simulator.step` (no replay, no MI shield) after
+    :func:`slot_physics`, in one call: :func:`shielded_move`, :func:`slot_tail`,
+    :func:`separation_shortfall` and the bookkeeping (a separate kernel from
+    :func:`slot_physics`, so that neither compiles the other's loops again).
+
+    Args:
+        pos, end, vel: (E, K, 2) m, m, m/s; slot: (E,) n; delta: (E,) clipped.
+        gains, comm, sense, sinr_s: :func:`slot_physics`'s outputs.
+        num_slots .. sweeps: :func:`shielded_move`'s constants; alt: (K,) m; d_min: m;
+            mi_min: R^MI_min bits; noise_uav: W.
+        mi_bits, total_rate: (E,), updated in place.
+        h_traj (E, N, K, 2), h_delta (E, N), h_comm (E, N, M, K), h_sense (E, N, M, B), h_rate
+            (E, N, K), h_mi (E, N): the history, slot n of each environment written.
+        nxt: (E, K, 2); shield, sum_rate, mi, separation, shortfall: (E,); log_rate, rate:
+            (E, K); new_slot: (E,) int64 n + 1; done: (E,) bool. All written.
+        with_mi: also the slot's MI (mi, its history, the totals, the shortfall); else the
+            caller computes those from sinr_s.
+    """
+    shielded_move(pos, vel, end, slot, num_slots, v_max, slot_s, step_max, hreq, separate, sweeps, nxt, shield)
+    slot_tail(gains, comm, noise_uav, sinr_s, delta, log_rate, rate, sum_rate, mi, with_mi)
+    separation_shortfall(pos, alt, d_min, separation)
+    for e in range(pos.shape[0]):
+        n = slot[e]
+        h_traj[e, n] = pos[e]
+        h_delta[e, n] = delta[e]
+        h_comm[e, n] = comm[e]
+        h_sense[e, n] = sense[e]
+        h_rate[e, n] = rate[e]
+        total_rate[e] += sum_rate[e]
+        new_slot[e] = n + 1
+        done[e] = n + 1 >= num_slots
+        if with_mi:
+            h_mi[e, n] = mi[e]
+            mi_bits[e] += mi[e]
+            shortfall[e] = max(mi_min - mi_bits[e], 0.0) if done[e] else 0.0
+
+
+@njit(cache=True)
+def uniform_sensing_sinr(pos, bs, alt, phase_half, nx_f, ny_f, nx, ny, inv_np, weights, radar_gain, power, noise_bs,
+                         out):  # fmt: skip
+    """Sensing SINRs (P, M, B) at the positions pos (P, K, 2) m with BS layouts bs (P, M, 2) m
+    and the same sensing powers ``power`` (M, B) W everywhere (the latest-safe MI shield's
+    uniform powers at delta = 1): the loops of :func:`slot_physics` up to the coefficients,
+    then :func:`~coisac_env.physics._kernels.sensing_sinr_table`, one position at a time (small
+    scratch), so the numbers are bit for bit those of
+    :func:`~coisac_env.physics.sensing.sensing_coefficients` and
+    :func:`~coisac_env.physics.sensing.sensing_sinr`. The other arguments as :func:`slot_physics`'s.
+    """
+    p_, k_ = pos.shape[0], pos.shape[1]
+    m_, b_ = bs.shape[1], power.shape[1]
+    phi, omega, dist = np.empty((1, m_, k_)), np.empty((1, m_, k_)), np.empty((1, m_, k_))
+    inv_d2 = np.empty((1, m_, k_))
+    phases = np.empty((8, m_ * k_))
+    signal, cross = np.empty((1, m_, b_)), np.empty((1, m_, m_, b_))
+    pw = np.empty((1, m_, b_))
+    pw[0] = power
+    for p in range(p_):
+        _phys.cosines_table(pos[p : p + 1], bs[p : p + 1], alt, phi, omega, dist)
+        _phys.phases_table(phi.reshape(-1), omega.reshape(-1), phase_half, phase_half, nx_f, ny_f, phases)
+        d = dist.reshape(-1)
+        inv1 = inv_d2.reshape(-1)
+        for i in range(d.shape[0]):
+            inv1[i] = 1.0 / (d[i] * d[i])
+        _phys.coefficient_table(phases, inv_d2, weights, nx, ny, inv_np, radar_gain, signal, cross)
+        _phys.sensing_sinr_table(signal, cross, pw, noise_bs, out[p : p + 1])

@@ -40,7 +40,7 @@ import numpy as np
 
 from coisac_env import _allocation_kernels, _kernel_calls
 from coisac_env import _step_kernels as _kernels
-from coisac_env._kernel_calls import as_rows, serial
+from coisac_env._kernel_calls import as_rows
 from coisac_env.allocation import (
     DELTA_FLOOR,
     POWER_MODES,
@@ -262,6 +262,12 @@ class Simulator:
     MI_SHIELD_MARGIN = 1e-9
     #: Rounds of pairwise pushes of the separation shield.
     SEPARATION_SWEEPS = 50
+    #: Entries of the latest-safe shield's memo of unit MIs (:meth:`_unit_mi`) before it is cleared.
+    UNIT_MEMO_MAX = 200_000
+    #: Batches from which the one-call step leaves the slot MI (336 log2 per environment on
+    #: paper-1) to numpy, whose vectorized log2 is faster there (measured 1.8 against 0.75 us
+    #: per environment at 256 environments; the compiled sum wins for one environment).
+    MI_NUMPY_FROM = 8
 
     def __init__(
         self,
@@ -339,7 +345,11 @@ class Simulator:
         np.fill_diagonal(self._hreq, 0.0)
         # the latest-safe MI shield's backup waypoints (E, C, K, 2), set at reset
         self._waypoints = np.zeros((e, len(self.BACKUPS), k, 2))
+        self._waypoints_due = np.ones(e, dtype=bool)  # set on first use after a reset (_backup_paths)
         self._best_backup = np.full(e, self.BACKUPS.index("visit"))
+        # the uniform sensing powers at delta = 1 (M, B) W, as uniform_sensing_power gives them
+        self._unit_power = np.ascontiguousarray(uniform_sensing_power(np.ones(1), scenario)[0])
+        self._unit_memo: dict[bytes, float] = {}  # (positions, BS layout) bytes -> unit MI, bits
         self._channel_init(channel_redraw)
         self.reset()
 
@@ -379,7 +389,7 @@ class Simulator:
         self.last_rate[idx] = 0.0
         self.last_delta[idx] = 0.0
         self._channel_reset(idx, rngs)
-        self._set_waypoints(idx)
+        self._waypoints_due[idx] = True  # the backup waypoints follow on first use
         # history_* rows are not cleared: slots >= slot hold an earlier episode's values
 
     def mi_remaining(self) -> np.ndarray:
@@ -408,13 +418,34 @@ class Simulator:
         """Radar MI at delta = 1 with uniform sensing powers, (P,) bits, at positions (P, K, 2)
         with BS layouts (P, M, 2): a lower bound of what the shielded slot collects there."""
         sc = self.scenario
-        if len(pos) == 0:
+        p = len(pos)
+        if p == 0:
             return np.zeros(0)
-        with serial():  # mid-size batches every step: numba's threads would mostly wait
-            geo = slot_geometry(pos, sc, bs)
-            coef = sensing_coefficients(pos, sc, self._codebook, geo)
-            ones = np.ones(len(pos))
-            return slot_mi(sensing_sinr(coef, uniform_sensing_power(ones, sc)), ones)
+        if self._fast is None or self._fast["power"] != self.power:
+            self._fast = self._fast_buffers()
+        # a memo keyed by the exact (positions, BS layout) bytes: the backup paths of successive
+        # steps revisit many configurations (hovering at a BS, the forced legs to the end)
+        rows = np.concatenate([np.reshape(pos, (p, -1)), np.reshape(bs, (p, -1))], axis=1, dtype=np.float64)
+        keys = rows.view(np.dtype((np.void, rows.shape[1] * 8))).ravel().tolist()
+        memo = self._unit_memo
+        if len(memo) > self.UNIT_MEMO_MAX:
+            memo.clear()
+        out = np.array([memo.get(key, np.nan) for key in keys])
+        new = np.flatnonzero(np.isnan(out))
+        if len(new):
+            c = self._fast["consts"]
+            sinr = np.empty((len(new), sc.num_bs, sc.num_beams))
+            # one compiled loop over the positions (serial: mid-size batches every step), the same
+            # numbers as sensing_coefficients and sensing_sinr of the uniform powers at delta = 1
+            _kernels.uniform_sensing_sinr(
+                np.ascontiguousarray(np.reshape(pos, (p, -1, 2))[new], dtype=np.float64),
+                np.ascontiguousarray(np.reshape(bs, (p, -1, 2))[new], dtype=np.float64), *c[:7], c[8], c[9],
+                self._unit_power, float(sc.noise_bs_w), sinr,
+            )  # fmt: skip
+            mi = slot_mi(sinr, np.ones(len(new)))
+            out[new] = mi
+            memo.update(zip([keys[i] for i in new], mi.tolist(), strict=True))
+        return out
 
     def _backup_mi(
         self, envs: np.ndarray, first: np.ndarray, first_slot: np.ndarray, only: np.ndarray | None = None
@@ -424,6 +455,10 @@ class Simulator:
         (I, C, N, K, 2) (rows first_slot.. valid). ``only`` (I,): one rule per environment
         instead of all (then C = 1)."""
         sc, n_slots = self.scenario, self.num_slots
+        due = envs[self._waypoints_due[envs]]
+        if len(due):
+            self._set_waypoints(due)
+            self._waypoints_due[due] = False
         wp = self._waypoints[envs] if only is None else self._waypoints[envs, only][:, None]
         c = wp.shape[1]
         paths = np.zeros((len(envs), c, n_slots, sc.num_uavs, 2))
@@ -528,11 +563,12 @@ class Simulator:
         return buf
 
     def _fast_slot(self, delta: np.ndarray):
-        """(gains, coef, comm, sense, sensing SINR) of the current slot in one compiled call,
-        or None where the Python path runs: a replay, the MI shield, or a batch that the thread
-        policy would split over threads (there each kernel's threaded variant is faster than
-        one parallel loop over the environments running the whole slot: measured 24k against
-        14k env-steps/s at 256 envs, two threads)."""
+        """(gains, coef, comm, sense, sensing SINR) of the current slot in one compiled call
+        (:func:`coisac_env._step_kernels.slot_physics`, with this slot's channel draw), or None
+        where :meth:`step` takes the Python path: a replay, the MI shield (see
+        :meth:`_shield_slot_at_one`), a draw the kernel does not take (:meth:`_channel_compiled`)
+        or a batch the thread policy splits over threads. Without a random channel :meth:`step`
+        runs :meth:`_step_fused` instead (see :meth:`_fused_ok`)."""
         if self.replay is not None or self.mi_shield or not self._channel_compiled():
             return None
         if self._fast is None or self._fast["power"] != self.power:
@@ -543,6 +579,82 @@ class Simulator:
         pos = np.ascontiguousarray(self.pos, dtype=np.float64)  # no copy: it always is
         _kernels.slot_physics(pos, self.bs, *f["consts"], delta, *f["after_delta"], *self._channel_factors())
         return f["result"]
+
+    def _shield_slot_at_one(self):
+        """With the MI shield (no replay), the slot's (gains, coef, comm, sensing powers and
+        SINRs at delta = 1) from one compiled call (:func:`coisac_env._step_kernels.slot_physics`
+        at delta = 1 with this slot's channel draw, bit for bit the functions the Python path
+        calls), where the thread policy keeps the batch on one thread and the kernel takes the
+        draw; else None."""
+        if not self.mi_shield or self.replay is not None or not self._channel_compiled():
+            return None
+        if self._fast is None or self._fast["power"] != self.power:
+            self._fast = self._fast_buffers()
+        f = self._fast
+        if self.n_envs >= f["threaded_from"] and _kernel_calls.num_threads() > 1:
+            return None
+        _kernels.slot_physics(
+            self.pos, self.bs, *f["consts"], np.ones(self.n_envs), *f["after_delta"], *self._channel_factors()
+        )
+        return f["result"]
+
+    def _fused_ok(self) -> bool:
+        """Whether :meth:`step` runs as compiled calls (delta clipping,
+        :func:`~coisac_env._step_kernels.slot_physics`, then everything else in
+        :func:`~coisac_env._step_kernels.finish_step`): no replay, no MI shield, and a batch
+        that the thread policy keeps on one thread (a
+        batch it would split over threads takes the Python path, where each kernel's threaded
+        variant is faster than one parallel loop over the environments running the whole
+        slot: measured 24k against 14k env-steps/s at 256 envs, two threads), and no random
+        channel (its draw runs through :meth:`_fast_slot` or the Python path)."""
+        if self.replay is not None or self.mi_shield or self.channel_random:
+            return False
+        if self._fast is None or self._fast["power"] != self.power:
+            self._fast = self._fast_buffers()
+        return self.n_envs < self._fast["threaded_from"] or _kernel_calls.num_threads() <= 1
+
+    def _step_fused(self, velocity: np.ndarray, delta: np.ndarray) -> SlotResult:
+        """:meth:`step` in three compiled calls (the same rules; the rates, and below
+        :data:`MI_NUMPY_FROM` environments the MI, to about 1e-15 relative of the numpy
+        formulas, see :func:`coisac_env._step_kernels.slot_tail`)."""
+        sc, f, e = self.scenario, self._fast, self.n_envs
+        n = self.slot
+        if n.max() >= self.num_slots:
+            raise RuntimeError("step: episode is over; call reset() first")
+        vel = velocity
+        if not (type(vel) is np.ndarray and vel.dtype == np.float64 and vel.shape == self.pos.shape):
+            vel = as_rows(velocity, np.shape(velocity), self.pos.shape)
+        din = delta
+        if not (type(din) is np.ndarray and din.dtype == np.float64 and din.shape == (e,)):
+            din = np.asarray(delta, dtype=float).reshape(e)
+        out_delta, shield_m, sum_rate, mi, separation, shortfall = (np.empty(e) for _ in range(6))
+        nxt, log_rate, rate = np.empty_like(self.pos), np.empty((e, sc.num_uavs)), np.empty((e, sc.num_uavs))
+        new_slot, done = np.empty(e, dtype=np.int64), np.empty(e, dtype=bool)
+        with_mi = e < self.MI_NUMPY_FROM
+        pos = self.pos
+        if not (pos.dtype == np.float64 and pos.flags.c_contiguous):  # e.g. assigned from outside
+            pos = self.pos = np.ascontiguousarray(pos, dtype=np.float64)
+        _kernels.clip_delta(din, out_delta)
+        _kernels.slot_physics(pos, self.bs, *f["consts"], out_delta, *f["after_delta"], *self._no_channel)
+        gains, coef, comm, sense, sinr_s = f["result"]
+        _kernels.finish_step(
+            pos, self.end, n, np.ascontiguousarray(vel), out_delta, gains, comm, sense, sinr_s, self.num_slots,
+            sc.v_max_mps, sc.slot_s, sc.max_step_m, self._hreq, self.separation_shield, self.SEPARATION_SWEEPS,
+            self._altitudes, sc.d_min_m, self.mi_min_bits, float(sc.noise_uav_w), self.mi_bits, self.total_rate,
+            self.history_traj, self.history_delta, self.history_comm, self.history_sense, self.history_rate,
+            self.history_mi, nxt, shield_m, log_rate, rate, sum_rate, mi, separation, new_slot, done, shortfall,
+            with_mi,
+        )  # fmt: skip
+        if not with_mi:  # numpy's vectorized log2 is faster on large batches (and these are its bits)
+            mi = slot_mi(self._sinr_buf, out_delta)
+            self.history_mi[self._rows, n] = mi
+            self.mi_bits += mi
+            shortfall = np.where(done, self.mi_remaining(), 0.0)
+        self.last_rate = log_rate
+        self.last_delta = out_delta
+        self.pos = nxt
+        self.slot = new_slot
+        return SlotResult(n, rate, sum_rate, mi, out_delta, np.zeros(e), shield_m, separation, done, shortfall)
 
     # --- one slot ------------------------------------------------------------------------
     def step(self, velocity: np.ndarray, delta: np.ndarray) -> SlotResult:
@@ -606,6 +718,8 @@ class Simulator:
         Raises:
             RuntimeError: if an environment's episode is already over (call :meth:`reset`).
         """
+        if self._fused_ok():
+            return self._step_fused(velocity, delta)
         sc = self.scenario
         n = self.slot
         if (n >= self.num_slots).any():
@@ -617,16 +731,19 @@ class Simulator:
         delta = np.fmin(np.fmax(np.asarray(delta, dtype=float).reshape(self.n_envs), 0.0), 1.0)
         geo = self._channel_slot(n)  # this slot's channel realization, if scenario.channel is random
         fast = self._fast_slot(delta)
+        at_one = self._shield_slot_at_one() if fast is None else None
         alloc_gains = None  # the gains the comm allocator sees, when not the true ones (CSI error)
-        if fast is None and self._draw is not None:
+        if fast is not None:  # the same numbers in one compiled call
+            gains, coef, comm, sense, sinr_s = fast
+        elif at_one is not None:  # the same numbers, and the comm and sensing at delta = 1, in one call
+            gains, coef, comm_at_one, sense_at_one, sinr_at_one = at_one
+        elif self._draw is not None:
             gains, coef, alloc_gains = self._channel_slot_gains(geo)
-        elif fast is None:
+        else:
             # the environments' current positions (E, K, 2) take the place of the slot axis
             geo = slot_geometry(self.pos, sc, self.bs)  # shared by the comm and the sensing gains
             gains = channel_gains(self.pos, sc, geo)  # (E, M, K, K)
             coef = sensing_coefficients(self.pos, sc, self._codebook, geo, self._coef_buf)  # (E, M, B), (E, M, J, B)
-        else:  # the same numbers in one compiled call
-            gains, coef, comm, sense, sinr_s = fast
         # motion to slot n + 1, shielded (environments on their last slot stay put)
         if self.replay is not None and self.replay_mode == "full":
             moving = (n < self.num_slots - 1)[:, None, None]
@@ -644,11 +761,15 @@ class Simulator:
             comm = self.replay.comm_power[n]
             sense = self._replay_sense[n]
         elif fast is None:
-            comm = self._comm(gains if alloc_gains is None else alloc_gains)
+            comm = self._comm(gains if alloc_gains is None else alloc_gains) if at_one is None else comm_at_one.copy()
             if self.mi_shield:
                 ones = np.ones(self.n_envs)
-                sense1 = self._sensing(coef, ones)
-                m1 = slot_mi(sensing_sinr(coef, sense1), ones)
+                if at_one is None:
+                    sense1 = self._sensing(coef, ones)
+                    m1 = slot_mi(sensing_sinr(coef, sense1), ones)
+                else:
+                    sense1 = sense_at_one.copy()
+                    m1 = slot_mi(sinr_at_one, ones)
                 remaining = self.mi_remaining()
                 if self.mi_shield_mode == "paced":
                     need = remaining / np.ceil(self.MI_SHIELD_PACE * (self.num_slots - n))
