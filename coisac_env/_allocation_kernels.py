@@ -15,9 +15,21 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit, prange
+from numba import njit, prange, types
 
 _INV_LN2 = 1.0 / math.log(2.0)
+
+# One signature for the kernels that callers reach with a literal flag (a constant True/False in
+# a compiled caller) as well as a plain bool: without it numba compiles one specialization per
+# literal value (issue 12: about 5 s of compile time). Inputs are typed read-only, which every
+# array converts to; these few compile at import (from the cache after the first process).
+_F8 = types.float64
+_B1 = types.boolean
+_I8 = types.int64
+
+
+def _arr(ndim: int, readonly: bool = False, dtype=_F8) -> types.Array:
+    return types.Array(dtype, ndim, "C", readonly=readonly)
 
 
 # --- communication power ---------------------------------------------------------------------
@@ -160,7 +172,7 @@ def _ascend_one(p, p_max, noise, eta, iterations, m_, k_, work):
     return val
 
 
-@njit(cache=True)
+@njit(types.boolean(_arr(2, True), _F8, _arr(2, True), _I8, _I8, _B1, _arr(1, dtype=_I8)), cache=True)
 def _rank_patterns(p, noise, subsets, m_, count, use_log, best_idx):
     """The ``count`` support patterns with the largest sum_k log2(T_k / I_k), best first, into
     best_idx; ties go to the lower index.
@@ -429,7 +441,7 @@ def _inverse_signal(signal, out):
             out[m, b] = 1.0 / max(signal[m, b], 1e-300)
 
 
-@njit(cache=True)
+@njit(types.void(_arr(2, True), _arr(3, True), _F8, _F8, _I8, _B1, _arr(2), _arr(1)), cache=True)
 def _sensing_one(signal, cross, noise, budget, rounds, exact, best, val_out):
     """:func:`sensing_allocate` for one environment: signal (M, B), cross (M, J, B), best (M, B)."""
     m_, b_ = signal.shape
@@ -443,7 +455,7 @@ def _sensing_one(signal, cross, noise, budget, rounds, exact, best, val_out):
     val_out[0] = _sensing_value(signal, best, best_interf, noise) if exact else best_score
 
 
-@njit(cache=True)
+@njit(types.void(_arr(3, True), _arr(4, True), _F8, _arr(1, True), _I8, _B1, _arr(3), _arr(1)), cache=True)
 def sensing_allocate(signal, cross, noise, budget, rounds, exact, eta_out, val_out):
     """Iterative water-filling of :func:`coisac_env.allocation.optimize_sensing_power`.
 
@@ -477,7 +489,7 @@ def slot_scratch(m_, b_):
     return np.empty((7, m_, b_))
 
 
-@njit(cache=True)
+@njit(_F8(_arr(2, True), _arr(3, True), _F8, _arr(2, True), _B1, _F8, _F8, _I8, _F8, _arr(3), _B1, _arr(2)), cache=True)
 def _slot_mi(signal, cross, noise, eta_unit, has_unit, energy, floor, rounds, d, work, want, eta_out):
     """MI_n(d) of :class:`optimizer.blocks.sensing_time.SlotMI` for one slot, bits.
 

@@ -18,7 +18,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit, prange, vectorize
+from numba import njit, prange, types, vectorize
 
 #: Below this |sin h| the phase-based Fejer kernel uses its Taylor form in s = sin h,
 #: n^2 (1 - (n^2 - 1) s^2 / 3 + 2 (n^2 - 1)(n^2 - 4) s^4 / 45) (error O(n^6 s^6)). Above it the
@@ -72,7 +72,13 @@ def _beam_gain(d1, p, w, b, nx, ny):
 # --- geometry --------------------------------------------------------------------------------
 
 
-@njit(cache=True)
+_IN3 = types.Array(types.float64, 3, "C", readonly=True)
+_OUT3 = types.Array(types.float64, 3, "C")
+
+
+# one signature (inputs read-only, which every array converts to): the env's compiled slot and
+# the Python callers pass arrays of different mutability, once two specializations
+@njit(types.void(_IN3, _IN3, types.Array(types.float64, 1, "C", readonly=True), _OUT3, _OUT3, _OUT3), cache=True)
 def cosines_table(traj, bs, alt, phi, omega, dist):
     """phi, omega, dist (P, M, K) of positions traj (P, K, 2), BSs bs (1 or P, M, 2) (one
     layout for every row, or one per row), altitudes alt (K,)."""
