@@ -61,6 +61,7 @@ def solve_problem(
     solvers: tuple[str, ...] = SOLVERS,
     log: list[dict] | None = None,
     retry_inaccurate: bool = True,
+    ignore_dpp: bool = False,
     **kwargs,
 ) -> tuple[str, str, float]:
     """Solve with the first solver; on an exception or an inaccurate/failed status retry once with the next.
@@ -69,6 +70,9 @@ def solve_problem(
     ``retry_inaccurate=False``: an ``optimal_inaccurate`` end of the first solver is kept
     without a retry (the caller checks every candidate with the physics); the retry then
     only follows an exception or an unusable status.
+    ``ignore_dpp=True``: cvxpy skips its DPP analysis (for a problem without Parameters, built
+    once and solved once: the same solver data, compiled faster; a DPP problem re-solved with
+    new Parameter values must keep the default).
 
     Returns:
         (status, solver name, wall time in seconds). ``status`` is ``solver_error`` when every
@@ -83,7 +87,7 @@ def solve_problem(
             opts = {**CLARABEL_OPTIONS, **kwargs} if name == "CLARABEL" else dict(SCS_OPTIONS)
             with warnings.catch_warnings():  # inaccuracy is recorded in the status instead
                 warnings.simplefilter("ignore", UserWarning)
-                problem.solve(solver=name, **opts)
+                problem.solve(solver=name, ignore_dpp=ignore_dpp, **opts)
             status, used = str(problem.status), name
         except (cp.error.SolverError, ArithmeticError, ValueError) as exc:
             status, used = f"solver_error ({type(exc).__name__})", name

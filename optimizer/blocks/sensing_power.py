@@ -249,7 +249,7 @@ def solve_sensing_power(
             prob = cp.Problem(cp.Minimize(power @ y), [*cons, mi_y >= 1.0 - offset])
         else:
             prob = cp.Problem(cp.Maximize(mi_y), cons)
-        status, solver, _ = solve_problem(prob, log=log, retry_inaccurate=False)
+        status, solver, _ = solve_problem(prob, log=log, retry_inaccurate=False, ignore_dpp=True)
         if not usable(status) or y.value is None:
             break
         xn = np.clip(y.value, 0.0, None) * x_cap

@@ -481,27 +481,12 @@ def trajectory_block(
         psi_loc = psi.copy()  # (N,) per slot
         all_taken = True
         q_in, dq_in = q_hat.copy(), np.zeros((n, k, 2))
+        model = None  # the q-step's objective at (q_in, cur, z): kept after a rejected step (same point)
         for r in range(opts.max_inner):
             inner_start = best
-            w = np.clip(1.0 - cur[0], 0.0, None)
-            s0, a_s, alpha, i0, a_i = _gain_model(sc, cur[1], g, dgo, dgb, q_hat, z, opts.distance)
-            flat_in = dq_in.ravel()
-            i_ref = i0 + a_i @ flat_in  # I^(q) at q^(r-1): the tangent point of log(1 + I)
-            sq_in = (dq_in.reshape(-1, 2) ** 2).sum(-1)
-            s_ref = np.maximum(1.0 + s0 + a_s @ flat_in - alpha * sq_in, 1.0)  # scales the logs near 1
-            dq = cp.Variable(n * k * 2, name="dq")
-            dq2 = cp.reshape(dq, (n * k, 2), order="C")
-            wk = np.repeat(w, k)
-            arg = 1.0 + s0 + a_s @ dq
-            if np.any(alpha > 0):
-                arg = arg - cp.multiply(alpha, cp.sum(cp.square(dq2), axis=1))
-            slope = a_i.T @ (wk / (1.0 + i_ref))
-            mi_in, gq, _ = mi_and_grad(sc, q_in, cur[0], cur[2])
-            lam = 0.0
-            if reschedule is not None and mi_price is not None:
-                lam = max(0.0, float(mi_price(q_in, cur[1], cur[0], cur[2])))
-                slope = slope - LN2 * lam * gq.ravel()
-            obj = cp.sum(cp.multiply(wk, cp.log(cp.multiply(1.0 / s_ref, arg)))) - slope @ dq
+            if model is None:
+                model = _q_model(sc, cur, g, dgo, dgb, q_hat, z, q_in, dq_in, opts.distance, reschedule, mi_price)
+            dq, dq2, obj, mi_in, gq, flat_in = model
             cons = _kinematics(sc, q_hat, dq, np.repeat(psi_loc, k))
             if opts.distance == "epigraph":
                 rows = (np.arange(n)[:, None, None] * k + np.arange(k)[None, None, :]).repeat(m, axis=1).ravel()
@@ -510,7 +495,7 @@ def trajectory_block(
                 cons.append(cp.norm(offset + dq2[rows], 2, axis=1) <= radius)
             cons.append(mi_in + gq.ravel() @ (dq - flat_in) >= min(target, mi_in))
             prob = cp.Problem(cp.Maximize(obj), cons)
-            status, solver, _ = solve_problem(prob)
+            status, solver, _ = solve_problem(prob, ignore_dpp=True)
             solves += 1
             took = False
             if usable(status) and dq.value is not None:
@@ -524,6 +509,7 @@ def trajectory_block(
                         best, cur, q_best, provisional = out[0].sum_rate, out[1], q_c, out[2]
                         q_in, dq_in = q_c, q_c - q_hat
                         took = True
+                        model = None
             if not took:
                 psi_loc /= 2.0
             all_taken = all_taken and took
@@ -533,6 +519,7 @@ def trajectory_block(
                 z_new = _z_step(sc, cur[1], g, dgo, dgb, dq_in, q_in, z, w, cur[0], cur[2], min(target, mi_in))
                 z = z_new if z_new is not None else slant_distance(q_in, sc.bs_xy, sc.altitudes) ** 2
                 solves += 1
+                model = None  # the path-gain model depends on z
             else:
                 z = slant_distance(q_in, sc.bs_xy, sc.altitudes) ** 2  # the tight epigraph, closed form
             gain = best - inner_start
@@ -552,6 +539,36 @@ def trajectory_block(
     ok = solves == 0 or usable_solves > 0
     result = BlockResult(status, best, time.perf_counter() - t0, solves, solver, ok)
     return TrajectoryStep(q_best, cur[0], cur[1], cur[2], max(float(psi.max()), opts.eps_psi_m), result, moved, judged)
+
+
+def _q_model(sc, cur, g, dgo, dgb, q_hat, z, q_in, dq_in, distance, reschedule, mi_price):
+    """The q-step's variable and objective at the inner point q_in (plan ``cur``, tangent points z).
+
+    Returns (dq, dq2, objective, MI at q_in, its gradient (N, K, 2), dq_in flat). They depend on
+    q_in, the plan and z only (not on the trust region), so a step rejected at this point is
+    retried with the same model and a smaller radius (the same numbers, computed once).
+    """
+    n, k = sc.num_slots, sc.num_uavs
+    w = np.clip(1.0 - cur[0], 0.0, None)
+    s0, a_s, alpha, i0, a_i = _gain_model(sc, cur[1], g, dgo, dgb, q_hat, z, distance)
+    flat_in = dq_in.ravel()
+    i_ref = i0 + a_i @ flat_in  # I^(q) at q^(r-1): the tangent point of log(1 + I)
+    sq_in = (dq_in.reshape(-1, 2) ** 2).sum(-1)
+    s_ref = np.maximum(1.0 + s0 + a_s @ flat_in - alpha * sq_in, 1.0)  # scales the logs near 1
+    dq = cp.Variable(n * k * 2, name="dq")
+    dq2 = cp.reshape(dq, (n * k, 2), order="C")
+    wk = np.repeat(w, k)
+    arg = 1.0 + s0 + a_s @ dq
+    if np.any(alpha > 0):
+        arg = arg - cp.multiply(alpha, cp.sum(cp.square(dq2), axis=1))
+    slope = a_i.T @ (wk / (1.0 + i_ref))
+    mi_in, gq, _ = mi_and_grad(sc, q_in, cur[0], cur[2])
+    lam = 0.0
+    if reschedule is not None and mi_price is not None:
+        lam = max(0.0, float(mi_price(q_in, cur[1], cur[0], cur[2])))
+        slope = slope - LN2 * lam * gq.ravel()
+    obj = cp.sum(cp.multiply(wk, cp.log(cp.multiply(1.0 / s_ref, arg)))) - slope @ dq
+    return dq, dq2, obj, mi_in, gq, flat_in
 
 
 def _plan_args(plan: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -589,7 +606,7 @@ def _z_step(sc, eta_c, g, dgo, dgb, dq_in, q_in, z0, w, delta, eta_s, target):
         mi + cp.sum(cp.multiply(gz.reshape(n, m * k), zvar - dist2.reshape(n, m * k))) >= target,
     ]
     prob = cp.Problem(cp.Maximize(obj), cons)
-    status, _, _ = solve_problem(prob)
+    status, _, _ = solve_problem(prob, ignore_dpp=True)
     if not usable(status) or zeta.value is None:
         return None
     return np.maximum(z0 * zeta.value.reshape(n, m, k), dist2)
@@ -611,7 +628,7 @@ def mi_max_step(
     for _ in range(iters):
         dq = cp.Variable(n * k * 2)
         prob = cp.Problem(cp.Maximize(gq.ravel() @ dq), _kinematics(sc, q, dq, psi))
-        status, _, _ = solve_problem(prob)
+        status, _, _ = solve_problem(prob, ignore_dpp=True)
         if not usable(status) or dq.value is None:
             break
         cand = repair_trajectory(sc, q, q + dq.value.reshape(n, k, 2))
