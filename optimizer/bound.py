@@ -70,7 +70,6 @@ from dataclasses import dataclass, field
 
 import numpy as np
 from numba import njit, vectorize
-from scipy.ndimage import maximum_filter1d
 
 from coisac_env.errors import InputError
 from coisac_env.physics._kernels import fejer_sin
@@ -586,8 +585,85 @@ def _rewards(xbar, mu, same_mu, p_cap, coef, mival, lam, reach, reward, pick):
 # --- the dynamic program ---------------------------------------------------------------------
 
 
+@njit(cache=True)
+def _dp_forward(reward, start, nx, ny, row_dj, row_w, vals):
+    """The forward pass of :func:`_dp` into vals (N, nx, ny).
+
+    vals[0][i, j] = reward[0, i ny + j] on start cells (-inf elsewhere); vals[n][i, j] =
+    reward[n, i ny + j] + max over the stencil rows (dj, w) and |i' - i| <= w of
+    vals[n - 1][i', j + dj] (-inf when none is inside the grid). A cell off reach
+    (reward -inf) stays -inf without the max (the max is never +inf).
+    """
+    n_slots = reward.shape[0]
+    w_max = 0
+    for r in range(row_w.shape[0]):
+        w_max = max(w_max, row_w[r])
+    spread = np.empty((w_max + 1, nx, ny))  # spread[w][i, j] = max over |i' - i| <= w of vals[n - 1][i', j]
+    for i in range(nx):
+        for j in range(ny):
+            vals[0, i, j] = reward[0, i * ny + j] if start[i * ny + j] else -np.inf
+    for n in range(1, n_slots):
+        prev = vals[n - 1]
+        for i in range(nx):
+            for j in range(ny):
+                spread[0, i, j] = prev[i, j]
+        for w in range(1, w_max + 1):
+            for i in range(nx):
+                for j in range(ny):
+                    s = spread[w - 1, i, j]
+                    if i - w >= 0 and prev[i - w, j] > s:
+                        s = prev[i - w, j]
+                    if i + w < nx and prev[i + w, j] > s:
+                        s = prev[i + w, j]
+                    spread[w, i, j] = s
+        for i in range(nx):
+            for j in range(ny):
+                here = reward[n, i * ny + j]
+                if here == -np.inf:
+                    vals[n, i, j] = here
+                    continue
+                best = -np.inf
+                for r in range(row_dj.shape[0]):
+                    jj = j + row_dj[r]
+                    if 0 <= jj < ny:
+                        s = spread[row_w[r], i, jj]
+                        if s > best:
+                            best = s
+                vals[n, i, j] = best + here
+
+
+@njit(cache=True)
+def _dp_backtrack(vals, reward, row_dj, row_w, i, j, path):
+    """One optimal path of :func:`_dp_forward`'s vals ending at cell (i, j), into path (N,);
+    False if a step finds no predecessor with the expected value (within 1e-9 relative)."""
+    n_slots, nx, ny = vals.shape
+    path[n_slots - 1] = i * ny + j
+    for n in range(n_slots - 1, 0, -1):
+        target = vals[n, i, j] - reward[n, i * ny + j]
+        found_i, found_j, best_v = -1, -1, -np.inf
+        for r in range(row_dj.shape[0]):  # the first row of the best value, as the stencil order
+            jj = j - row_dj[r]
+            if jj < 0 or jj >= ny:
+                continue
+            lo, hi = max(i - row_w[r], 0), min(i + row_w[r] + 1, nx)
+            a, av = lo, vals[n - 1, lo, jj]
+            for ii in range(lo + 1, hi):  # the first maximum of the segment (np.argmax)
+                if vals[n - 1, ii, jj] > av:
+                    a, av = ii, vals[n - 1, ii, jj]
+            if av > best_v:
+                found_i, found_j, best_v = a, jj, av
+        if found_i < 0 or not best_v >= target - 1e-9 * max(1.0, abs(target)):
+            return False
+        i, j = found_i, found_j
+        path[n - 1] = i * ny + j
+    return True
+
+
 def _dp(reward: np.ndarray, grid: _Grid, rows, start: np.ndarray, end: np.ndarray) -> tuple[float, np.ndarray]:
     """max over cell paths of sum_n reward[n, c_n] (c_0 in start, c_{N-1} in end, disc moves).
+
+    A cell (i, j) (index i ny + j) moves to (i', j + dj) for every stencil row (dj, w) with
+    |i' - i| <= w (compiled loops: :func:`_dp_forward`, :func:`_dp_backtrack`).
 
     Args:
         reward: (N, C) with C = nx * ny; rows: :func:`_stencil`; start, end: (C,) bool.
@@ -597,48 +673,19 @@ def _dp(reward: np.ndarray, grid: _Grid, rows, start: np.ndarray, end: np.ndarra
     """
     n_slots = reward.shape[0]
     shape = (grid.nx, grid.ny)
-    val = np.where(start, reward[0], -np.inf).reshape(shape)
-    vals = [val]
-    widths = sorted({w for _, w in rows})
-    for n in range(1, n_slots):
-        spread = {w: maximum_filter1d(val, 2 * w + 1, axis=0, mode="constant", cval=-np.inf) for w in widths}
-        best = np.full(shape, -np.inf)
-        for dj, w in rows:
-            src = spread[w]
-            if dj > 0:
-                np.maximum(best[:, :-dj], src[:, dj:], out=best[:, :-dj])
-            elif dj < 0:
-                np.maximum(best[:, -dj:], src[:, :dj], out=best[:, -dj:])
-            else:
-                np.maximum(best, src, out=best)
-        val = best + reward[n].reshape(shape)
-        vals.append(val)
-    final = np.where(end.reshape(shape), val, -np.inf)
+    row_dj = np.array([dj for dj, _ in rows], dtype=np.intp)
+    row_w = np.array([w for _, w in rows], dtype=np.intp)
+    reward = np.ascontiguousarray(reward, dtype=float)
+    vals = np.empty((n_slots, *shape))
+    _dp_forward(reward, np.ascontiguousarray(start, dtype=np.bool_), grid.nx, grid.ny, row_dj, row_w, vals)
+    final = np.where(end.reshape(shape), vals[-1], -np.inf)
     value = float(final.max())
     if not np.isfinite(value):
         raise InputError("scenario: no path of the bound's grid joins a start to its end point")
-    # backtrack one optimal path
     path = np.empty(n_slots, dtype=np.intp)
     i, j = np.unravel_index(int(np.argmax(final)), shape)
-    path[-1] = i * grid.ny + j
-    for n in range(n_slots - 1, 0, -1):
-        target = vals[n][i, j] - reward[n, i * grid.ny + j]
-        prev = vals[n - 1]
-        found = None
-        best_v = -np.inf
-        for dj, w in rows:
-            jj = j - dj
-            if not 0 <= jj < grid.ny:
-                continue
-            lo, hi = max(i - w, 0), min(i + w + 1, grid.nx)
-            seg = prev[lo:hi, jj]
-            a = int(np.argmax(seg))
-            if seg[a] > best_v:
-                best_v, found = seg[a], (lo + a, jj)
-        if found is None or not best_v >= target - 1e-9 * max(1.0, abs(target)):
-            raise RuntimeError("bound DP backtracking failed")  # pragma: no cover
-        i, j = found
-        path[n - 1] = i * grid.ny + j
+    if not _dp_backtrack(vals, reward, row_dj, row_w, int(i), int(j), path):
+        raise RuntimeError("bound DP backtracking failed")  # pragma: no cover
     return value, path
 
 

@@ -31,7 +31,10 @@ from coisac_env.trajectories import greedy_trajectory
 from optimizer import solve, upper_bound
 from optimizer.bound import (
     _cosine_range,
+    _dp,
+    _Grid,
     _nearest_sq,
+    _stencil,
     _water_fill_rows,
     certified_gap,
     comm_dual_value,
@@ -155,6 +158,48 @@ def test_comm_dual_value_matches_brute_force():
     # mu = 0: every BS at full power
     phi, _ = comm_dual_value(np.array([3.0, 5.0]), np.zeros(2), 2.0)
     assert float(phi) == pytest.approx(math.log2(1 + 2.0 * 8.0), rel=1e-12)
+
+
+def _dp_reference(reward, nx, ny, rows, start, end):
+    """The DP's value by plain loops over every cell and every move of the stencil."""
+    n_slots = reward.shape[0]
+    val = np.where(start, reward[0], -np.inf)
+    for n in range(1, n_slots):
+        new = np.full(nx * ny, -np.inf)
+        for i in range(nx):
+            for j in range(ny):
+                best = -np.inf
+                for dj, w in rows:
+                    for di in range(-w, w + 1):
+                        ii, jj = i + di, j + dj
+                        if 0 <= ii < nx and 0 <= jj < ny:
+                            best = max(best, val[ii * ny + jj])
+                new[i * ny + j] = best + reward[n, i * ny + j]
+        val = new
+    return float(np.where(end, val, -np.inf).max())
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_dp_matches_plain_loops_and_its_path_is_a_feasible_optimum(seed):
+    rng = np.random.default_rng(seed)
+    nx, ny, n_slots = 9, 7, 6
+    rows = _stencil(10.0, 14.0 + 6.0 * seed)
+    reward = rng.normal(size=(n_slots, nx * ny))
+    reward[rng.random(reward.shape) < 0.3] = -np.inf  # cells off reach
+    start = rng.random(nx * ny) < 0.3
+    end = rng.random(nx * ny) < 0.3
+    start[0] = end[-1] = True
+    ref = _dp_reference(reward, nx, ny, rows, start, end)
+    assert np.isfinite(ref)
+    value, path = _dp(reward, _Grid(0.0, 0.0, nx, ny, 10.0), rows, start, end)
+    assert value == ref  # the same additions and maxima: exactly equal
+    assert start[path[0]] and end[path[-1]]
+    assert float(reward[np.arange(n_slots), path].sum()) == pytest.approx(value, rel=1e-12)
+    moves = {(di, dj) for dj, w in rows for di in range(-w, w + 1)}
+    for a, b in zip(path[:-1], path[1:], strict=True):
+        assert (b // ny - a // ny, b % ny - a % ny) in moves
+    with pytest.raises(InputError, match="no path"):  # no end cell reachable
+        _dp(reward, _Grid(0.0, 0.0, nx, ny, 10.0), rows, start, np.zeros(nx * ny, dtype=bool))
 
 
 def test_certified_gap_and_bad_input():
