@@ -19,7 +19,8 @@ A group's compile time is its cold CPU time minus its warm CPU time (the work it
 same in both), so the figure is the first-use cost a fresh clone pays beyond the cache load.
 ``--top``: the kernels with the largest compile time (numba's ``numba:compile`` events, each
 kernel's own time without the kernels it compiled inside, from the cold child).
-Issue 12's target: env step + batched step + optimizer <= 15 s CPU.
+Issue 12's target: import + env step + batched step + optimizer <= 15 s CPU (kernels with an
+explicit signature compile when their module is imported, so the import group counts).
 """
 
 from __future__ import annotations
@@ -38,9 +39,10 @@ import subprocess
 import tempfile
 import time
 
-#: the groups in the order the child runs them; the first three are issue 12's "compile" figure
+#: the groups in the order the child runs them; the first four are issue 12's "compile" figure
+#: (the path to a first solve: kernels compiled at import, with an explicit signature, count too)
 GROUPS = ("import", "env step", "batched step", "optimizer", "bound")
-TARGET_GROUPS = ("env step", "batched step", "optimizer")
+TARGET_GROUPS = ("import", "env step", "batched step", "optimizer")
 
 
 def _cpu() -> float:
