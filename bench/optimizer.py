@@ -3,13 +3,15 @@
 share, and how the sensing-power block's conic solves ended.
 
 python bench/optimizer.py [--scenario paper-1] [--mi-min 100] [--scheme proposed] [--search none|fast|full]
-    [--max-iter N] [--init straight,bs-visit] [--init-plan PLAN.json]
+    [--max-iter N] [--init straight,bs-visit] [--init-plan PLAN.json] [--bound]
 
 Block shares (wall time) are summed over every start of the multi-start; each start's wall time
 and final sum rate are listed too. CPU time is this process's and its worker processes' (user + system) over the solve,
 wall the elapsed time: on a loaded machine the wall time grows, the CPU time hardly. The last
 lines count the sensing-power block's solver runs in the returned history (every start): how
 many ended ``optimal`` with Clarabel, their interior-point iterations, and the SCS retries.
+``--bound`` also times the upper bound at ``coisac optimize``'s quick setting (the rest of that
+command's CPU time besides the solve and its start-up).
 Issue 12's figures: ``--mi-min 60 --search none`` on paper-1 and paper-2 (see docs/optimizer.md).
 """
 
@@ -38,6 +40,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--init", default=None, help="comma-separated initial trajectories (default: the scheme's)")
     ap.add_argument("--init-plan", default=None, help="an extra start: a plan file")
     ap.add_argument("--search", default="fast", choices=["none", "fast", "full"], help="global search level")
+    ap.add_argument("--bound", action="store_true", help="also time the quick upper bound of `coisac optimize`")
     args = ap.parse_args(argv)
     sc = get_scenario(args.scenario, mi_min_bits=args.mi_min)
     opts = {} if args.max_iter is None else {"max_iter": args.max_iter}
@@ -63,6 +66,13 @@ def main(argv: list[str] | None = None) -> int:
         print(f"  search {res.search['level']}: {res.search['time_s']:.1f} s of stages (beside AO-SCA alone, "
               f"{res.search['ao_time_s']:.1f} s), AO-SCA alone {res.search['ao_sum_rate']}")  # fmt: skip
     _print_solves(res)
+    if args.bound:
+        from optimizer import upper_bound
+        from optimizer.cli import QUICK_BOUND
+
+        t0, c0 = time.perf_counter(), _cpu()
+        bound = upper_bound(sc, **QUICK_BOUND)
+        print(f"  quick upper bound {bound.value:.4f}: CPU {_cpu() - c0:.2f} s, wall {time.perf_counter() - t0:.2f} s")
     return 0
 
 
