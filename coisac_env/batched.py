@@ -64,6 +64,7 @@ from coisac_env.gym_env import (
     resolve_scenario,
     step_rewards,
 )
+from coisac_env.info import info_rows
 from coisac_env.parallel_env import local_observation_space, local_observations
 from coisac_env.plan import Plan
 
@@ -186,10 +187,8 @@ class _BatchedBase(VecEnvCore):
         return i
 
     def _reset_infos(self, slots: Sequence[int]) -> list[dict[str, Any]]:
-        """CoISAC-v0's reset info of each slot's game."""
-        mi, left, total = self.sim.mi_bits.tolist(), self.sim.mi_remaining().tolist(), self.sim.total_rate.tolist()
-        games = [self._game(int(i)) for i in slots]
-        return [{"mi_bits": mi[g], "mi_remaining_bits": left[g], "episode_sum_rate": total[g]} for g in games]
+        """CoISAC-v0's reset info of each slot's game (:func:`coisac_env.info.info_rows`)."""
+        return info_rows(self.sim, None, [self._game(int(i)) for i in slots])
 
     def _reset_sim(self) -> None:
         for i, options in enumerate(self._options):
@@ -301,18 +300,7 @@ class CoISACBatchedEnv(_BatchedBase):
         res, reward = self._advance(vel, delta)
         obs = self.layout.build(self.sim)
         done = res.done.copy()
-        # Python floats once per column (tolist), not once per entry
-        columns = {
-            "sum_rate": res.sum_rate.tolist(),
-            "mi_slot_bits": res.mi_bits.tolist(),
-            "mi_bits": self.sim.mi_bits.tolist(),
-            "delta": res.delta.tolist(),
-            "separation_m": res.separation_m.tolist(),
-            "mi_shortfall_bits": res.mi_shortfall_bits.tolist(),
-            "episode_sum_rate": self.sim.total_rate.tolist(),
-        }
-        names = (*columns, "rate_per_uav")
-        infos = [dict(zip(names, row, strict=True)) for row in zip(*columns.values(), res.rate_per_uav, strict=True)]
+        infos = info_rows(self.sim, res)  # CoISAC-v0's info of every environment
         if done.any():
             for i in np.flatnonzero(done):
                 infos[i]["terminal_observation"] = obs[i].copy()
@@ -404,16 +392,13 @@ class SharedUAVBatchedEnv(_BatchedBase):
         obs = self._obs()
         done = np.repeat(res.done, k)
         rewards = np.repeat(reward, k)
-        infos = [
-            {"sum_rate": float(res.sum_rate[i // k]), "delta": float(res.delta[i // k]), "agent": f"uav_{i % k}"}
-            for i in range(self.num_envs)
-        ]
+        infos = info_rows(self.sim, res, [i // k for i in range(self.num_envs)])  # each UAV its game's info
+        for i, info in enumerate(infos):
+            info["agent"] = f"uav_{i % k}"
         if res.done.any():
             for i in np.flatnonzero(done):
                 infos[i]["terminal_observation"] = obs[i].copy()
                 infos[i]["TimeLimit.truncated"] = False
-                infos[i]["episode_sum_rate"] = float(self.sim.total_rate[i // k])
-                infos[i]["mi_bits"] = float(self.sim.mi_bits[i // k])
             self._auto_reset(res.done, done)
             obs = self._obs()
         return obs, rewards, done, infos

@@ -14,6 +14,7 @@ from coisac_env import _step_kernels as _kernels
 from coisac_env._kernel_calls import as_rows
 from coisac_env.allocation import POWER_MODES
 from coisac_env.errors import InputError
+from coisac_env.info import info_rows
 from coisac_env.plan import Plan
 from coisac_env.scenario import Scenario, get_scenario
 from coisac_env.sim import CHANNEL_REDRAW_MODES, REPLAY_MODES, Randomizer, Simulator, SlotResult, mi_shield_mode
@@ -474,27 +475,7 @@ class CoISACEnv(gym.Env):
         return obs, reward, bool(res.done[0]), False, self._info(res)
 
     def _info(self, res: SlotResult | None) -> dict[str, Any]:
-        sim = self.sim
-        info: dict[str, Any] = {
-            "mi_bits": float(sim.mi_bits[0]),
-            "mi_remaining_bits": float(sim.mi_remaining()[0]),
-            "episode_sum_rate": float(sim.total_rate[0]),
-        }
-        if res is not None:
-            info.update(
-                slot=int(res.slot[0]),
-                rate_per_uav=res.rate_per_uav[0].copy(),
-                sum_rate=float(res.sum_rate[0]),
-                mi_slot_bits=float(res.mi_bits[0]),
-                delta=float(res.delta[0]),
-                delta_raised=float(res.delta_raised[0]),
-                shield_m=float(res.shield_m[0]),
-                separation_m=float(res.separation_m[0]),
-                separation_violation=bool(res.separation_m[0] > 0),
-                speed_violation=False,
-                mi_shortfall_bits=float(res.mi_shortfall_bits[0]),
-            )
-        return info
+        return info_rows(self.sim, res)[0]  # the one info builder of every view
 
     def action_for(self, next_pos: np.ndarray, delta: float) -> np.ndarray:
         """The action moving the UAVs from their current positions to ``next_pos`` (K, 2) with ``delta``."""

@@ -77,6 +77,7 @@ from coisac_env.gym_env import (
     make_simulator,
     step_reward_one,
 )
+from coisac_env.info import info_rows
 from coisac_env.plan import Plan
 from coisac_env.scenario import Scenario
 from coisac_env.sim import Randomizer, Simulator
@@ -248,17 +249,7 @@ class CoISACParallelEnv(ParallelEnv):
         self._last = res
         reward = step_reward_one(res, self.sim, self.rate_scale, self.separation_penalty, self.mi_penalty)
         done = bool(res.done[0])
-        info = {
-            "slot": int(res.slot[0]),
-            "rate_per_uav": res.rate_per_uav[0].copy(),
-            "sum_rate": float(res.sum_rate[0]),
-            "mi_slot_bits": float(res.mi_bits[0]),
-            "mi_bits": float(self.sim.mi_bits[0]),
-            "delta": float(res.delta[0]),
-            "separation_m": float(res.separation_m[0]),
-            "mi_shortfall_bits": float(res.mi_shortfall_bits[0]),
-            "episode_sum_rate": float(self.sim.total_rate[0]),
-        }
+        info = info_rows(self.sim, res)[0]  # CoISAC-v0's info (coisac_env.info)
         obs = self._observations()
         agents = self.agents
         rewards = {a: reward for a in agents}

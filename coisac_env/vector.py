@@ -48,6 +48,7 @@ from coisac_env.gym_env import (
     make_simulator,
     step_rewards,
 )
+from coisac_env.info import info_columns
 from coisac_env.plan import Plan
 
 __all__ = ["CoISACVectorEnv", "check_reset_options"]
@@ -117,23 +118,7 @@ class CoISACVectorEnv(gym.vector.VectorEnv):
         reward = step_rewards(res, self.sim, self.rate_scale, self.separation_penalty, self.mi_penalty)
         terminated = res.done.astype(bool)
         self._autoreset = terminated.copy()
-        info = self._reset_info()
-        columns = {
-            "slot": res.slot.astype(np.int64),
-            "rate_per_uav": res.rate_per_uav.copy(),
-            "sum_rate": res.sum_rate.astype(float),
-            "mi_slot_bits": res.mi_bits.astype(float),
-            "delta": res.delta.astype(float),
-            "delta_raised": res.delta_raised.astype(float),
-            "shield_m": res.shield_m.astype(float),
-            "separation_m": res.separation_m.astype(float),
-            "separation_violation": res.separation_m > 0,
-            "speed_violation": np.zeros(n, dtype=bool),
-            "mi_shortfall_bits": res.mi_shortfall_bits.astype(float),
-        }
-        for key, value in columns.items():
-            info[key] = value
-            info[f"_{key}"] = np.ones(n, dtype=bool)
+        info = self._with_masks(info_columns(self.sim, res))
         return self.layout.build(self.sim), reward.astype(float), terminated, np.zeros(n, dtype=bool), info
 
     def close_extras(self, **kwargs: Any) -> None:
@@ -151,15 +136,14 @@ class CoISACVectorEnv(gym.vector.VectorEnv):
         return seeds
 
     def _reset_info(self) -> dict[str, Any]:
-        n = self.num_envs
+        return self._with_masks(info_columns(self.sim))
+
+    def _with_masks(self, columns: dict[str, np.ndarray]) -> dict[str, Any]:
+        """Gymnasium's vector info: each key's array and its ``_key`` mask (every env has it)."""
         info: dict[str, Any] = {}
-        for key, value in (
-            ("mi_bits", self.sim.mi_bits.astype(float)),
-            ("mi_remaining_bits", self.sim.mi_remaining().astype(float)),
-            ("episode_sum_rate", self.sim.total_rate.astype(float)),
-        ):
-            info[key] = value.copy()
-            info[f"_{key}"] = np.ones(n, dtype=bool)
+        for key, value in columns.items():
+            info[key] = value
+            info[f"_{key}"] = np.ones(self.num_envs, dtype=bool)
         return info
 
     def _describe(self, i: int) -> str:

@@ -212,3 +212,49 @@ def test_sb3_adapters_honour_indices():
     shared.reset()
     games = shared.env_method("episode_scenario")
     assert len(games) == 6 and games[0] == games[2] and games[3] == games[5] and games[0] != games[3]
+
+
+# --- one info builder ------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("kwargs", [{}, {"mi_shield": True}])
+def test_every_view_gives_the_same_info(kwargs):
+    """CoISAC-v0, the PettingZoo env (every agent), both SB3 VecEnvs and the Gymnasium vector
+    env report the same info keys (coisac_env.info.STEP_INFO_KEYS) with the same values."""
+    from coisac_env.info import RESET_INFO_KEYS, STEP_INFO_KEYS
+
+    sc = small()
+    k = sc.num_uavs
+    gym_env = CoISACEnv(scenario=sc, **kwargs)
+    par = CoISACParallelEnv(scenario=sc, **kwargs)
+    vec = CoISACVecEnv(1, scenario=sc, **kwargs)
+    vector = CoISACVectorEnv(1, scenario=sc, **kwargs)
+    shared = SharedUAVVecEnv(1, scheduler=0.5, scenario=sc, **kwargs)
+    _, info = gym_env.reset(seed=3)
+    par.reset(seed=3)
+    vec.seed(3)
+    vec.reset()
+    _, vinfo = vector.reset(seed=3)
+    shared.seed(3)
+    shared.reset()
+    assert tuple(info) == RESET_INFO_KEYS == tuple(vec.reset_infos[0]) == tuple(shared.reset_infos[0])
+    assert all(vinfo[key][0] == info[key] for key in RESET_INFO_KEYS)
+    rng = np.random.default_rng(1)
+    for _ in range(sc.num_slots):
+        a = rng.uniform(-1, 1, 2 * k + 1).astype(np.float32)
+        a[-1] = 0.0  # delta 0.5, the shared VecEnv's fixed scheduler
+        _, _, _, _, info = gym_env.step(a)
+        _, _, _, _, pinfos = par.step({**{f"uav_{i}": a[2 * i : 2 * i + 2] for i in range(k)}, "scheduler": a[-1:]})
+        vec.step_async(a[None])
+        _, _, _, vinfos = vec.step_wait()
+        _, _, _, _, vinfo = vector.step(a[None])
+        shared.step_async(a[: 2 * k].reshape(k, 2))
+        _, _, _, sinfos = shared.step_wait()
+        assert tuple(info) == STEP_INFO_KEYS
+        views = [*pinfos.values(), vinfos[0], {key: vinfo[key][0] for key in STEP_INFO_KEYS}, *sinfos]
+        for view in views:
+            for key in STEP_INFO_KEYS:
+                np.testing.assert_array_equal(view[key], info[key], err_msg=key)
+        assert [s["agent"] for s in sinfos] == [f"uav_{i}" for i in range(k)]
+        assert all(type(info[key]) is bool for key in ("separation_violation", "speed_violation"))
+        assert type(info["slot"]) is int and info["rate_per_uav"].shape == (k,)

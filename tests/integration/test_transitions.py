@@ -57,6 +57,25 @@ def _flatten(obj: Any, key: str, values: list[float], sig: list[str]) -> None:
         values.extend(a.astype(np.float64).ravel().tolist())
 
 
+#: The info keys each view had when the fixture was recorded. Since then every view reports
+#: CoISAC-v0's whole info (coisac_env.info; tests/integration/test_env_contracts.py checks
+#: that): the added keys are left out here, the recorded ones must be as they were.
+RECORDED_INFO_KEYS = {
+    "parallel": {"slot", "rate_per_uav", "sum_rate", "mi_slot_bits", "mi_bits", "delta", "separation_m",
+                 "mi_shortfall_bits", "episode_sum_rate"},
+    "vec": {"sum_rate", "mi_slot_bits", "mi_bits", "delta", "separation_m", "mi_shortfall_bits", "episode_sum_rate",
+            "rate_per_uav", "terminal_observation", "TimeLimit.truncated"},
+    "shared": {"sum_rate", "delta", "agent", "terminal_observation", "TimeLimit.truncated"},
+}  # fmt: skip
+
+
+def _as_recorded(view: str, info: dict[str, Any]) -> dict[str, Any]:
+    keys = set(RECORDED_INFO_KEYS[view])
+    if view == "shared" and "terminal_observation" in info:  # then it also had these
+        keys |= {"episode_sum_rate", "mi_bits"}
+    return {k: v for k, v in info.items() if k in keys}
+
+
 def _actions(rng: np.random.Generator, shape: tuple[int, ...]) -> np.ndarray:
     return rng.uniform(-1.2, 1.2, size=shape).astype(np.float32)
 
@@ -89,6 +108,7 @@ def rollout(name: str) -> tuple[np.ndarray, str]:
         for _ in range(STEPS):
             acts = {a: _actions(rng, env.action_space(a).shape) for a in env.agents}
             out = env.step(acts)
+            out = (*out[:4], {a: _as_recorded("parallel", i) for a, i in out[4].items()})
             _flatten(out, "step", values, sig)
             _flatten(env.state(), "state", values, sig)
             if not env.agents:
@@ -103,8 +123,11 @@ def rollout(name: str) -> tuple[np.ndarray, str]:
         vec.sim.separation_shield = False
         vec.seed(3)
         _flatten(vec.reset(), "reset", values, sig)
+        view = "shared" if name == "shared" else "vec"
         for _ in range(STEPS):
-            _flatten(vec.step(_actions(rng, (vec.num_envs, *vec.action_space.shape))), "step", values, sig)
+            out = vec.step(_actions(rng, (vec.num_envs, *vec.action_space.shape)))
+            out = (*out[:3], [_as_recorded(view, i) for i in out[3]])
+            _flatten(out, "step", values, sig)
     return np.asarray(values, dtype=np.float64), "|".join(sig)
 
 
