@@ -46,7 +46,15 @@ from coisac_env.errors import InputError
 from coisac_env.plan import Plan, read_plan
 from coisac_env.scenario import Scenario
 
-__all__ = ["Demonstrations", "demonstrations", "read_plans", "pretrain", "tracking_action"]
+__all__ = ["Demonstrations", "demonstrations", "read_plans", "pretrain", "tracking_action", "NOISY_REPLAYS", "NOISE",
+           "EPOCHS", "LEARNING_RATE"]  # fmt: skip
+
+#: Defaults of ``coisac train --pretrain`` (measured on paper-1 R60 against the oracle's plan,
+#: docs/learning.md, "Behaviour cloning that holds"): 60 DART replays with velocity noise 0.05 V_max
+#: and 1000 epochs at a learning rate of 3e-3 clone the plan to 98.5-99.3 % of its sum rate
+#: (4 seeds); with 20 replays at noise 0.2 the clone reached 92-94 %: a wider noise visits
+#: states the plan never comes near and spends the network's capacity on them.
+NOISY_REPLAYS, NOISE, EPOCHS, LEARNING_RATE = 60, 0.05, 1000, 3e-3
 
 
 @dataclass
@@ -177,7 +185,7 @@ def _replay_agents(plan: Plan, env_kwargs: dict[str, Any], gamma: float, with_st
 
 
 def demonstrations(plans: Sequence[Plan], algo: str, env_kwargs: dict[str, Any] | None = None,
-                   gamma: float = 0.995, noisy_replays: int = 0, noise: float = 0.2,
+                   gamma: float = 0.995, noisy_replays: int = 0, noise: float = NOISE,
                    seed: int = 0) -> Demonstrations:  # fmt: skip
     """Replay ``plans`` through ``algo``'s env (see the module docstring).
 
@@ -239,7 +247,7 @@ def _losses(policy: Any, obs, actions, returns) -> tuple[Any, Any]:
     return torch.mean((mean - actions) ** 2), torch.mean((values - returns) ** 2)
 
 
-def pretrain(policy: Any, demo: Demonstrations, epochs: int = 1000, learning_rate: float = 1e-3,
+def pretrain(policy: Any, demo: Demonstrations, epochs: int = EPOCHS, learning_rate: float = LEARNING_RATE,
              batch_size: int = 256, vf_coef: float = 0.5, seed: int = 0) -> dict[str, float]:  # fmt: skip
     """Fit ``policy`` (an SB3 ``ActorCriticPolicy``) to ``demo`` by supervised regression.
 

@@ -49,6 +49,9 @@ from typing import Any
 
 import numpy as np
 
+from agents.bc import EPOCHS as BC_EPOCHS
+from agents.bc import NOISE as BC_NOISE
+from agents.bc import NOISY_REPLAYS as BC_REPLAYS
 from agents.model_file import ALGOS
 from coisac_env.errors import InputError
 from coisac_env.plan import Plan, read_plan, write_json_atomic, write_plan, write_text_atomic
@@ -122,9 +125,9 @@ class TrainConfig:
     reference_sum_rate: float | None = None
     max_minutes: float = 0.0
     pretrain: list[str] = field(default_factory=list)
-    pretrain_epochs: int = 1000
-    pretrain_replays: int = 20
-    pretrain_noise: float = 0.2
+    pretrain_epochs: int = BC_EPOCHS
+    pretrain_replays: int = BC_REPLAYS
+    pretrain_noise: float = BC_NOISE
     critic: str = ""
     lagrangian: dict[str, Any] = field(default_factory=dict)
     arch: str = "mlp"
@@ -692,11 +695,12 @@ def add_train_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--pretrain", nargs="+", default=[], metavar="PLAN.json",
                    help="behaviour cloning first: replay these coisac-plan/1 files (e.g. coisac optimize's), fit the "
                         "policy's mean action and value to them, then fine-tune with PPO")  # fmt: skip
-    p.add_argument("--pretrain-epochs", type=int, default=1000, help="passes over the cloned pairs (with --pretrain)")
-    p.add_argument("--pretrain-replays", type=int, default=20,
+    p.add_argument("--pretrain-epochs", type=int, default=BC_EPOCHS,
+                   help="passes over the cloned pairs (with --pretrain)")  # fmt: skip
+    p.add_argument("--pretrain-replays", type=int, default=BC_REPLAYS,
                    help="noisy replays per plan, each visited state labelled with the action back onto the plan "
                         "(DART; 0: the plain replay only)")  # fmt: skip
-    p.add_argument("--pretrain-noise", type=float, default=0.2,
+    p.add_argument("--pretrain-noise", type=float, default=BC_NOISE,
                    help="velocity noise of the noisy replays, standard deviation in units of V_max")  # fmt: skip
     p.add_argument("--reference", default="", metavar="PLAN.json",
                    help="plan (e.g. AO-SCA's) whose sum rate progress.csv's ratio divides by")  # fmt: skip
@@ -738,8 +742,9 @@ def config_from_args(args: argparse.Namespace) -> TrainConfig:
         eval_episodes=args.eval_episodes, checkpoint_every=args.checkpoint_every, hyperparameters=hp,
         env_kwargs={**TRAIN_ENV_DEFAULTS, **parse_pairs(args.env_opt, "--env-opt")}, reference_plan=args.reference,
         max_minutes=args.max_minutes, pretrain=list(getattr(args, "pretrain", []) or []),
-        pretrain_epochs=getattr(args, "pretrain_epochs", 1000), pretrain_replays=getattr(args, "pretrain_replays", 20),
-        pretrain_noise=getattr(args, "pretrain_noise", 0.2), lagrangian=lag, arch=getattr(args, "arch", "mlp"),
+        pretrain_epochs=getattr(args, "pretrain_epochs", BC_EPOCHS),
+        pretrain_replays=getattr(args, "pretrain_replays", BC_REPLAYS),
+        pretrain_noise=getattr(args, "pretrain_noise", BC_NOISE), lagrangian=lag, arch=getattr(args, "arch", "mlp"),
     )  # fmt: skip
 
 

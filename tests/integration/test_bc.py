@@ -12,7 +12,7 @@ import torch
 from train_setup import SMALL, TINY, small
 
 import coisac_env
-from agents.bc import demonstrations, pretrain, read_plans
+from agents.bc import NOISY_REPLAYS, demonstrations, pretrain, read_plans
 from agents.heuristics import GreedyPolicy
 from agents.ppo import SB3Policy, make_ppo
 from agents.rollout import run_episode
@@ -117,13 +117,14 @@ def test_train_pretrain_records_and_starts_from_the_clone(plan, tmp_path, monkey
     result = main([*SMALL, *TINY, "--timesteps", "128", "--eval-every", "0", "--checkpoint-every", "0",
                    "--pretrain", str(path), "--out", str(out)])  # fmt: skip
     bc = json.loads((out / "bc.json").read_text())
-    assert bc["pairs"] == 8 * 21 and bc["plans"] == [str(path)] and result["bc"]["pairs"] == 8 * 21  # + 20 noisy
+    pairs = 8 * (1 + NOISY_REPLAYS)  # the clean replay + the default noisy ones, 8 slots each
+    assert bc["pairs"] == pairs and bc["plans"] == [str(path)] and result["bc"]["pairs"] == pairs
     assert json.loads((out / "config.json").read_text())["pretrain"] == [str(path)]
     with open(out / "progress.csv") as fh:
         rows = list(csv.DictReader(fh))
     assert [int(r["timesteps"]) for r in rows] == [0, 128]
     assert float(rows[0]["sum_rate"]) == pytest.approx(bc["replayed_sum_rate"][0], rel=0.05)
-    assert "pretrained on 1 plan(s), 168 pairs" in capsys.readouterr().out
+    assert f"pretrained on 1 plan(s), {pairs} pairs" in capsys.readouterr().out
 
 
 def test_train_pretrain_refuses_bad_plans(tmp_path, capsys):
