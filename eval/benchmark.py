@@ -143,6 +143,10 @@ class Case:
         return cls(**d)
 
 
+#: The tight-budget case (issue 14): paper-2 at R^MI_min = 150 bits, where the shield decides.
+TIGHT = Case("tight", "paper-2", {"mi_min_bits": 150.0})
+
+
 def _paper_suite() -> tuple[Case, ...]:
     from coisac_env.scenario import PRESETS
 
@@ -161,7 +165,7 @@ def _paper_suite() -> tuple[Case, ...]:
         Case("random-bs", "paper-1", {"mi_min_bits": 60.0}, test_layouts=tuple(range(100, 110)),
              validation_layouts=tuple(range(200, 205)), train_env={"randomize": True})
     )  # fmt: skip
-    cases.append(Case("tight", "paper-2", {"mi_min_bits": 150.0}))
+    cases.append(TIGHT)
     return tuple(cases)
 
 
@@ -169,6 +173,7 @@ def _paper_suite() -> tuple[Case, ...]:
 SUITES: dict[str, Callable[[], tuple[Case, ...]]] = {
     "paper": _paper_suite,
     "quick": lambda: (Case("paper-1-r60", "paper-1", {"mi_min_bits": 60.0}),),
+    "tight": lambda: (TIGHT,),
 }
 
 

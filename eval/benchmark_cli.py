@@ -41,7 +41,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     """Add ``benchmark`` to the ``coisac`` command line."""
     p = sub.add_parser("benchmark", help="the fixed suite x learned policies x seeds, with 95 %% confidence intervals")
     p.add_argument("--out", required=True, metavar="DIR", help="results folder (reruns resume from its cache)")
-    p.add_argument("--suite", default="paper", help="paper (the issue's suite) or quick (paper-1 R60 only)")
+    p.add_argument("--suite", default="paper",
+                   help="paper (the issue's suite), quick (paper-1 R60 only) or tight (paper-2 R150 only)")  # fmt: skip
     p.add_argument("--cases", default="", metavar="A,B", help="keep only these cases of the suite (default: all)")
     p.add_argument("--policies", default="ppo,mappo", metavar="ALGO,...", help="learned algorithms to train")
     p.add_argument("--seeds", type=int, default=5, help="training seeds per case and policy")

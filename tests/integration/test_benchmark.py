@@ -57,6 +57,7 @@ def test_cases_keep_validation_and_test_layouts_apart():
     rnd = paper["random-bs"]
     assert len(rnd.test_layouts) == 10 and not set(rnd.test_layouts) & set(rnd.validation_layouts)
     assert paper["tight"].base().mi_min_bits == 150.0 and paper["tight"].scenario == "paper-2"
+    assert B.SUITES["tight"]() == (paper["tight"],)  # the tight suite is the paper suite's tight case alone
     test = rnd.test_scenarios()
     assert len(test) == 10 and all(not np.allclose(sc.bs_xy, rnd.base().bs_xy) for sc in test.values())
 
