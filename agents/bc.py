@@ -35,6 +35,7 @@ still the plan's delta (the shield is part of the env the policy acts in).
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -47,7 +48,8 @@ from coisac_env.plan import Plan, read_plan
 from coisac_env.scenario import Scenario
 
 __all__ = ["Demonstrations", "demonstrations", "read_plans", "pretrain", "tracking_action", "NOISY_REPLAYS", "NOISE",
-           "EPOCHS", "LEARNING_RATE"]  # fmt: skip
+           "EPOCHS", "LEARNING_RATE", "FINETUNE_HYPERPARAMETERS",
+           "finetune_hyperparameters"]  # fmt: skip
 
 #: Defaults of ``coisac train --pretrain`` (measured on paper-1 R60 against the oracle's plan,
 #: docs/learning.md, "Behaviour cloning that holds"): 60 DART replays with velocity noise 0.05 V_max
@@ -55,6 +57,25 @@ __all__ = ["Demonstrations", "demonstrations", "read_plans", "pretrain", "tracki
 #: (4 seeds); with 20 replays at noise 0.2 the clone reached 92-94 %: a wider noise visits
 #: states the plan never comes near and spends the network's capacity on them.
 NOISY_REPLAYS, NOISE, EPOCHS, LEARNING_RATE = 60, 0.05, 1000, 3e-3
+
+#: PPO hyperparameters of the fine-tuning after ``--pretrain`` (under the run's own ``--hp``):
+#: exploration at the DART noise (std e^log_std = NOISE: the states the clone was taught to
+#: recover from) and a third of PPO's learning rate. With PPO's own std 0.61 and 3e-4, the first
+#: 15,000 env steps threw the clone from 97.4-97.7 % of the oracle to 85.6-87.3 % (paper-1 R60,
+#: seeds 0 and 1), and 150,000 steps did not win it back; with these it stays within 0.5 % of it
+#: (docs/learning.md, "Behaviour cloning that holds").
+FINETUNE_HYPERPARAMETERS: dict[str, Any] = {"learning_rate": 1e-4,
+                                            "policy_kwargs": {"log_std_init": round(math.log(NOISE), 3)}}  # fmt: skip
+
+
+def finetune_hyperparameters(overrides: dict[str, Any]) -> dict[str, Any]:
+    """:data:`FINETUNE_HYPERPARAMETERS` with the run's ``overrides`` on top (``policy_kwargs``
+    merged key by key; a non-dict ``policy_kwargs`` is passed through for
+    :func:`agents.ppo.hyperparameters` to refuse)."""
+    pk = overrides.get("policy_kwargs", {})
+    tuned = {**FINETUNE_HYPERPARAMETERS, **overrides}
+    tuned["policy_kwargs"] = {**FINETUNE_HYPERPARAMETERS["policy_kwargs"], **pk} if isinstance(pk, dict) else pk
+    return tuned
 
 
 @dataclass

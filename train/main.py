@@ -152,8 +152,13 @@ class TrainConfig:
         check_minutes(self.max_minutes)
         from agents.ppo import hyperparameters
 
+        hp = dict(self.hyperparameters)
+        if self.pretrain:  # fine-tuning a clone: agents.bc.FINETUNE_HYPERPARAMETERS under the run's own --hp
+            from agents.bc import finetune_hyperparameters
+
+            hp = finetune_hyperparameters(hp)
         try:
-            self.hyperparameters = hyperparameters(**self.hyperparameters)
+            self.hyperparameters = hyperparameters(**hp)
         except InputError as exc:
             raise InputError(f"--hp: {exc}") from None
         if self.arch not in ("mlp", "set"):

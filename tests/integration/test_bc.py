@@ -135,3 +135,24 @@ def test_train_pretrain_refuses_bad_plans(tmp_path, capsys):
         err = capsys.readouterr().err
         assert err.startswith("coisac: error:") and len(err.strip().splitlines()) == 1
     assert not (tmp_path / "r").exists()  # refused before anything was written
+
+
+def test_fine_tuning_explores_at_the_dart_noise_under_the_runs_own_hp():
+    """With --pretrain the PPO std starts at the DART noise and the learning rate at 1e-4, unless --hp says
+    otherwise (key by key inside policy_kwargs); without --pretrain PPO's own defaults stay."""
+    from agents.ppo import PPO_HYPERPARAMETERS
+    from train.main import TrainConfig
+
+    sc = small().to_dict()
+    tuned = TrainConfig(scenario=sc, pretrain=["plan.json"]).hyperparameters
+    assert np.exp(tuned["policy_kwargs"]["log_std_init"]) == pytest.approx(0.05, rel=1e-3)  # the default noise
+    assert tuned["learning_rate"] == 1e-4 and tuned["n_epochs"] == PPO_HYPERPARAMETERS["n_epochs"]
+    mine = {"learning_rate": 3e-4, "policy_kwargs": {"net_arch": [64]}}
+    own = TrainConfig(scenario=sc, pretrain=["plan.json"], hyperparameters=mine).hyperparameters
+    assert own["learning_rate"] == 3e-4 and own["policy_kwargs"]["net_arch"] == [64]
+    assert own["policy_kwargs"]["log_std_init"] == tuned["policy_kwargs"]["log_std_init"]
+    again = TrainConfig(scenario=sc, pretrain=["plan.json"], hyperparameters=tuned).hyperparameters
+    assert again == tuned  # a saved config.json resolves to itself (--resume compares them)
+    plain = TrainConfig(scenario=sc).hyperparameters
+    assert plain["learning_rate"] == PPO_HYPERPARAMETERS["learning_rate"]
+    assert plain["policy_kwargs"]["log_std_init"] == PPO_HYPERPARAMETERS["policy_kwargs"]["log_std_init"]
