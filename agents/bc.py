@@ -53,8 +53,8 @@ __all__ = ["Demonstrations", "demonstrations", "read_plans", "pretrain", "tracki
 
 #: Defaults of ``coisac train --pretrain`` (measured on paper-1 R60 against the oracle's plan,
 #: docs/learning.md, "Behaviour cloning that holds"): 60 DART replays with velocity noise 0.05 V_max
-#: and 1000 epochs at a learning rate of 3e-3 clone the plan to 98.5-99.3 % of its sum rate
-#: (4 seeds); with 20 replays at noise 0.2 the clone reached 92-94 %: a wider noise visits
+#: and 1000 epochs at a learning rate of 3e-3 clone the plan to 97.4-98.9 % of its sum rate
+#: (8 seeds); with 20 replays at noise 0.2 the clone reached 92-94 %: a wider noise visits
 #: states the plan never comes near and spends the network's capacity on them.
 NOISY_REPLAYS, NOISE, EPOCHS, LEARNING_RATE = 60, 0.05, 1000, 3e-3
 
@@ -62,8 +62,8 @@ NOISY_REPLAYS, NOISE, EPOCHS, LEARNING_RATE = 60, 0.05, 1000, 3e-3
 #: exploration at the DART noise (std e^log_std = NOISE: the states the clone was taught to
 #: recover from) and a third of PPO's learning rate. With PPO's own std 0.61 and 3e-4, the first
 #: 15,000 env steps threw the clone from 97.4-97.7 % of the oracle to 85.6-87.3 % (paper-1 R60,
-#: seeds 0 and 1), and 150,000 steps did not win it back; with these it stays within 0.5 % of it
-#: (docs/learning.md, "Behaviour cloning that holds").
+#: seeds 0 and 1), and 150,000 steps did not win it back; with these it stayed within 0.5 and
+#: 1.3 points of it over 24,000 steps (seeds 0, 1; docs/learning.md, "Behaviour cloning that holds").
 FINETUNE_HYPERPARAMETERS: dict[str, Any] = {"learning_rate": 1e-4,
                                             "policy_kwargs": {"log_std_init": round(math.log(NOISE), 3)}}  # fmt: skip
 
