@@ -37,7 +37,7 @@ from coisac_env.errors import InputError
 from coisac_env.scenario import Scenario
 
 __all__ = ["ALGOS", "LearnedModel", "ModelFile", "expected_sizes", "find_run_config", "load_model", "read_model_file",
-           "read_run_config", "resume_model", "legacy_algo", "MAPPO_CRITIC"]  # fmt: skip
+           "read_run_config", "resume_model", "resume_set_model", "legacy_algo", "MAPPO_CRITIC"]  # fmt: skip
 
 ALGOS = ("ppo", "ippo", "mappo")
 #: What MAPPO's value net reads, as ``config.json`` records it (``"critic": "state"``). A run
@@ -240,6 +240,8 @@ class LearnedModel:
 
     Attributes:
         algo: ``ppo``, ``ippo`` or ``mappo``.
+        arch: ``mlp``, or ``set`` (``coisac train --arch set``: ``model`` is then a
+            :class:`agents.set_policy.SetActorCriticPolicy`, or SB3's PPO of one when trusted).
         model: anything with SB3's ``predict(obs, deterministic=True)`` (an SB3
             ``ActorCriticPolicy`` from the safe loader, a whole PPO from SB3's loader).
         obs_size, action_size: the sizes the policy takes and gives.
@@ -254,9 +256,13 @@ class LearnedModel:
     action_size: int
     trained_for: tuple[int, int] | None = None
     env_kwargs: dict[str, Any] = field(default_factory=dict)
+    arch: str = "mlp"
 
     def check_scenario(self, scenario: Scenario, name: str = "policy") -> None:
-        """Raise :class:`InputError` unless the policy fits ``scenario`` (same K and M, same sizes)."""
+        """Raise :class:`InputError` unless the policy fits ``scenario`` (same K and M, same sizes);
+        a ``set`` policy (:mod:`agents.set_policy`) fits every scenario."""
+        if self.arch == "set":
+            return
         k, m = scenario.num_uavs, scenario.num_bs
         obs, act = expected_sizes(self.algo, scenario, self.env_kwargs)
         if (self.trained_for or (k, m)) != (k, m) or (self.obs_size, self.action_size) != (obs, act):
@@ -318,6 +324,8 @@ def load_model(path: str | Path, name: str = "policy", trust: bool = False) -> L
         )
     cfg = read_run_config(cfg_path)
     mf = read_model_file(path)
+    if cfg.get("arch", "mlp") == "set":
+        return _load_set(path, name, cfg, mf)
     from stable_baselines3.common.policies import ActorCriticPolicy
 
     sc, algo, env_kwargs = cfg["scenario"], cfg["algo"], _env_kwargs(cfg)
@@ -334,6 +342,70 @@ def load_model(path: str | Path, name: str = "policy", trust: bool = False) -> L
     policy.set_training_mode(False)
     return LearnedModel(algo, policy, int(obs_space.shape[0]), int(act_space.shape[0]), (sc.num_uavs, sc.num_bs),
                         env_kwargs)  # fmt: skip
+
+
+def _set_env_kwargs(cfg: dict[str, Any], where: str) -> dict[str, Any]:
+    """The run's env options of ``--arch set``, checked (:func:`agents.set_policy.check_set_env_options`)."""
+    from agents.set_policy import check_set_env_options
+
+    if cfg.get("algo") != "ppo":
+        raise InputError(f"{where}: --arch set runs are ppo runs, the config.json says {cfg.get('algo')!r}")
+    try:
+        return check_set_env_options(cfg.get("env_kwargs", {}))
+    except InputError as exc:
+        raise InputError(f"{where}: {exc}") from None
+
+
+def _load_set(path: Path, name: str, cfg: dict[str, Any], mf: ModelFile) -> LearnedModel:
+    """A ``--arch set`` model: :func:`agents.set_policy.build_set_policy` of the run's config
+    (the padding from its ``randomize`` sizes), given the file's weights after the shape checks."""
+    from agents.set_policy import build_set_policy
+
+    where = f"policy {name}: {str(path)!r}"
+    sc = cfg["scenario"]
+    env_kwargs = _set_env_kwargs(cfg, where)
+    policy = build_set_policy(sc, env_kwargs, cfg["hyperparameters"])
+    _check_shapes(mf.policy, policy.state_dict(), where, "set", sc)
+    policy.load_state_dict(mf.policy, strict=True)
+    policy.set_training_mode(False)
+    obs, act = policy.observation_space.shape[0], policy.action_space.shape[0]
+    kw = {k: v for k, v in env_kwargs.items() if k in ("mi_shield", "power")}
+    return LearnedModel("ppo", policy, int(obs), int(act), None, kw, arch="set")
+
+
+def resume_set_model(path: str | Path, env: Any, scenario: Scenario, env_kwargs: dict[str, Any], hp: dict[str, Any],
+                     seed: int, trust: bool = False):  # fmt: skip
+    """A ``--arch set`` PPO on ``env`` continuing from a checkpoint, as :func:`resume_model`
+    (no unpickling unless ``trust``): :func:`agents.set_policy.make_set_ppo` of the run's
+    configuration, given the file's policy and optimizer weights and step counts.
+
+    Raises:
+        InputError: as :func:`read_model_file`, or weights of other shapes than the run's policy.
+    """
+    from agents.ppo import load_ppo
+    from agents.set_policy import make_set_ppo, set_sizes, set_unit
+
+    path = Path(path)
+    if trust:
+        try:
+            return load_ppo(path, env=env)
+        except (ValueError, KeyError, RuntimeError, EOFError, OSError, zipfile.BadZipFile) as exc:
+            raise InputError(
+                f"--resume: {str(path)!r}: SB3 cannot load it ({str(exc).splitlines()[0][:200]})"
+            ) from None
+    mf = read_model_file(path, with_optimizer=True)
+    model = make_set_ppo(env, seed, *set_sizes(scenario, env_kwargs), hp=hp, d_min_over_l=set_unit(scenario))
+    _check_shapes(mf.policy, model.policy.state_dict(), f"--resume: {str(path)!r}", "set", scenario)
+    model.policy.load_state_dict(mf.policy, strict=True)
+    try:
+        model.policy.optimizer.load_state_dict(mf.optimizer)
+    except (ValueError, KeyError, RuntimeError, TypeError, IndexError) as exc:
+        raise InputError(
+            f"--resume: {str(path)!r}: its optimizer state does not fit the run's policy ({exc})"
+        ) from None
+    model.num_timesteps = mf.num_timesteps
+    model._n_updates = mf.n_updates
+    return model
 
 
 def _first_line(exc: BaseException) -> str:
@@ -365,6 +437,11 @@ def _load_trusted(path: Path, name: str, cfg: dict[str, Any] | None) -> LearnedM
     trained = (cfg["scenario"].num_uavs, cfg["scenario"].num_bs) if cfg else None
     obs = int(np.prod(model.observation_space.shape))
     act = int(np.prod(model.action_space.shape))
+    from agents.set_policy import SetActorCriticPolicy
+
+    if isinstance(getattr(model, "policy", None), SetActorCriticPolicy):
+        kw = {k: v for k, v in (cfg or {}).get("env_kwargs", {}).items() if k in ("mi_shield", "power")}
+        return LearnedModel("ppo", model, obs, act, None, kw, arch="set")
     return LearnedModel(algo, model, obs, act, trained, _env_kwargs(cfg) if cfg else {})
 
 

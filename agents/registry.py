@@ -99,7 +99,12 @@ def load_learned(name: str, path: str | Path, trust_model: bool = False):
     if not path.is_file():
         raise InputError(f"policy {name}: {str(path)!r}: no such file")
     learned = load_model(path, name=name, trust=trust_model)
-    if learned.algo == "mappo":
+    if learned.arch == "set":
+        from agents.set_policy import SetPolicy
+
+        net = getattr(learned.model, "policy", learned.model).mlp_extractor.net  # SB3's PPO when trusted
+        policy = SetPolicy(net, name=name)
+    elif learned.algo == "mappo":
         from agents.mappo import MAPPOPolicy
 
         policy = MAPPOPolicy(learned.model, name=name, learned=learned)

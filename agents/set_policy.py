@@ -46,6 +46,7 @@ from coisac_env.sim import Simulator
 
 __all__ = [
     "GLOBAL_FEATURES",
+    "HELDOUT_SEED0",
     "UAV_FEATURES",
     "ScenarioSampler",
     "SetLayout",
@@ -53,10 +54,17 @@ __all__ = [
     "SetActorCriticPolicy",
     "SetPolicy",
     "SetVecEnv",
+    "NumpySetNet",
+    "SetDemonstrations",
+    "pretrain_set",
+    "read_set_plans",
+    "set_demonstrations",
     "set_features",
     "check_set_env_options",
     "make_set_ppo",
     "set_sizes",
+    "set_unit",
+    "build_set_policy",
     "set_training_env",
 ]
 
@@ -64,6 +72,9 @@ UAV_FEATURES = ("to_end_x", "to_end_y", "reach_used", "last_rate")
 GLOBAL_FEATURES = ("time_to_go", "budget_to_go", "budget_pace", "last_delta")
 #: Raw per-UAV inputs of the network: position / L (2), end / L (2), reach used, last rate.
 _UAV_RAW = 6
+#: Scenario seeds of the held-out scenarios start here; training draws (the VecEnv's resets and
+#: the behaviour-cloning pool) use seeds below it, so the two sets are disjoint by construction.
+HELDOUT_SEED0 = 1_000_000
 #: Network sizes (hidden units of the entity encoders and of the per-UAV MLP).
 HIDDEN = 64
 RATE_NORM = 20.0
@@ -289,6 +300,11 @@ class ScenarioSampler:
     crossing: bool = False
     altitudes: tuple[float, ...] = field(default=())
 
+    def draw_seeded(self, seed: int) -> Scenario:
+        """The scenario of integer ``seed``: :meth:`draw` with ``numpy.random.default_rng(seed)``
+        (training draws seeds below :data:`HELDOUT_SEED0`, held-out scenarios at or above it)."""
+        return self.draw(np.random.default_rng(int(seed)))
+
     def draw(self, rng: np.random.Generator) -> Scenario:
         k = int(rng.choice(self.k))
         m = int(rng.choice(self.m))
@@ -381,7 +397,8 @@ class SetVecEnv(VecEnv):
         self._actions: np.ndarray | None = None
 
     def _new_sim(self) -> Simulator:
-        sc = self.sampler.draw(self._rng) if self.sampler is not None else self.base
+        # a scenario seed below HELDOUT_SEED0: training never draws a held-out scenario
+        sc = self.sampler.draw_seeded(int(self._rng.integers(HELDOUT_SEED0))) if self.sampler is not None else self.base
         return Simulator(sc, power=self.power, mi_shield=self.mi_shield)
 
     def _obs(self, i: int) -> np.ndarray:
@@ -463,19 +480,17 @@ class SetPolicy:
 
     def __init__(self, net: SetNet, name: str = "set", env_kwargs: Mapping[str, Any] | None = None) -> None:
         self.net = net.eval()
+        self.forward = NumpySetNet(self.net)
         self.name = name
         self.env_kwargs = dict(env_kwargs or {"mi_shield": True})
 
-    @torch.no_grad()
     def actions(self, sim: Simulator) -> tuple[np.ndarray, np.ndarray]:
-        """Deterministic velocities (E, K, 2) m/s and delta (E,) for every environment of ``sim``."""
-        uav, bs, glob = (torch.as_tensor(x) for x in set_features(sim))
-        mask_u = torch.ones(uav.shape[:2])
-        mask_b = torch.ones(bs.shape[:2])
-        vel, delta, _ = self.net(uav, bs, glob, mask_u, mask_b)
-        v = np.clip(vel.numpy().astype(float), -1.0, 1.0)
+        """Deterministic velocities (E, K, 2) m/s and delta (E,) for every environment of ``sim``
+        (the numpy forward pass :class:`NumpySetNet` of the weights given at construction)."""
+        vel, delta = self.forward(*set_features(sim))
+        v = np.clip(vel, -1.0, 1.0)
         v = v / np.maximum(np.linalg.norm(v, axis=-1, keepdims=True), 1.0) * sim.scenario.v_max_mps
-        return v, 0.5 * (np.clip(delta.numpy().astype(float), -1.0, 1.0) + 1.0)
+        return v, 0.5 * (np.clip(delta, -1.0, 1.0) + 1.0)
 
     def run_episode(self, scenario: Scenario, episode: int = 0, env_kwargs: Mapping[str, Any] | None = None):
         """One episode on ``scenario``; returns (plan, decision time in seconds)."""
@@ -506,6 +521,24 @@ def make_set_ppo(env: VecEnv, seed: int | None = None, k_max: int = 4, m_max: in
                               "d_min_over_l": d_min_over_l}, **kw)  # fmt: skip
 
 
+def set_unit(scenario: Scenario) -> float:
+    """D_min / L of ``scenario`` (L = V_max tau (N - 1)): the separation feature's unit of a run."""
+    return scenario.d_min_m / (scenario.max_step_m * (scenario.num_slots - 1))
+
+
+def build_set_policy(scenario: Scenario, env_kwargs: Mapping[str, Any], hp: Mapping[str, Any] | None = None):
+    """A fresh :class:`SetActorCriticPolicy` of a run (base ``scenario``, its checked ``env_kwargs``
+    and hyperparameters ``hp``): the network :func:`make_set_ppo` builds in ``coisac train``,
+    to load saved weights into (:mod:`agents.model_file`)."""
+    from agents.ppo import hyperparameters
+
+    layout = SetLayout(*set_sizes(scenario, env_kwargs))
+    log_std = hyperparameters(**dict(hp or {}))["policy_kwargs"].get("log_std_init", -0.5)
+    return SetActorCriticPolicy(layout.observation_space(), layout.action_space(), lambda _: 0.0,
+                                k_max=layout.k_max, m_max=layout.m_max, d_min_over_l=set_unit(scenario),
+                                log_std_init=log_std)  # fmt: skip
+
+
 def set_sizes(scenario: Scenario, env_kwargs: Mapping[str, Any]) -> tuple[int, int]:
     """(k_max, m_max) of the padding: the largest K and M the training draws (or the scenario's)."""
     rnd = env_kwargs.get("randomize") or {}
@@ -532,3 +565,215 @@ def set_training_env(n_envs: int, scenario: Scenario, env_kwargs: Mapping[str, A
     env = SetVecEnv(n_envs, scenario, sampler, SetLayout(*set_sizes(scenario, env_kwargs)), **kw)
     env.seed(seed)
     return VecMonitor(env)
+
+
+# --- a numpy forward pass (decisions without torch's per-call overhead) ------------------------
+
+
+def _np_mlp(layers: tuple[np.ndarray, ...], x: np.ndarray) -> np.ndarray:
+    w1, b1, w2, b2 = layers
+    return np.tanh(np.tanh(x @ w1.T + b1) @ w2.T + b2)
+
+
+def _np_pool(x: np.ndarray, axis_len: int, exclude_self: bool = False) -> np.ndarray:
+    """Mean and max over axis -2 of x (..., S, H) of full sets; ``exclude_self``: x is (E, K, K, H)
+    and the diagonal (a UAV and itself) is left out; zeros for empty sets."""
+    if exclude_self:
+        k = x.shape[-2]
+        if k < 2:
+            return np.zeros((*x.shape[:-2], 2 * x.shape[-1]))
+        off = ~np.eye(k, dtype=bool)
+        mean = (x * off[..., None]).sum(-2) / (k - 1)
+        big = np.where(off[..., None], x, -np.inf).max(-2)
+        return np.concatenate([mean, big], -1)
+    if axis_len == 0:
+        return np.zeros((*x.shape[:-2], 2 * x.shape[-1]))
+    return np.concatenate([x.mean(-2), x.max(-2)], -1)
+
+
+class NumpySetNet:
+    """The actor of a :class:`SetNet` in numpy (float64): same velocities and delta for sets
+    without padding (tested equal to the torch network to 1e-6), about 10x faster per decision
+    than torch for one mission.
+
+    Args:
+        net: the trained network (its weights are copied).
+    """
+
+    def __init__(self, net: SetNet) -> None:
+        def layers(seq: nn.Sequential) -> tuple[np.ndarray, ...]:
+            return tuple(p.detach().cpu().double().numpy().copy() for p in (seq[0].weight, seq[0].bias,
+                                                                            seq[2].weight, seq[2].bias))  # fmt: skip
+
+        self.d_unit = float(net.d_unit)
+        self.enc_self, self.enc_bs = layers(net.enc_self), layers(net.enc_bs)
+        self.enc_uav, self.body = layers(net.enc_uav), layers(net.body)
+        self.wv = net.head_v.weight.detach().double().numpy().copy()
+        self.bv = net.head_v.bias.detach().double().numpy().copy()
+        self.wd = net.head_d.weight.detach().double().numpy().copy()
+        self.bd = net.head_d.bias.detach().double().numpy().copy()
+
+    def __call__(self, uav: np.ndarray, bs: np.ndarray, glob: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(velocity means (E, K, 2), delta action (E,)) from :func:`set_features`' arrays
+        uav (E, K, 6), bs (E, M, 2), glob (E, 4) (every UAV and BS valid)."""
+        uav, bs, glob = (np.asarray(a, dtype=float) for a in (uav, bs, glob))
+        pos, end = uav[..., 0:2], uav[..., 2:4]
+        own = np.concatenate([end - pos, uav[..., 4:6]], -1)
+        rel_b = bs[:, None, :, :] - pos[:, :, None, :]  # (E, K, M, 2)
+        rel_b = np.concatenate([rel_b, np.linalg.norm(rel_b, axis=-1, keepdims=True)], -1)
+        rel_u = pos[:, None, :, :] - pos[:, :, None, :]  # [e, i, j] = q_j - q_i
+        sep = np.clip(np.linalg.norm(rel_u, axis=-1, keepdims=True) / self.d_unit - 1.0, -1.0, 4.0)
+        rel_u = np.concatenate([rel_u, sep], -1)
+        h_b = _np_pool(_np_mlp(self.enc_bs, rel_b), bs.shape[1])
+        h_u = _np_pool(_np_mlp(self.enc_uav, rel_u), uav.shape[1], exclude_self=True)
+        g = np.broadcast_to(glob[:, None, :], (*uav.shape[:2], glob.shape[-1]))
+        z = _np_mlp(self.body, np.concatenate([_np_mlp(self.enc_self, own), h_b, h_u, g], -1))
+        vel = z @ self.wv.T + self.bv
+        delta = (z @ self.wd.T + self.bd)[..., 0].mean(-1)
+        return vel, delta
+
+
+# --- behaviour cloning from oracle plans of many scenarios --------------------------------------
+
+
+@dataclass
+class SetDemonstrations:
+    """Padded (observation, action) pairs of plan replays for the set policy.
+
+    Attributes:
+        obs: (P, layout.size) float32 packed observations (:class:`SetLayout`).
+        actions: (P, 2 k_max + 1) float32 targets: UAV k's velocity / (V_max) at 2k, 2k+1
+            (0 for padding), 2 delta - 1 last.
+        returns: (P,) discounted returns from each pair's step (reward units of :class:`SetVecEnv`).
+        plan_sum_rate, replayed_sum_rate: per plan, its own and its clean replay's sum rate.
+    """
+
+    obs: np.ndarray
+    actions: np.ndarray
+    returns: np.ndarray
+    plan_sum_rate: list[float] = field(default_factory=list)
+    replayed_sum_rate: list[float] = field(default_factory=list)
+
+
+def read_set_plans(paths, layout: SetLayout) -> list:
+    """Plan files for set-policy cloning: any scenario whose K and M fit ``layout``.
+
+    Raises:
+        InputError: no file, a file :func:`coisac_env.plan.read_plan` refuses, or a plan with
+            more UAVs or BSs than the padding.
+    """
+    from coisac_env.plan import read_plan
+
+    if not paths:
+        raise InputError("--pretrain: expected at least one PLAN.json")
+    plans = []
+    for path in paths:
+        plan = read_plan(path)
+        k, m = plan.scenario.num_uavs, plan.scenario.num_bs
+        if k > layout.k_max or m > layout.m_max:
+            raise InputError(f"--pretrain: {str(path)!r} is a plan for K={k}, M={m}; the set policy is padded to "
+                             f"K <= {layout.k_max}, M <= {layout.m_max} (the randomize option's largest)")  # fmt: skip
+        plans.append(plan)
+    return plans
+
+
+def _replay_set(plan, layout: SetLayout, kw: Mapping[str, Any], gamma: float, noise: float, rng):
+    from agents.bc import _discounted, tracking_action
+    from coisac_env.gym_env import step_rewards
+
+    sc = plan.scenario
+    k = sc.num_uavs
+    sim = Simulator(sc, power=kw.get("power", "optimized"), mi_shield=kw.get("mi_shield", True))
+    xs, acts, rewards = [], [], []
+    for n in range(sc.num_slots):
+        xs.append(layout.pack(*set_features(sim))[0])
+        flat = tracking_action(plan, n, sim.pos[0])  # (2K + 1,)
+        padded = np.zeros(2 * layout.k_max + 1, dtype=np.float32)
+        padded[: 2 * k], padded[-1] = flat[:-1], flat[-1]
+        acts.append(padded)
+        executed = padded.copy()
+        if noise > 0:
+            executed[: 2 * k] = np.clip(executed[: 2 * k] + rng.normal(0.0, noise, 2 * k), -1.0, 1.0)
+        vel, delta = _controls(executed, sc)
+        res = sim.step(vel[None], np.array([delta]))
+        rewards.append(float(step_rewards(res, sim, 1.0 / (10.0 * k), float(kw.get("separation_penalty", 1.0)),
+                                          float(kw.get("mi_penalty", 50.0)))[0]))  # fmt: skip
+    return np.stack(xs), np.stack(acts), _discounted(rewards, gamma), float(sim.total_rate[0])
+
+
+def set_demonstrations(plans, layout: SetLayout, env_kwargs: Mapping[str, Any] | None = None, gamma: float = 0.995,
+                       noisy_replays: int = 0, noise: float = 0.2, seed: int = 0) -> SetDemonstrations:  # fmt: skip
+    """Replays of ``plans`` (each on its own scenario) through the set policy's simulator.
+
+    As :func:`agents.bc.demonstrations` for CoISAC-v0: at slot n the target is the velocity
+    toward the plan's q[n+1] (:func:`agents.bc.tracking_action`) and the plan's delta; with
+    ``noisy_replays`` further replays per plan whose executed velocities get N(0, ``noise``)
+    per entry (DART), every visited state labelled with the tracking action. ``env_kwargs``:
+    ``mi_shield``, ``power``, ``separation_penalty``, ``mi_penalty`` (others are ignored).
+    """
+    for name, value in (("noisy_replays", noisy_replays), ("seed", seed)):
+        if isinstance(value, bool) or not isinstance(value, int) or value < 0:
+            raise InputError(f"--pretrain-{name.replace('_', '-')}: expected an integer >= 0, got {value!r}")
+    if not (isinstance(noise, (int, float)) and not isinstance(noise, bool) and 0.0 <= float(noise) <= 1.0):
+        raise InputError(f"--pretrain-noise: expected a number in [0, 1], got {noise!r}")
+    kw = dict(env_kwargs or {})
+    rng = np.random.default_rng(seed)
+    demo = SetDemonstrations(np.empty(0), np.empty(0), np.empty(0))
+    parts = []
+    for plan in plans:
+        x, a, r, rate = _replay_set(plan, layout, kw, gamma, 0.0, rng)
+        parts.append((x, a, r))
+        demo.plan_sum_rate.append(float(plan.evaluate().sum_rate))
+        demo.replayed_sum_rate.append(rate)
+        parts += [_replay_set(plan, layout, kw, gamma, float(noise), rng)[:3] for _ in range(noisy_replays)]
+    demo.obs = np.concatenate([p[0] for p in parts]).astype(np.float32)
+    demo.actions = np.concatenate([p[1] for p in parts]).astype(np.float32)
+    demo.returns = np.concatenate([p[2] for p in parts]).astype(np.float64)
+    return demo
+
+
+def _set_losses(net: SetNet, layout: SetLayout, obs, actions, returns):
+    uav, bs, glob, mask_u, mask_b = layout.unpack(obs)
+    vel, delta, value = net(uav, bs, glob, mask_u, mask_b)
+    target_v = actions[:, :-1].reshape(-1, layout.k_max, 2)
+    err_v = (((vel - target_v) ** 2).sum(-1) * mask_u).sum() / (2.0 * mask_u.sum().clamp(min=1.0))
+    err_d = torch.mean((delta - actions[:, -1]) ** 2)
+    return err_v + err_d, torch.mean((value - returns) ** 2)
+
+
+def pretrain_set(policy: SetActorCriticPolicy, demo: SetDemonstrations, epochs: int = 200,
+                 learning_rate: float = 1e-3, batch_size: int = 256, vf_coef: float = 0.5,
+                 seed: int = 0) -> dict[str, float]:  # fmt: skip
+    """Fit the set network of ``policy`` to ``demo``: per mini-batch the mean squared error of the
+    velocity means over valid UAVs plus that of the delta action, plus ``vf_coef`` times the
+    value's mean squared error to the returns (Adam, shuffles seeded by ``seed``; the log-std is
+    left alone).
+
+    Returns:
+        ``pairs``, ``epochs``, ``action_mse_before`` / ``_after``, ``value_mse_before`` / ``_after``.
+    """
+    if isinstance(epochs, bool) or not isinstance(epochs, int) or epochs < 1:
+        raise InputError(f"--pretrain-epochs: expected an integer >= 1, got {epochs!r}")
+    net, layout = policy.mlp_extractor.net, policy.set_layout
+    obs = torch.as_tensor(demo.obs, dtype=torch.float32)
+    actions = torch.as_tensor(demo.actions, dtype=torch.float32)
+    returns = torch.as_tensor(demo.returns, dtype=torch.float32)
+    with torch.no_grad():
+        a0, v0 = _set_losses(net, layout, obs, actions, returns)
+    optim = torch.optim.Adam(net.parameters(), lr=learning_rate)
+    gen = torch.Generator().manual_seed(int(seed))
+    n = len(obs)
+    net.train()
+    for _ in range(epochs):
+        order = torch.randperm(n, generator=gen)
+        for start in range(0, n, batch_size):
+            idx = order[start : start + batch_size]
+            a_loss, v_loss = _set_losses(net, layout, obs[idx], actions[idx], returns[idx])
+            optim.zero_grad()
+            (a_loss + vf_coef * v_loss).backward()
+            optim.step()
+    net.eval()
+    with torch.no_grad():
+        a1, v1 = _set_losses(net, layout, obs, actions, returns)
+    return {"pairs": n, "epochs": epochs, "action_mse_before": float(a0), "action_mse_after": float(a1),
+            "value_mse_before": float(v0), "value_mse_after": float(v1)}  # fmt: skip

@@ -530,12 +530,14 @@ def train(cfg: TrainConfig, resume: bool = False, trust_model: bool = False) -> 
             raise InputError(f"--reference: {cfg.reference_plan!r} is a plan for another scenario")
         cfg.reference_sum_rate = ref.evaluate().sum_rate
     plans = None
-    if cfg.pretrain and not resume:
+    if cfg.pretrain and not resume and cfg.arch == "set":
+        from agents.set_policy import SetLayout, read_set_plans, set_sizes
+
+        plans = read_set_plans(cfg.pretrain, SetLayout(*set_sizes(scenario, cfg.env_kwargs)))  # any K, M that fit
+    elif cfg.pretrain and not resume:
         from agents.bc import read_plans
 
         plans = read_plans(cfg.pretrain, scenario)  # every file checked before anything is written
-    if resume and cfg.arch == "set":
-        raise InputError("--resume: not available with --arch set yet")
     loaded = _check_resume(cfg, out) if resume else None
     try:
         out.mkdir(parents=True, exist_ok=True)
@@ -550,7 +552,14 @@ def train(cfg: TrainConfig, resume: bool = False, trust_model: bool = False) -> 
     start = time.time()
     per_step = agents_per_step(cfg.algo, scenario)
     if loaded is not None:
-        model = resume_model(loaded, env, cfg.algo, scenario, cfg.hyperparameters, cfg.seed, tb, trust=trust_model)
+        if cfg.arch == "set":
+            from agents.model_file import resume_set_model
+
+            model = resume_set_model(loaded, env, scenario, cfg.env_kwargs, cfg.hyperparameters, cfg.seed,
+                                     trust=trust_model)  # fmt: skip
+        else:
+            model = resume_model(loaded, env, cfg.algo, scenario, cfg.hyperparameters, cfg.seed, tb,
+                                 trust=trust_model)  # fmt: skip
         # rows past the checkpoint (an interrupted run's) are redone: drop them
         progress = out / "progress.csv"
         rows = _read_progress(progress)
@@ -558,11 +567,10 @@ def train(cfg: TrainConfig, resume: bool = False, trust_model: bool = False) -> 
         if any(int(r["timesteps"]) > done for r in rows):
             _write_progress(progress, [r for r in rows if int(r["timesteps"]) <= done])
     elif cfg.arch == "set":
-        from agents.set_policy import make_set_ppo, set_sizes
+        from agents.set_policy import make_set_ppo, set_sizes, set_unit
 
-        unit = scenario.d_min_m / (scenario.max_step_m * (scenario.num_slots - 1))  # D_min / L
         model = make_set_ppo(env, cfg.seed, *set_sizes(scenario, cfg.env_kwargs), hp=cfg.hyperparameters,
-                             d_min_over_l=unit)  # fmt: skip
+                             d_min_over_l=set_unit(scenario))  # fmt: skip
     else:
         model = make_model(cfg, env, scenario, tb)
     callback = _make_callback(cfg, scenario, out, start, cfg.timesteps)
@@ -610,7 +618,19 @@ def _pretrain(cfg: TrainConfig, model: Any, plans: list[Plan], out: Path) -> dic
     from agents.bc import demonstrations, pretrain
 
     start = time.time()
-    demo = demonstrations(plans, cfg.algo, cfg.env_kwargs, gamma=float(cfg.hyperparameters["gamma"]),
+    gamma = float(cfg.hyperparameters["gamma"])
+    if cfg.arch == "set":  # plans of many scenarios, padded sets (agents.set_policy)
+        from agents.set_policy import pretrain_set, set_demonstrations
+
+        demo = set_demonstrations(plans, model.policy.set_layout, cfg.env_kwargs, gamma=gamma, seed=cfg.seed,
+                                  noisy_replays=cfg.pretrain_replays, noise=cfg.pretrain_noise)  # fmt: skip
+        stats = pretrain_set(model.policy, demo, epochs=cfg.pretrain_epochs, seed=cfg.seed)
+        record = {"plans": list(cfg.pretrain), "noisy_replays": cfg.pretrain_replays, "noise": cfg.pretrain_noise,
+                  "plan_sum_rate": demo.plan_sum_rate, "replayed_sum_rate": demo.replayed_sum_rate, **stats,
+                  "wall_s": round(time.time() - start, 2)}  # fmt: skip
+        write_json_atomic(out / "bc.json", record)
+        return record
+    demo = demonstrations(plans, cfg.algo, cfg.env_kwargs, gamma=gamma,
                           noisy_replays=cfg.pretrain_replays, noise=cfg.pretrain_noise, seed=cfg.seed)  # fmt: skip
     stats = pretrain(model.policy, demo, epochs=cfg.pretrain_epochs, seed=cfg.seed)
     record = {

@@ -1,0 +1,98 @@
+"""`coisac train --arch set` with behaviour cloning on plans of several K and M, `--resume`, and
+loading the saved set model without unpickling (agents/model_file.py) for `compare`."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+from train_setup import SMALL, small
+
+from agents.set_policy import ScenarioSampler
+from coisac_env.cli import main as coisac
+from coisac_env.plan import write_plan
+
+TINY = ["--n-envs", "2", "--hp", "n_steps=64", "--hp", "batch_size=64", "--hp", "n_epochs=1"]
+RAND = ["--env-opt", 'randomize={"k": [2, 3], "m": [2, 4], "mi": [3, 6]}', "--env-opt", "mi_shield=true"]
+
+
+def _greedy_plan(sc):
+    from agents.heuristics import GreedyPolicy
+    from agents.rollout import run_episode
+
+    return run_episode(GreedyPolicy(), sc, 0, {"mi_shield": True})[0]
+
+
+@pytest.fixture(scope="module")
+def run(tmp_path_factory):
+    import os
+
+    os.environ["COISAC_NO_PROGRESS"] = "1"
+    from train.main import main
+
+    folder = tmp_path_factory.mktemp("setrun")
+    sampler = ScenarioSampler(small(), k=(2, 3), m=(2, 4), mi_range=(3.0, 6.0))
+    paths = []
+    for seed in (0, 1):
+        path = folder / f"plan{seed}.json"
+        write_plan(path, _greedy_plan(sampler.draw_seeded(seed)))
+        paths.append(str(path))
+    out = folder / "run"
+    words = [*SMALL, *TINY, *RAND, "--arch", "set", "--eval-every", "0", "--checkpoint-every", "128", "--out", str(out)]
+    first = main([*words, "--timesteps", "128", "--pretrain", *paths, "--pretrain-epochs", "3",
+                  "--pretrain-replays", "1"])  # fmt: skip
+    return folder, out, words, first
+
+
+def test_cloning_on_plans_of_other_sizes_is_recorded(run):
+    _, out, _, first = run
+    bc = json.loads((out / "bc.json").read_text())
+    assert bc["pairs"] == 2 * 2 * 8  # 2 plans x (clean + 1 noisy replay) x 8 slots
+    assert bc["action_mse_after"] < bc["action_mse_before"]
+    assert first["timesteps"] == 128
+
+
+def test_saved_set_model_loads_without_unpickling_and_acts_as_sb3s_loader(run):
+    from stable_baselines3 import PPO
+
+    from agents.registry import load_learned
+    from agents.rollout import run_episode
+    from agents.set_policy import SetPolicy
+
+    _, out, _, _ = run
+    safe = load_learned("set", out / "model.zip")
+    assert isinstance(safe, SetPolicy)
+    trusted = SetPolicy(PPO.load(str(out / "model.zip"), device="cpu").policy.mlp_extractor.net)
+    for k, m in ((2, 2), (4, 3)):  # K = 4 was never trained on: the weights act on any K, M
+        sc = ScenarioSampler(small(), k=(k,), m=(m,), mi_range=(3.0, 6.0)).draw_seeded(9)
+        a = run_episode(safe, sc, 0, {"mi_shield": True})[0]
+        b = run_episode(trusted, sc, 0, {"mi_shield": True})[0]
+        np.testing.assert_array_equal(a.trajectory, b.trajectory)
+        np.testing.assert_array_equal(a.delta, b.delta)
+
+
+def test_resume_continues_a_set_run(run):
+    from train.main import main
+
+    _, out, words, _ = run
+    assert main([*words, "--timesteps", "256", "--resume"])["timesteps"] == 256
+
+
+def test_compare_runs_a_set_model_and_refuses_tampered_weights(run, tmp_path, capsys):
+    folder, out, _, _ = run
+    code = coisac(["compare", *SMALL, "--policies", f"set={out / 'model.zip'},greedy", "--episodes", "1",
+                   "--no-figures", "--no-bound", "--out", str(tmp_path / "cmp")])  # fmt: skip
+    assert code == 0
+    rows = json.loads(next((tmp_path / "cmp").glob("*.json")).read_text())
+    assert "set" in json.dumps(rows)
+    cfg = json.loads((out / "config.json").read_text())
+    cfg["env_kwargs"]["randomize"]["k"] = [2, 3, 4]  # a padding of 4 UAVs: the weights no longer fit
+    bad = tmp_path / "bad"
+    bad.mkdir()
+    (bad / "config.json").write_text(json.dumps(cfg))
+    (bad / "model.zip").write_bytes((out / "model.zip").read_bytes())
+    code = coisac(["compare", *SMALL, "--policies", f"set={bad / 'model.zip'}", "--episodes", "1", "--no-figures",
+                   "--no-bound", "--out", str(tmp_path / "cmp2")])  # fmt: skip
+    err = capsys.readouterr().err
+    assert code == 2 and "Traceback" not in err and "weight" in err
