@@ -1,72 +1,122 @@
-"""A set policy on held-out random scenarios: ``python bench/set_heldout.py runs/set-rand --count 9``.
+"""A set policy on held-out random scenarios: ``python -m bench.set_heldout runs/set/model.zip``.
 
-Draws ``--count`` scenarios with :class:`agents.set_policy.ScenarioSampler` (seed ``--seed``,
-the run's K and M choices; written to ``--scenarios DIR`` as JSON, so that ``coisac optimize
---scenario DIR/s<i>.json --search fast --out DIR/oracle-s<i>.json`` can solve them), plays one
-episode of the run's final model and of the ``greedy`` heuristic on each with the latest-safe MI
-shield, and prints sum rates, MI, violations, decision time, and the shares of greedy and of the
-oracle where ``DIR/oracle-s<i>.json`` exists. The model is read with SB3's loader (it unpickles:
-only for runs you made yourself).
+The held-out scenarios are :meth:`agents.set_policy.ScenarioSampler.draw_seeded` of seeds
+``HELDOUT_SEED0 .. HELDOUT_SEED0 + count - 1`` (:data:`agents.set_policy.HELDOUT_SEED0`;
+training only draws seeds below it) around the run's base scenario with the sampler's
+default K, M and budget ranges. Their oracle plans are read from ``--oracles DIR``
+(``DIR/oracle-<seed>.json``, made once by ``python -m bench.set_oracles 1000000:1000020``;
+each must be a plan of exactly that scenario). The model is read by the safe loader
+(:func:`agents.model_file.load_model`: weights only, rebuilt from the run's config.json,
+nothing unpickled). For every scenario it plays one deterministic episode of the model and of
+the ``greedy`` heuristic (latest-safe MI shield) and prints sum rate, radar MI and budget,
+violations, decision time per slot and the shares of the oracle and of greedy; ``--out FILE``
+also writes the rows as JSON (atomically), ``--markdown`` prints a table for docs/learning.md.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import sys
 from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
 
 
+def heldout_rows(model_path: str | Path, count: int, oracles: str | Path) -> list[dict]:
+    """One row per held-out scenario (see the module docstring).
+
+    Raises:
+        InputError: an unreadable model, or an oracle file missing or for another scenario.
+    """
+    from agents.heuristics import GreedyPolicy
+    from agents.model_file import read_run_config
+    from agents.registry import load_learned
+    from agents.rollout import run_episode
+    from agents.set_policy import HELDOUT_SEED0, ScenarioSampler
+    from coisac_env.errors import InputError
+    from coisac_env.plan import read_plan
+
+    policy = load_learned("set", model_path)
+    if policy.__class__.__name__ != "SetPolicy":
+        raise InputError(f"{str(model_path)!r}: not a --arch set model")
+    from agents.model_file import find_run_config
+
+    base = read_run_config(find_run_config(model_path))["scenario"]
+    sampler = ScenarioSampler(base)
+    seeds = [HELDOUT_SEED0 + i for i in range(count)]
+    scenarios, refs = [], []
+    for seed in seeds:
+        sc = sampler.draw_seeded(seed)
+        path = Path(oracles) / f"oracle-{seed}.json"
+        if not path.is_file():
+            raise InputError(f"--oracles: no {str(path)!r} (python -m bench.set_oracles {seed})")
+        ref = read_plan(path)
+        if ref.scenario != sc:
+            raise InputError(f"--oracles: {str(path)!r} is a plan for another scenario than held-out seed {seed}")
+        scenarios.append(sc)
+        refs.append(ref.evaluate().sum_rate)
+    env = {"mi_shield": True}
+    # every set episode first: the heuristic's threaded loops would slow the timed decisions down
+    played = [run_episode(policy, sc, 0, env) for sc in scenarios]
+    rows = []
+    for seed, sc, ref, (plan, spent) in zip(seeds, scenarios, refs, played, strict=True):
+        ev = plan.evaluate()
+        greedy = run_episode(GreedyPolicy(), sc, 0, env)[0].evaluate().sum_rate
+        rows.append({
+            "seed": seed, "K": sc.num_uavs, "M": sc.num_bs, "mi_min_bits": sc.mi_min_bits,
+            "sum_rate": ev.sum_rate, "radar_mi": ev.radar_mi, "budget_met": ev.radar_mi >= sc.mi_min_bits * (1 - 1e-6),
+            "violations": [v.constraint for v in ev.violations], "decision_ms_per_slot": 1e3 * spent / sc.num_slots,
+            "oracle": ref, "oracle_share": ev.sum_rate / ref, "greedy": greedy, "greedy_share": ev.sum_rate / greedy,
+        })  # fmt: skip
+    return rows
+
+
+def markdown(rows: Sequence[dict]) -> str:
+    """The rows as a markdown table, with a last line of means."""
+    lines = ["| seed | K | M | R_min (bits) | set | oracle | share | greedy share | MI | violations | ms/slot |",
+             "|---|---|---|---|---|---|---|---|---|---|---|"]  # fmt: skip
+    for r in rows:
+        lines.append(f"| {r['seed']} | {r['K']} | {r['M']} | {r['mi_min_bits']:.1f} | {r['sum_rate']:.2f} | "
+                     f"{r['oracle']:.2f} | {100 * r['oracle_share']:.1f} % | {100 * r['greedy_share']:.1f} % | "
+                     f"{r['radar_mi']:.1f} | {len(r['violations'])} | {r['decision_ms_per_slot']:.2f} |")  # fmt: skip
+    return "\n".join(lines)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("run", metavar="RUN_DIR")
-    p.add_argument("--count", type=int, default=9)
-    p.add_argument("--seed", type=int, default=1000)
-    p.add_argument("--scenarios", default="results/set-heldout", metavar="DIR")
+    p.add_argument("model", metavar="MODEL.zip")
+    p.add_argument("--count", type=int, default=20)
+    p.add_argument("--oracles", default="results/set-oracles", metavar="DIR")
+    p.add_argument("--out", default=None, metavar="FILE.json")
+    p.add_argument("--markdown", action="store_true")
     args = p.parse_args(argv)
 
     import torch
-    from stable_baselines3 import PPO
 
-    from agents.heuristics import GreedyPolicy
-    from agents.rollout import run_episode
-    from agents.set_policy import ScenarioSampler, SetPolicy
-    from coisac_env.plan import read_plan, write_json_atomic
-    from coisac_env.scenario import Scenario
+    from coisac_env.errors import InputError
+    from coisac_env.plan import write_json_atomic
 
     torch.set_num_threads(1)
-    run = Path(args.run)
-    cfg = json.loads((run / "config.json").read_text())
-    base = Scenario.from_dict(cfg["scenario"])
-    rnd = cfg["env_kwargs"].get("randomize") or {"k": [base.num_uavs], "m": [base.num_bs], "mi": [40.0, 120.0]}
-    sampler = ScenarioSampler(base, k=tuple(rnd["k"]), m=tuple(rnd["m"]), mi_range=tuple(rnd["mi"]))
-    model = PPO.load(str(run / "model.zip"), device="cpu")
-    policy = SetPolicy(model.policy.mlp_extractor.net, env_kwargs={"mi_shield": True})
-    folder = Path(args.scenarios)
-    folder.mkdir(parents=True, exist_ok=True)
-    rng = np.random.default_rng(args.seed)
-    shares = []
-    scenarios = [sampler.draw(rng) for _ in range(args.count)]
-    # every set episode first: the heuristic's threaded loops would slow the timed forward passes down
-    played = [policy.run_episode(sc) for sc in scenarios]
-    for i, (sc, (plan, spent)) in enumerate(zip(scenarios, played, strict=True)):
-        write_json_atomic(folder / f"s{i}.json", sc.to_dict())
-        ev = plan.evaluate()
-        greedy = run_episode(GreedyPolicy(), sc, 0, {"mi_shield": True})[0].evaluate()
-        line = (f"s{i} K={sc.num_uavs} M={sc.num_bs} R={sc.mi_min_bits:.1f}: set {ev.sum_rate:.2f} "
-                f"MI {ev.radar_mi:.2f} violations {[v.constraint for v in ev.violations]} "
-                f"{1e3 * spent / sc.num_slots:.2f} ms/slot | greedy {greedy.sum_rate:.2f} "
-                f"({ev.sum_rate / greedy.sum_rate:.3f})")  # fmt: skip
-        oracle = folder / f"oracle-s{i}.json"
-        if oracle.is_file():
-            ref = read_plan(oracle).evaluate().sum_rate
-            line += f" | oracle {ref:.2f} ({ev.sum_rate / ref:.3f})"
-            shares.append(ev.sum_rate / ref)
-        print(line)
-    if shares:
-        print(f"share of the oracle: mean {np.mean(shares):.3f} over {len(shares)} scenarios")
+    try:
+        rows = heldout_rows(args.model, args.count, args.oracles)
+    except InputError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    for r in rows:
+        print(f"{r['seed']} K={r['K']} M={r['M']} R={r['mi_min_bits']:.1f}: set {r['sum_rate']:.2f} "
+              f"MI {r['radar_mi']:.2f} violations {r['violations']} {r['decision_ms_per_slot']:.2f} ms/slot | "
+              f"oracle {r['oracle']:.2f} ({r['oracle_share']:.3f}) | greedy {r['greedy']:.2f} "
+              f"({r['greedy_share']:.3f})")  # fmt: skip
+    shares = np.array([r["oracle_share"] for r in rows])
+    print(f"share of the oracle: mean {shares.mean():.3f}, min {shares.min():.3f} over {len(rows)} scenarios; "
+          f"{sum(r['budget_met'] for r in rows)} budgets met, {sum(len(r['violations']) for r in rows)} violations, "
+          f"decision {max(r['decision_ms_per_slot'] for r in rows):.2f} ms/slot at most")  # fmt: skip
+    if args.markdown:
+        print(markdown(rows))
+    if args.out:
+        write_json_atomic(args.out, json.loads(json.dumps(rows)))
     return 0
 
 
