@@ -493,16 +493,20 @@ class SetPolicy:
         return v, 0.5 * (np.clip(delta, -1.0, 1.0) + 1.0)
 
     def run_episode(self, scenario: Scenario, episode: int = 0, env_kwargs: Mapping[str, Any] | None = None):
-        """One episode on ``scenario``; returns (plan, decision time in seconds)."""
+        """One episode on ``scenario``; returns (plan, decision time in seconds, wall clock);
+        ``last_cpu_s`` is the same decisions' CPU time of this thread (what a loaded machine's
+        scheduling does not inflate)."""
         kw = {**self.env_kwargs, **dict(env_kwargs or {})}
         sim = Simulator(scenario, power=kw.get("power", "optimized"), mi_shield=kw.get("mi_shield", True),
                         mi_min_bits=kw.get("mi_min_bits"))  # fmt: skip
-        spent = 0.0
+        spent = cpu = 0.0
         for _ in range(scenario.num_slots):
-            t = time.perf_counter()
+            t, c = time.perf_counter(), time.thread_time()
             vel, delta = self.actions(sim)
             spent += time.perf_counter() - t
+            cpu += time.thread_time() - c
             sim.step(vel, delta)
+        self.last_cpu_s = cpu
         return sim.episode_plan(0, scheme=self.name), spent
 
 
@@ -742,12 +746,17 @@ def _set_losses(net: SetNet, layout: SetLayout, obs, actions, returns):
 
 
 def pretrain_set(policy: SetActorCriticPolicy, demo: SetDemonstrations, epochs: int = 200,
-                 learning_rate: float = 1e-3, batch_size: int = 256, vf_coef: float = 0.5,
+                 learning_rate: float = 3e-3, batch_size: int = 128, vf_coef: float = 0.01,
                  seed: int = 0) -> dict[str, float]:  # fmt: skip
     """Fit the set network of ``policy`` to ``demo``: per mini-batch the mean squared error of the
     velocity means over valid UAVs plus that of the delta action, plus ``vf_coef`` times the
     value's mean squared error to the returns (Adam, shuffles seeded by ``seed``; the log-std is
     left alone).
+
+    The defaults were picked on 3 oracle plans (720 pairs, 200 epochs): Adam at 1e-3 with
+    batches of 256 left the action error at 0.30, at 3e-3 with batches of 128 at 0.05. The
+    value shares the UAV encoders and its errors are in return units (hundreds at the start),
+    so ``vf_coef`` is small: at 0.5 the value's gradient swamped the actions'.
 
     Returns:
         ``pairs``, ``epochs``, ``action_mse_before`` / ``_after``, ``value_mse_before`` / ``_after``.

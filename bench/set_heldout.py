@@ -59,15 +59,19 @@ def heldout_rows(model_path: str | Path, count: int, oracles: str | Path) -> lis
         refs.append(ref.evaluate().sum_rate)
     env = {"mi_shield": True}
     # every set episode first: the heuristic's threaded loops would slow the timed decisions down
-    played = [run_episode(policy, sc, 0, env) for sc in scenarios]
+    played, cpu = [], []
+    for sc in scenarios:
+        played.append(run_episode(policy, sc, 0, env))
+        cpu.append(policy.last_cpu_s)
     rows = []
-    for seed, sc, ref, (plan, spent) in zip(seeds, scenarios, refs, played, strict=True):
+    for seed, sc, ref, (plan, spent), c in zip(seeds, scenarios, refs, played, cpu, strict=True):
         ev = plan.evaluate()
         greedy = run_episode(GreedyPolicy(), sc, 0, env)[0].evaluate().sum_rate
         rows.append({
             "seed": seed, "K": sc.num_uavs, "M": sc.num_bs, "mi_min_bits": sc.mi_min_bits,
             "sum_rate": ev.sum_rate, "radar_mi": ev.radar_mi, "budget_met": ev.radar_mi >= sc.mi_min_bits * (1 - 1e-6),
             "violations": [v.constraint for v in ev.violations], "decision_ms_per_slot": 1e3 * spent / sc.num_slots,
+            "decision_cpu_ms_per_slot": 1e3 * c / sc.num_slots,
             "oracle": ref, "oracle_share": ev.sum_rate / ref, "greedy": greedy, "greedy_share": ev.sum_rate / greedy,
         })  # fmt: skip
     return rows
@@ -75,12 +79,13 @@ def heldout_rows(model_path: str | Path, count: int, oracles: str | Path) -> lis
 
 def markdown(rows: Sequence[dict]) -> str:
     """The rows as a markdown table, with a last line of means."""
-    lines = ["| seed | K | M | R_min (bits) | set | oracle | share | greedy share | MI | violations | ms/slot |",
+    lines = ["| seed | K | M | R_min (bits) | set | oracle | share | greedy share | MI | violations | ms/slot (CPU) |",
              "|---|---|---|---|---|---|---|---|---|---|---|"]  # fmt: skip
     for r in rows:
         lines.append(f"| {r['seed']} | {r['K']} | {r['M']} | {r['mi_min_bits']:.1f} | {r['sum_rate']:.2f} | "
                      f"{r['oracle']:.2f} | {100 * r['oracle_share']:.1f} % | {100 * r['greedy_share']:.1f} % | "
-                     f"{r['radar_mi']:.1f} | {len(r['violations'])} | {r['decision_ms_per_slot']:.2f} |")  # fmt: skip
+                     f"{r['radar_mi']:.1f} | {len(r['violations'])} | "
+                     f"{r['decision_ms_per_slot']:.2f} ({r['decision_cpu_ms_per_slot']:.2f}) |")  # fmt: skip
     return "\n".join(lines)
 
 
@@ -106,13 +111,15 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 2
     for r in rows:
         print(f"{r['seed']} K={r['K']} M={r['M']} R={r['mi_min_bits']:.1f}: set {r['sum_rate']:.2f} "
-              f"MI {r['radar_mi']:.2f} violations {r['violations']} {r['decision_ms_per_slot']:.2f} ms/slot | "
+              f"MI {r['radar_mi']:.2f} violations {r['violations']} {r['decision_ms_per_slot']:.2f} ms/slot "
+              f"({r['decision_cpu_ms_per_slot']:.2f} CPU) | "
               f"oracle {r['oracle']:.2f} ({r['oracle_share']:.3f}) | greedy {r['greedy']:.2f} "
               f"({r['greedy_share']:.3f})")  # fmt: skip
     shares = np.array([r["oracle_share"] for r in rows])
     print(f"share of the oracle: mean {shares.mean():.3f}, min {shares.min():.3f} over {len(rows)} scenarios; "
           f"{sum(r['budget_met'] for r in rows)} budgets met, {sum(len(r['violations']) for r in rows)} violations, "
-          f"decision {max(r['decision_ms_per_slot'] for r in rows):.2f} ms/slot at most")  # fmt: skip
+          f"decision {max(r['decision_ms_per_slot'] for r in rows):.2f} ms/slot at most "
+          f"({max(r['decision_cpu_ms_per_slot'] for r in rows):.2f} ms of CPU)")  # fmt: skip
     if args.markdown:
         print(markdown(rows))
     if args.out:

@@ -77,7 +77,8 @@ class TrainConfig:
         algo: ``ppo`` (single agent on CoISAC-v0), ``ippo`` (one shared policy over the UAV
             agents of the parallel env, local critic) or ``mappo`` (the same with a critic on
             the global state).
-        timesteps: total env steps (for every algorithm: a multi-agent step is K agent samples).
+        timesteps: total env steps (for every algorithm: a multi-agent step is K agent samples);
+            0 with ``pretrain``: the cloned policy is evaluated and saved without PPO.
         seed: seeds the model, the envs and the evaluations.
         out: the run folder.
         n_envs: parallel envs in the training VecEnv.
@@ -136,7 +137,7 @@ class TrainConfig:
         check_counts(
             self,
             (
-                ("timesteps", 1),
+                ("timesteps", 0 if self.pretrain else 1),  # 0 with --pretrain: behaviour cloning only
                 ("n_envs", 1),
                 ("eval_episodes", 1),
                 ("eval_every", 0),

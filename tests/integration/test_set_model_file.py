@@ -96,3 +96,15 @@ def test_compare_runs_a_set_model_and_refuses_tampered_weights(run, tmp_path, ca
                    "--no-bound", "--out", str(tmp_path / "cmp2")])  # fmt: skip
     err = capsys.readouterr().err
     assert code == 2 and "Traceback" not in err and "weight" in err
+
+
+def test_timesteps_zero_clones_only_and_needs_pretrain(run, tmp_path, capsys):
+    from train.main import main
+
+    folder, _, _, _ = run
+    out = tmp_path / "bc-only"
+    words = [*SMALL, *TINY, *RAND, "--arch", "set", "--eval-every", "0", "--checkpoint-every", "0", "--out", str(out)]
+    result = main([*words, "--timesteps", "0", "--pretrain", str(folder / "plan0.json"), "--pretrain-epochs", "2"])
+    assert result["timesteps"] == 0 and (out / "model.zip").is_file() and (out / "bc.json").is_file()
+    code = coisac(["train", *words[:-2], "--out", str(tmp_path / "x"), "--timesteps", "0"])
+    assert code == 2 and "timesteps" in capsys.readouterr().err
