@@ -2,8 +2,9 @@
 
 The held-out scenarios are :meth:`agents.set_policy.ScenarioSampler.draw_seeded` of seeds
 ``HELDOUT_SEED0 .. HELDOUT_SEED0 + count - 1`` (:data:`agents.set_policy.HELDOUT_SEED0`;
-training only draws seeds below it) around the run's base scenario with the sampler's
-default K, M and budget ranges. Their oracle plans are read from ``--oracles DIR``
+training only draws seeds below it) around the run's base scenario with the run's K, M and
+budget ranges (its ``randomize`` option; the sampler's defaults, which ``bench.set_oracles``
+uses, are K, M in {2, 3, 4} and 40-120 bits). Their oracle plans are read from ``--oracles DIR``
 (``DIR/oracle-<seed>.json``, made once by ``python -m bench.set_oracles 1000000:1000020``;
 each must be a plan of exactly that scenario). The model is read by the safe loader
 (:func:`agents.model_file.load_model`: weights only, rebuilt from the run's config.json,
@@ -43,8 +44,11 @@ def heldout_rows(model_path: str | Path, count: int, oracles: str | Path) -> lis
         raise InputError(f"{str(model_path)!r}: not a --arch set model")
     from agents.model_file import find_run_config
 
-    base = read_run_config(find_run_config(model_path))["scenario"]
-    sampler = ScenarioSampler(base)
+    cfg = read_run_config(find_run_config(model_path))
+    rnd = cfg["env_kwargs"].get("randomize") or {}
+    base = cfg["scenario"]
+    sampler = ScenarioSampler(base, **({"k": tuple(rnd["k"]), "m": tuple(rnd["m"]), "mi_range": tuple(rnd["mi"])}
+                                       if rnd else {}))  # fmt: skip
     seeds = [HELDOUT_SEED0 + i for i in range(count)]
     scenarios, refs = [], []
     for seed in seeds:
@@ -78,12 +82,13 @@ def heldout_rows(model_path: str | Path, count: int, oracles: str | Path) -> lis
 
 
 def markdown(rows: Sequence[dict]) -> str:
-    """The rows as a markdown table, with a last line of means."""
-    lines = ["| seed | K | M | R_min (bits) | set | oracle | share | greedy share | MI | violations | ms/slot (CPU) |",
+    """The rows as a markdown table (shares of the oracle's sum rate)."""
+    lines = ["| seed | K | M | R_min (bits) | set | oracle | set / oracle | greedy / oracle | MI | violations "
+             "| ms/slot (CPU) |",
              "|---|---|---|---|---|---|---|---|---|---|---|"]  # fmt: skip
     for r in rows:
         lines.append(f"| {r['seed']} | {r['K']} | {r['M']} | {r['mi_min_bits']:.1f} | {r['sum_rate']:.2f} | "
-                     f"{r['oracle']:.2f} | {100 * r['oracle_share']:.1f} % | {100 * r['greedy_share']:.1f} % | "
+                     f"{r['oracle']:.2f} | {100 * r['oracle_share']:.1f} % | {100 * r['greedy'] / r['oracle']:.1f} % | "
                      f"{r['radar_mi']:.1f} | {len(r['violations'])} | "
                      f"{r['decision_ms_per_slot']:.2f} ({r['decision_cpu_ms_per_slot']:.2f}) |")  # fmt: skip
     return "\n".join(lines)

@@ -108,3 +108,29 @@ def test_timesteps_zero_clones_only_and_needs_pretrain(run, tmp_path, capsys):
     assert result["timesteps"] == 0 and (out / "model.zip").is_file() and (out / "bc.json").is_file()
     code = coisac(["train", *words[:-2], "--out", str(tmp_path / "x"), "--timesteps", "0"])
     assert code == 2 and "timesteps" in capsys.readouterr().err
+
+
+def test_heldout_scores_against_cached_oracles_of_the_held_out_seeds(run, tmp_path):
+    from agents.set_policy import HELDOUT_SEED0
+    from bench.set_heldout import heldout_rows, markdown
+    from coisac_env.errors import InputError
+
+    _, out, _, _ = run
+    sampler = ScenarioSampler(small(), k=(2, 3), m=(2, 4), mi_range=(3.0, 6.0))  # the run's base and ranges
+    refs = {}
+    for seed in (HELDOUT_SEED0, HELDOUT_SEED0 + 1):
+        plan = _greedy_plan(sampler.draw_seeded(seed))  # stands in for the oracle
+        write_plan(tmp_path / f"oracle-{seed}.json", plan)
+        refs[seed] = plan.evaluate().sum_rate
+    rows = heldout_rows(out / "model.zip", 2, tmp_path)
+    assert [r["seed"] for r in rows] == list(refs)
+    for r in rows:
+        assert r["oracle"] == pytest.approx(refs[r["seed"]]) and r["greedy"] == pytest.approx(refs[r["seed"]])
+        assert r["oracle_share"] == pytest.approx(r["sum_rate"] / refs[r["seed"]])
+        assert r["decision_cpu_ms_per_slot"] > 0
+    assert markdown(rows).count("\n") == 3
+    # an oracle file of another scenario is refused
+    first = (tmp_path / f"oracle-{HELDOUT_SEED0}.json").read_bytes()
+    (tmp_path / f"oracle-{HELDOUT_SEED0 + 1}.json").write_bytes(first)
+    with pytest.raises(InputError, match="another scenario"):
+        heldout_rows(out / "model.zip", 2, tmp_path)
