@@ -151,17 +151,8 @@ class TrainConfig:
             ),
         )
         check_minutes(self.max_minutes)
-        from agents.ppo import hyperparameters
-
-        hp = dict(self.hyperparameters)
-        if self.pretrain:  # fine-tuning a clone: agents.bc.FINETUNE_HYPERPARAMETERS under the run's own --hp
-            from agents.bc import finetune_hyperparameters
-
-            hp = finetune_hyperparameters(hp)
-        try:
-            self.hyperparameters = hyperparameters(**hp)
-        except InputError as exc:
-            raise InputError(f"--hp: {exc}") from None
+        self._hp_overrides = dict(self.hyperparameters)  # --hp as given (not a field: not in config.json)
+        self.set_hyperparameters(pretrained=bool(self.pretrain))
         if self.arch not in ("mlp", "set"):
             raise InputError(f"--arch: expected mlp or set, got {self.arch!r}")
         if self.arch == "set":
@@ -186,6 +177,21 @@ class TrainConfig:
             raise InputError(f"--pretrain-noise: expected a number in [0, 1], got {noise!r}")
         if not isinstance(self.pretrain, list) or not all(isinstance(p, str) and p for p in self.pretrain):
             raise InputError(f"--pretrain: expected plan file names, got {self.pretrain!r}")
+
+    def set_hyperparameters(self, pretrained: bool) -> None:
+        """PPO's hyperparameters from ``--hp``: a run that cloned first fine-tunes under
+        :data:`agents.bc.FINETUNE_HYPERPARAMETERS` (the run's own ``--hp`` on top)."""
+        from agents.ppo import hyperparameters
+
+        hp = dict(self._hp_overrides)
+        if pretrained:
+            from agents.bc import finetune_hyperparameters
+
+            hp = finetune_hyperparameters(hp)
+        try:
+            self.hyperparameters = hyperparameters(**hp)
+        except InputError as exc:
+            raise InputError(f"--hp: {exc}") from None
 
 
 def agents_per_step(algo: str, scenario: Scenario) -> int:
@@ -497,6 +503,8 @@ def _check_resume(cfg: TrainConfig, out: Path) -> Path:
             "agent steps; it cannot be continued, start a new run (its model still loads for compare as ippo)"
         )
     saved = json.loads(cfg_file.read_text())
+    # the run's own cloning decides the fine-tuning hyperparameters: the continuation need not repeat --pretrain
+    cfg.set_hyperparameters(pretrained=bool(saved.get("pretrain")))
     absent = {"lagrangian": {}, "arch": "mlp"}  # runs saved before these options existed
     for key in ("scenario", "algo", "hyperparameters", "env_kwargs", "n_envs", "lagrangian", "arch"):
         if saved.get(key, absent.get(key)) != asdict(cfg)[key]:
