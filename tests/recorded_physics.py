@@ -2,8 +2,9 @@
 they come from: ``tests/unit/test_recorded_physics.py`` checks that the ``paper`` channel model
 still gives those numbers bit for bit.
 
-Regenerate (only if the physics is meant to change) from a checkout of that commit:
-``PYTHONPATH=. python tests/recorded_physics.py tests/data/recorded_physics_2208570.json``.
+Regenerate (only if the physics is meant to change, or to record on another machine) with this
+file on that commit's code: ``git archive 2208570 | tar -x -C /tmp/c`` then
+``PYTHONPATH=/tmp/c python tests/recorded_physics.py tests/data/recorded_physics_2208570.json``.
 """
 
 from __future__ import annotations
@@ -48,6 +49,25 @@ def arrays(plan):
     }
 
 
+def machine():
+    """What the last bits depend on: numpy's and numba's versions, the CPU LLVM compiles numba's
+    kernels for, and the SIMD extensions numpy dispatches its loops to (an AVX-512 machine rounds
+    some sums and logs differently from an AVX2 one)."""
+    import llvmlite.binding as llvm
+    import numba
+
+    try:
+        from numpy._core._multiarray_umath import __cpu_features__
+    except ImportError:  # numpy < 2
+        from numpy.core._multiarray_umath import __cpu_features__
+    return {
+        "numpy": np.__version__,
+        "numba": numba.__version__,
+        "cpu": llvm.get_host_cpu_name(),
+        "simd": sorted(k for k, on in __cpu_features__.items() if on),
+    }
+
+
 def digest(a):
     import hashlib
 
@@ -68,10 +88,8 @@ if __name__ == "__main__":
     import json
     import sys
 
-    import numba
-
     data = {
-        "versions": {"numpy": np.__version__, "numba": numba.__version__},
+        "versions": machine(),
         "plans": {label: figures(plan) for label, plan in recorded_plans()},
     }
     with open(sys.argv[1], "w") as f:
