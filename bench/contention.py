@@ -1,6 +1,6 @@
 """The batched env and the optimizer with a busy competing process: default threads vs one thread.
 
-    python bench/contention.py [--n-envs 16,256] [--steps 4000] [--rounds 3] [--optimizer]
+    python bench/contention.py [--n-envs 16,256] [--steps 40000] [--rounds 3] [--optimizer]
         [--competitors 1] [--code DIR] [--quiet-too]
 
 Every figure is measured in a fresh Python process (so that the thread settings take effect
@@ -117,7 +117,12 @@ def run(
 def main(argv: list[str] | None = None) -> dict[str, float]:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--n-envs", default="16,256", help="comma-separated batch sizes")
-    ap.add_argument("--steps", type=int, default=4000, help="env-steps per measurement")
+    ap.add_argument(
+        "--steps",
+        type=int,
+        default=40000,
+        help="env-steps per measurement (shorter samples read the CPU before its clock ramps up)",
+    )
     ap.add_argument("--rounds", type=int, default=3)
     ap.add_argument("--optimizer", action="store_true", help="also time one AO-SCA iteration")
     ap.add_argument("--competitors", type=int, default=1, help="busy processes to start")
