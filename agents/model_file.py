@@ -395,17 +395,7 @@ def resume_set_model(path: str | Path, env: Any, scenario: Scenario, env_kwargs:
             ) from None
     mf = read_model_file(path, with_optimizer=True)
     model = make_set_ppo(env, seed, *set_sizes(scenario, env_kwargs), hp=hp, d_min_over_l=set_unit(scenario))
-    _check_shapes(mf.policy, model.policy.state_dict(), f"--resume: {str(path)!r}", "set", scenario)
-    model.policy.load_state_dict(mf.policy, strict=True)
-    try:
-        model.policy.optimizer.load_state_dict(mf.optimizer)
-    except (ValueError, KeyError, RuntimeError, TypeError, IndexError) as exc:
-        raise InputError(
-            f"--resume: {str(path)!r}: its optimizer state does not fit the run's policy ({exc})"
-        ) from None
-    model.num_timesteps = mf.num_timesteps
-    model._n_updates = mf.n_updates
-    return model
+    return _restore(model, mf, path, "set", scenario)
 
 
 def _first_line(exc: BaseException) -> str:
@@ -474,6 +464,11 @@ def resume_model(path: str | Path, env: Any, algo: str, scenario: Scenario, hp: 
         model = make_mappo(env, scenario, seed=seed, tensorboard_log=tensorboard_log, **hp)
     else:
         model = make_ppo(env, seed=seed, tensorboard_log=tensorboard_log, **hp)
+    return _restore(model, mf, path, algo, scenario)
+
+
+def _restore(model: Any, mf: Any, path: Any, algo: str, scenario: Any) -> Any:
+    """``model`` with the checkpoint's policy, optimizer state and counters (shapes checked first)."""
     _check_shapes(mf.policy, model.policy.state_dict(), f"--resume: {str(path)!r}", algo, scenario)
     model.policy.load_state_dict(mf.policy, strict=True)
     try:

@@ -571,14 +571,21 @@ class Simulator:
         runs :meth:`_step_fused` instead (see :meth:`_fused_ok`)."""
         if self.replay is not None or self.mi_shield or not self._channel_compiled():
             return None
-        if self._fast is None or self._fast["power"] != self.power:
-            self._fast = self._fast_buffers()
-        f = self._fast
-        if self.n_envs >= f["threaded_from"] and _kernel_calls.num_threads() > 1:
+        f = self._serial_slot_buffers()
+        if f is None:
             return None
         pos = np.ascontiguousarray(self.pos, dtype=np.float64)  # no copy: it always is
         _kernels.slot_physics(pos, self.bs, *f["consts"], delta, *f["after_delta"], *self._channel_factors())
         return f["result"]
+
+    def _serial_slot_buffers(self):
+        """The one-call slot's buffers (rebuilt when the power mode changed), or None where the
+        thread policy splits this batch over threads (then the Python path runs)."""
+        if self._fast is None or self._fast["power"] != self.power:
+            self._fast = self._fast_buffers()
+        if self.n_envs >= self._fast["threaded_from"] and _kernel_calls.num_threads() > 1:
+            return None
+        return self._fast
 
     def _shield_slot_at_one(self):
         """With the MI shield (no replay), the slot's (gains, coef, comm, sensing powers and
@@ -588,10 +595,8 @@ class Simulator:
         draw; else None."""
         if not self.mi_shield or self.replay is not None or not self._channel_compiled():
             return None
-        if self._fast is None or self._fast["power"] != self.power:
-            self._fast = self._fast_buffers()
-        f = self._fast
-        if self.n_envs >= f["threaded_from"] and _kernel_calls.num_threads() > 1:
+        f = self._serial_slot_buffers()
+        if f is None:
             return None
         _kernels.slot_physics(
             self.pos, self.bs, *f["consts"], np.ones(self.n_envs), *f["after_delta"], *self._channel_factors()
