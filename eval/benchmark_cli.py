@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 
 __all__ = ["register"]
@@ -21,6 +22,8 @@ def cmd_benchmark(args: argparse.Namespace) -> int:
         env_kwargs={"mi_shield": True, **parse_pairs(args.env_opt, "--env-opt")},
         hyperparameters=parse_pairs(args.hp, "--hp"),
     )  # fmt: skip
+    if args.quiet:  # the training runs' bars too (worker processes inherit the environment)
+        os.environ["COISAC_NO_PROGRESS"] = "1"
     try:
         summary, _ = run_benchmark(cfg, args.out, backend=args.backend, workers=args.workers, address=args.address,
                                    progress=not args.quiet)  # fmt: skip
@@ -58,5 +61,5 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--backend", choices=["local", "ray"], default="local", help="where tasks run")
     p.add_argument("--address", default=None, help="Ray cluster address (with --backend ray)")
     p.add_argument("--workers", type=int, default=1, help="parallel tasks (processes or Ray CPUs)")
-    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.add_argument("--quiet", action="store_true", help="no progress bars (the benchmark's and its training runs')")
     p.set_defaults(func=cmd_benchmark)
