@@ -3,7 +3,11 @@
 Every block returns a :class:`BlockResult` (status, value, time, iterations); a solver that
 raises or ends without an accurate optimum is retried once with SCS (a block may keep an
 ``optimal_inaccurate`` end instead: ``retry_inaccurate=False``), and when that fails too the
-caller keeps its last valid iterate (the result says ``ok=False``).
+caller keeps its last valid iterate (the result says ``ok=False``). When Clarabel *raises*
+(its factorization fails), it is first run once more without equilibration
+(:data:`CLARABEL_RETRY_OPTIONS`) before SCS: on paper-1 R60 both such failures of the fast
+oracle's solve ended ``optimal`` in 26-34 iterations that way, where SCS stopped
+``optimal_inaccurate`` at its 500-iteration cap.
 """
 
 from __future__ import annotations
@@ -27,6 +31,10 @@ _GOOD = (cp.OPTIMAL,)
 CLARABEL_OPTIONS = {"tol_gap_abs": 1e-6, "tol_gap_rel": 1e-6, "tol_feas": 1e-7}
 #: SCS as the single retry: a bounded budget (it is slow on the larger exponential-cone blocks).
 SCS_OPTIONS = {"max_iters": 500, "eps_abs": 1e-6, "eps_rel": 1e-6}
+#: Clarabel's second attempt after it raised: the same tolerances without its Ruiz
+#: equilibration, whose scaling of these badly conditioned blocks is what the failed
+#: factorizations had in common (measured on paper-1 R60, module docstring).
+CLARABEL_RETRY_OPTIONS = {"equilibrate_enable": False}
 _USABLE = (cp.OPTIMAL, cp.OPTIMAL_INACCURATE)
 
 
@@ -83,16 +91,20 @@ def solve_problem(
     status, used = "solver_error", ""
     saved: dict | None = None  # a first, merely inaccurate solution, kept if the retry is worse
     for idx, name in enumerate(solvers[:2]):
-        try:
-            opts = {**CLARABEL_OPTIONS, **kwargs} if name == "CLARABEL" else dict(SCS_OPTIONS)
-            with warnings.catch_warnings():  # inaccuracy is recorded in the status instead
-                warnings.simplefilter("ignore", UserWarning)
-                problem.solve(solver=name, ignore_dpp=ignore_dpp, **opts)
-            status, used = str(problem.status), name
-        except (cp.error.SolverError, ArithmeticError, ValueError) as exc:
-            status, used = f"solver_error ({type(exc).__name__})", name
-            if log is not None:
-                log.append({"solver": name, "status": status, "iterations": None})
+        opts = {**CLARABEL_OPTIONS, **kwargs} if name == "CLARABEL" else dict(SCS_OPTIONS)
+        attempts = [opts, {**opts, **CLARABEL_RETRY_OPTIONS}] if name == "CLARABEL" else [opts]
+        for attempt in attempts:
+            try:
+                with warnings.catch_warnings():  # inaccuracy is recorded in the status instead
+                    warnings.simplefilter("ignore", UserWarning)
+                    problem.solve(solver=name, ignore_dpp=ignore_dpp, **attempt)
+                status, used = str(problem.status), name
+                break
+            except (cp.error.SolverError, ArithmeticError, ValueError) as exc:
+                status, used = f"solver_error ({type(exc).__name__})", name
+                if log is not None:
+                    log.append({"solver": name, "status": status, "iterations": None})
+        if status.startswith("solver_error"):
             continue
         if log is not None:
             stats = problem.solver_stats

@@ -140,3 +140,35 @@ def test_solve_problem_retries_scs_only_when_clarabel_really_fails(retry):
     a = np.array([1.0, 10.0, 100.0])
     mu = (1.0 + 1 / 10 + 1 / 100) / 2
     np.testing.assert_allclose(x.value, np.maximum(mu - 1 / a, 0.0), atol=1e-3)
+
+
+class _RaisingClarabel(_Scripted):
+    """Clarabel raises (a failed factorization) unless run without equilibration when ``heals``."""
+
+    def __init__(self, heals):
+        super().__init__({"CLARABEL": "optimal", "SCS": "optimal_inaccurate"})
+        self.heals, self.options = heals, []
+
+    def solve(self, solver, **opts):
+        self.calls.append(solver)
+        self.options.append(opts)
+        if solver == "CLARABEL" and not (self.heals and opts.get("equilibrate_enable") is False):
+            raise cp.error.SolverError("Solver 'CLARABEL' failed.")
+        self.status = self.statuses[solver]
+
+
+@pytest.mark.parametrize("heals", [True, False])
+def test_a_raising_clarabel_is_run_again_without_equilibration_before_scs(heals):
+    from optimizer._solve import CLARABEL_OPTIONS
+
+    prob = _RaisingClarabel(heals)
+    log = []
+    status, solver, _ = solve_problem(prob, log=log, retry_inaccurate=False)
+    assert prob.options[0] == {"ignore_dpp": False, **CLARABEL_OPTIONS}  # the first run: our tolerances
+    assert prob.options[1] == {"ignore_dpp": False, **CLARABEL_OPTIONS, "equilibrate_enable": False}
+    if heals:
+        assert (status, solver, prob.calls) == ("optimal", "CLARABEL", ["CLARABEL", "CLARABEL"])
+        assert [e["status"] for e in log] == ["solver_error (SolverError)", "optimal"]
+    else:  # both Clarabel runs raise: SCS once, its inaccurate end kept (usable)
+        assert (status, solver, prob.calls) == ("optimal_inaccurate", "SCS", ["CLARABEL", "CLARABEL", "SCS"])
+        assert [e["solver"] for e in log] == ["CLARABEL", "CLARABEL", "SCS"]
