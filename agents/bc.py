@@ -49,7 +49,7 @@ from coisac_env.scenario import Scenario
 
 __all__ = ["Demonstrations", "demonstrations", "read_plans", "pretrain", "tracking_action", "NOISY_REPLAYS", "NOISE",
            "EPOCHS", "LEARNING_RATE", "FINETUNE_HYPERPARAMETERS",
-           "finetune_hyperparameters"]  # fmt: skip
+           "finetune_hyperparameters", "check_replay_args"]  # fmt: skip
 
 #: Defaults of ``coisac train --pretrain`` (measured on paper-1 R60 against the oracle's plan,
 #: docs/learning.md, "Behaviour cloning that holds"): 60 DART replays with velocity noise 0.05 V_max
@@ -205,6 +205,17 @@ def _replay_agents(plan: Plan, env_kwargs: dict[str, Any], gamma: float, with_st
     return np.concatenate(xs), np.concatenate(acts), np.repeat(ret, k), float(env.sim.total_rate[0]), dev
 
 
+def check_replay_args(noisy_replays: Any, noise: Any, seed: Any) -> None:
+    """Raise :class:`InputError` naming the ``--pretrain-*`` option unless ``noisy_replays`` and
+    ``seed`` are integers >= 0 and ``noise`` a number in [0, 1] (every cloning replay's check)."""
+    for name, value in (("noisy_replays", noisy_replays), ("seed", seed)):
+        if isinstance(value, bool) or not isinstance(value, int) or value < 0:
+            raise InputError(f"--pretrain-{name.replace('_', '-')}: expected an integer >= 0, got {value!r}")
+    ok = isinstance(noise, (int, float)) and not isinstance(noise, bool) and 0.0 <= float(noise) <= 1.0
+    if not ok:
+        raise InputError(f"--pretrain-noise: expected a number in [0, 1], got {noise!r}")
+
+
 def demonstrations(plans: Sequence[Plan], algo: str, env_kwargs: dict[str, Any] | None = None,
                    gamma: float = 0.995, noisy_replays: int = 0, noise: float = NOISE,
                    seed: int = 0) -> Demonstrations:  # fmt: skip
@@ -225,12 +236,7 @@ def demonstrations(plans: Sequence[Plan], algo: str, env_kwargs: dict[str, Any] 
         The pairs of the clean replays first, then those of the noisy ones (plan by plan);
         the per-plan figures are the clean replay's.
     """
-    for name, value, low in (("noisy_replays", noisy_replays, 0), ("seed", seed, 0)):
-        if isinstance(value, bool) or not isinstance(value, int) or value < low:
-            raise InputError(f"--pretrain-{name.replace('_', '-')}: expected an integer >= {low}, got {value!r}")
-    ok = isinstance(noise, (int, float)) and not isinstance(noise, bool) and 0.0 <= float(noise) <= 1.0
-    if not ok:
-        raise InputError(f"--pretrain-noise: expected a number in [0, 1], got {noise!r}")
+    check_replay_args(noisy_replays, noise, seed)
     kw = {k: v for k, v in dict(env_kwargs or {}).items() if k not in ("vec", "randomize")}
     if algo == "ppo":
         kw.pop("scheduler", None)

@@ -356,6 +356,11 @@ def _set_env_kwargs(cfg: dict[str, Any], where: str) -> dict[str, Any]:
         raise InputError(f"{where}: {exc}") from None
 
 
+def _set_decision_kwargs(env_kwargs: dict[str, Any]) -> dict[str, Any]:
+    """The env options a set policy's episodes keep from its run (the shield and the allocator)."""
+    return {k: v for k, v in env_kwargs.items() if k in ("mi_shield", "power")}
+
+
 def _load_set(path: Path, name: str, cfg: dict[str, Any], mf: ModelFile) -> LearnedModel:
     """A ``--arch set`` model: :func:`agents.set_policy.build_set_policy` of the run's config
     (the padding from its ``randomize`` sizes), given the file's weights after the shape checks."""
@@ -369,8 +374,7 @@ def _load_set(path: Path, name: str, cfg: dict[str, Any], mf: ModelFile) -> Lear
     policy.load_state_dict(mf.policy, strict=True)
     policy.set_training_mode(False)
     obs, act = policy.observation_space.shape[0], policy.action_space.shape[0]
-    kw = {k: v for k, v in env_kwargs.items() if k in ("mi_shield", "power")}
-    return LearnedModel("ppo", policy, int(obs), int(act), None, kw, arch="set")
+    return LearnedModel("ppo", policy, int(obs), int(act), None, _set_decision_kwargs(env_kwargs), arch="set")
 
 
 def resume_set_model(path: str | Path, env: Any, scenario: Scenario, env_kwargs: dict[str, Any], hp: dict[str, Any],
@@ -382,17 +386,11 @@ def resume_set_model(path: str | Path, env: Any, scenario: Scenario, env_kwargs:
     Raises:
         InputError: as :func:`read_model_file`, or weights of other shapes than the run's policy.
     """
-    from agents.ppo import load_ppo
     from agents.set_policy import make_set_ppo, set_sizes, set_unit
 
     path = Path(path)
     if trust:
-        try:
-            return load_ppo(path, env=env)
-        except (ValueError, KeyError, RuntimeError, EOFError, OSError, zipfile.BadZipFile) as exc:
-            raise InputError(
-                f"--resume: {str(path)!r}: SB3 cannot load it ({str(exc).splitlines()[0][:200]})"
-            ) from None
+        return _load_trusted_ppo(path, env)
     mf = read_model_file(path, with_optimizer=True)
     model = make_set_ppo(env, seed, *set_sizes(scenario, env_kwargs), hp=hp, d_min_over_l=set_unit(scenario))
     return _restore(model, mf, path, "set", scenario)
@@ -430,7 +428,7 @@ def _load_trusted(path: Path, name: str, cfg: dict[str, Any] | None) -> LearnedM
     from agents.set_policy import SetActorCriticPolicy
 
     if isinstance(getattr(model, "policy", None), SetActorCriticPolicy):
-        kw = {k: v for k, v in (cfg or {}).get("env_kwargs", {}).items() if k in ("mi_shield", "power")}
+        kw = _set_decision_kwargs((cfg or {}).get("env_kwargs", {}))
         return LearnedModel("ppo", model, obs, act, None, kw, arch="set")
     return LearnedModel(algo, model, obs, act, trained, _env_kwargs(cfg) if cfg else {})
 
@@ -445,16 +443,11 @@ def resume_model(path: str | Path, env: Any, algo: str, scenario: Scenario, hp: 
     Raises:
         InputError: as :func:`read_model_file`, or weights of other shapes than the run's policy.
     """
-    from agents.ppo import load_ppo, make_ppo
+    from agents.ppo import make_ppo
 
     path = Path(path)
     if trust:
-        try:
-            model = load_ppo(path, env=env)
-        except (ValueError, KeyError, RuntimeError, EOFError, OSError, zipfile.BadZipFile) as exc:
-            raise InputError(
-                f"--resume: {str(path)!r}: SB3 cannot load it ({str(exc).splitlines()[0][:200]})"
-            ) from None
+        model = _load_trusted_ppo(path, env)
         model.tensorboard_log = model.tensorboard_log and str(tensorboard_log)
         return model
     mf = read_model_file(path, with_optimizer=True)
@@ -465,6 +458,16 @@ def resume_model(path: str | Path, env: Any, algo: str, scenario: Scenario, hp: 
     else:
         model = make_ppo(env, seed=seed, tensorboard_log=tensorboard_log, **hp)
     return _restore(model, mf, path, algo, scenario)
+
+
+def _load_trusted_ppo(path: Path, env: Any) -> Any:
+    """SB3's loader for ``--resume --trust-model`` (it unpickles: the user's own files only)."""
+    from agents.ppo import load_ppo
+
+    try:
+        return load_ppo(path, env=env)
+    except (ValueError, KeyError, RuntimeError, EOFError, OSError, zipfile.BadZipFile) as exc:
+        raise InputError(f"--resume: {str(path)!r}: SB3 cannot load it ({str(exc).splitlines()[0][:200]})") from None
 
 
 def _restore(model: Any, mf: Any, path: Any, algo: str, scenario: Any) -> Any:

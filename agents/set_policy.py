@@ -65,6 +65,7 @@ __all__ = [
     "set_sizes",
     "set_unit",
     "build_set_policy",
+    "randomize_sampler",
     "set_training_env",
 ]
 
@@ -551,6 +552,17 @@ def set_sizes(scenario: Scenario, env_kwargs: Mapping[str, Any]) -> tuple[int, i
     return scenario.num_uavs, scenario.num_bs
 
 
+def randomize_sampler(scenario: Scenario, randomize: Any) -> ScenarioSampler | None:
+    """The :class:`ScenarioSampler` of a run's ``randomize`` object (K, M, budget ranges and
+    crossing, as :func:`check_set_env_options` returns them) around ``scenario``; None when the
+    run does not randomize."""
+    if not randomize:
+        return None
+    crossing = bool(randomize.get("crossing", False))
+    return ScenarioSampler(scenario, k=tuple(randomize["k"]), m=tuple(randomize["m"]),
+                           mi_range=tuple(randomize["mi"]), crossing=crossing)  # fmt: skip
+
+
 def set_training_env(n_envs: int, scenario: Scenario, env_kwargs: Mapping[str, Any], seed: int):
     """The VecEnv of ``coisac train --arch set``: a :class:`SetVecEnv` (with a
     :class:`ScenarioSampler` when ``randomize`` is an object, see :func:`check_set_env_options`)
@@ -558,11 +570,7 @@ def set_training_env(n_envs: int, scenario: Scenario, env_kwargs: Mapping[str, A
     from stable_baselines3.common.vec_env import VecMonitor
 
     kw = dict(env_kwargs)
-    rnd = kw.pop("randomize", False)
-    sampler = None
-    if rnd:
-        sampler = ScenarioSampler(scenario, k=tuple(rnd["k"]), m=tuple(rnd["m"]), mi_range=tuple(rnd["mi"]),
-                                  crossing=rnd["crossing"])  # fmt: skip
+    sampler = randomize_sampler(scenario, kw.pop("randomize", False))
     unknown = set(kw) - {"mi_shield", "power", "separation_penalty", "mi_penalty"}
     if unknown:
         raise InputError(f"--env-opt: {', '.join(sorted(unknown))}: not options of --arch set")
@@ -706,20 +714,21 @@ def _replay_set(plan, layout: SetLayout, kw: Mapping[str, Any], gamma: float, no
 
 
 def set_demonstrations(plans, layout: SetLayout, env_kwargs: Mapping[str, Any] | None = None, gamma: float = 0.995,
-                       noisy_replays: int = 0, noise: float = 0.2, seed: int = 0) -> SetDemonstrations:  # fmt: skip
+                       noisy_replays: int = 0, noise: float | None = None,
+                       seed: int = 0) -> SetDemonstrations:  # fmt: skip
     """Replays of ``plans`` (each on its own scenario) through the set policy's simulator.
 
     As :func:`agents.bc.demonstrations` for CoISAC-v0: at slot n the target is the velocity
     toward the plan's q[n+1] (:func:`agents.bc.tracking_action`) and the plan's delta; with
     ``noisy_replays`` further replays per plan whose executed velocities get N(0, ``noise``)
-    per entry (DART), every visited state labelled with the tracking action. ``env_kwargs``:
+    per entry (DART; ``noise`` None: :data:`agents.bc.NOISE`), every visited state labelled with
+    the tracking action. ``env_kwargs``:
     ``mi_shield``, ``power``, ``separation_penalty``, ``mi_penalty`` (others are ignored).
     """
-    for name, value in (("noisy_replays", noisy_replays), ("seed", seed)):
-        if isinstance(value, bool) or not isinstance(value, int) or value < 0:
-            raise InputError(f"--pretrain-{name.replace('_', '-')}: expected an integer >= 0, got {value!r}")
-    if not (isinstance(noise, (int, float)) and not isinstance(noise, bool) and 0.0 <= float(noise) <= 1.0):
-        raise InputError(f"--pretrain-noise: expected a number in [0, 1], got {noise!r}")
+    from agents.bc import NOISE, check_replay_args
+
+    noise = NOISE if noise is None else noise
+    check_replay_args(noisy_replays, noise, seed)
     kw = dict(env_kwargs or {})
     rng = np.random.default_rng(seed)
     demo = SetDemonstrations(np.empty(0), np.empty(0), np.empty(0))

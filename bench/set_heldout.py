@@ -35,8 +35,9 @@ def heldout_rows(model_path: str | Path, count: int, oracles: str | Path) -> lis
     from agents.model_file import read_run_config
     from agents.registry import load_learned
     from agents.rollout import run_episode
-    from agents.set_policy import HELDOUT_SEED0, ScenarioSampler
+    from agents.set_policy import HELDOUT_SEED0, ScenarioSampler, randomize_sampler
     from coisac_env.errors import InputError
+    from coisac_env.physics.constraints import REL_TOL
     from coisac_env.plan import read_plan
 
     policy = load_learned("set", model_path)
@@ -45,10 +46,8 @@ def heldout_rows(model_path: str | Path, count: int, oracles: str | Path) -> lis
     from agents.model_file import find_run_config
 
     cfg = read_run_config(find_run_config(model_path))
-    rnd = cfg["env_kwargs"].get("randomize") or {}
     base = cfg["scenario"]
-    sampler = ScenarioSampler(base, **({"k": tuple(rnd["k"]), "m": tuple(rnd["m"]), "mi_range": tuple(rnd["mi"])}
-                                       if rnd else {}))  # fmt: skip
+    sampler = randomize_sampler(base, cfg["env_kwargs"].get("randomize")) or ScenarioSampler(base)
     seeds = [HELDOUT_SEED0 + i for i in range(count)]
     scenarios, refs = [], []
     for seed in seeds:
@@ -73,7 +72,8 @@ def heldout_rows(model_path: str | Path, count: int, oracles: str | Path) -> lis
         greedy = run_episode(GreedyPolicy(), sc, 0, env)[0].evaluate().sum_rate
         rows.append({
             "seed": seed, "K": sc.num_uavs, "M": sc.num_bs, "mi_min_bits": sc.mi_min_bits,
-            "sum_rate": ev.sum_rate, "radar_mi": ev.radar_mi, "budget_met": ev.radar_mi >= sc.mi_min_bits * (1 - 1e-6),
+            "sum_rate": ev.sum_rate, "radar_mi": ev.radar_mi,
+            "budget_met": ev.radar_mi >= sc.mi_min_bits * (1 - REL_TOL),
             "violations": [v.constraint for v in ev.violations], "decision_ms_per_slot": 1e3 * spent / sc.num_slots,
             "decision_cpu_ms_per_slot": 1e3 * c / sc.num_slots,
             "oracle": ref, "oracle_share": ev.sum_rate / ref, "greedy": greedy, "greedy_share": ev.sum_rate / greedy,
