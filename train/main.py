@@ -491,7 +491,9 @@ def check_out(out: Path) -> None:
 
 
 def _check_resume(cfg: TrainConfig, out: Path) -> Path:
-    """The checkpoint ``--resume`` continues from, after checking the run folder's config.json."""
+    """The checkpoint ``--resume`` continues from, after checking the run folder's config.json
+    (whose ``pretrain`` sets ``cfg``'s hyperparameters first: a cloned run fine-tunes under
+    :data:`agents.bc.FINETUNE_HYPERPARAMETERS` whether or not ``--pretrain`` is repeated)."""
     from agents.model_file import read_run_config
 
     cfg_file = out / "config.json"
@@ -631,29 +633,27 @@ def make_model(cfg: TrainConfig, env: Any, scenario: Scenario, tensorboard_log: 
 
 
 def _pretrain(cfg: TrainConfig, model: Any, plans: list[Plan], out: Path) -> dict[str, Any]:
-    """Behaviour cloning of ``plans`` into ``model.policy`` (:mod:`agents.bc`); writes ``bc.json``."""
-    from agents.bc import demonstrations, pretrain
-
+    """Behaviour cloning of ``plans`` into ``model.policy`` (:mod:`agents.bc`, or
+    :mod:`agents.set_policy` for ``--arch set``: plans of many scenarios, padded sets); writes ``bc.json``."""
     start = time.time()
     gamma = float(cfg.hyperparameters["gamma"])
-    if cfg.arch == "set":  # plans of many scenarios, padded sets (agents.set_policy)
+    replays = {"noisy_replays": cfg.pretrain_replays, "noise": cfg.pretrain_noise, "seed": cfg.seed}
+    extra: dict[str, Any] = {}
+    if cfg.arch == "set":
         from agents.set_policy import pretrain_set, set_demonstrations
 
-        demo = set_demonstrations(plans, model.policy.set_layout, cfg.env_kwargs, gamma=gamma, seed=cfg.seed,
-                                  noisy_replays=cfg.pretrain_replays, noise=cfg.pretrain_noise)  # fmt: skip
+        demo = set_demonstrations(plans, model.policy.set_layout, cfg.env_kwargs, gamma=gamma, **replays)
         stats = pretrain_set(model.policy, demo, epochs=cfg.pretrain_epochs, seed=cfg.seed)
-        record = {"plans": list(cfg.pretrain), "noisy_replays": cfg.pretrain_replays, "noise": cfg.pretrain_noise,
-                  "plan_sum_rate": demo.plan_sum_rate, "replayed_sum_rate": demo.replayed_sum_rate, **stats,
-                  "wall_s": round(time.time() - start, 2)}  # fmt: skip
-        write_json_atomic(out / "bc.json", record)
-        return record
-    demo = demonstrations(plans, cfg.algo, cfg.env_kwargs, gamma=gamma,
-                          noisy_replays=cfg.pretrain_replays, noise=cfg.pretrain_noise, seed=cfg.seed)  # fmt: skip
-    stats = pretrain(model.policy, demo, epochs=cfg.pretrain_epochs, seed=cfg.seed)
+    else:
+        from agents.bc import demonstrations, pretrain
+
+        demo = demonstrations(plans, cfg.algo, cfg.env_kwargs, gamma=gamma, **replays)
+        stats = pretrain(model.policy, demo, epochs=cfg.pretrain_epochs, seed=cfg.seed)
+        extra = {"max_deviation_m": demo.max_deviation_m}
     record = {
         "plans": list(cfg.pretrain), "noisy_replays": cfg.pretrain_replays, "noise": cfg.pretrain_noise,
         "plan_sum_rate": demo.plan_sum_rate, "replayed_sum_rate": demo.replayed_sum_rate,
-        "max_deviation_m": demo.max_deviation_m, **stats, "wall_s": round(time.time() - start, 2),
+        **extra, **stats, "wall_s": round(time.time() - start, 2),
     }  # fmt: skip
     write_json_atomic(out / "bc.json", record)
     return record
