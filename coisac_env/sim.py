@@ -347,6 +347,9 @@ class Simulator:
         self._waypoints = np.zeros((e, len(self.BACKUPS), k, 2))
         self._waypoints_due = np.ones(e, dtype=bool)  # set on first use after a reset (_backup_paths)
         self._best_backup = np.full(e, self.BACKUPS.index("visit"))
+        # the latest-safe shield's backup MI from the next positions, kept for capacity_bits()
+        self._backup_next = np.full(e, np.nan)
+        self._backup_here = np.full(e, np.nan)
         # the uniform sensing powers at delta = 1 (M, B) W, as uniform_sensing_power gives them
         self._unit_power = np.ascontiguousarray(uniform_sensing_power(np.ones(1), scenario)[0])
         self._unit_memo: dict[bytes, float] = {}  # (positions, BS layout) bytes -> unit MI, bits
@@ -390,6 +393,7 @@ class Simulator:
         self.last_delta[idx] = 0.0
         self._channel_reset(idx, rngs)
         self._waypoints_due[idx] = True  # the backup waypoints follow on first use
+        self._backup_here[idx] = np.nan
         # history_* rows are not cleared: slots >= slot hold an earlier episode's values
 
     def mi_remaining(self) -> np.ndarray:
@@ -482,6 +486,29 @@ class Simulator:
         filled = np.take_along_axis(mu, last, axis=-1)
         total = np.where(np.broadcast_to(valid, filled.shape), filled, 0.0).sum(axis=-1)
         return total, paths
+
+    def unit_mi_bits(self) -> np.ndarray:
+        """(E,) radar MI the current slot collects at delta = 1 with uniform sensing powers at the
+        current positions, bits (the latest-safe shield's per-slot unit; memoized)."""
+        return self._unit_mi(self.pos, self.bs)
+
+    def capacity_bits(self, where: np.ndarray | None = None) -> np.ndarray:
+        """(E,) bits a backup rule still collects from the current positions and slot at delta = 1
+        (uniform powers): a lower bound of :meth:`mi_backup_bits` (equal to it where the
+        latest-safe shield needed all rules), taken from the shield's last step where it ran
+        (free), else computed as :meth:`mi_backup_bits` does (2-3 ms per environment at K = M = 4).
+
+        Args:
+            where: optional (E,) bool: only these environments (the others are NaN).
+        """
+        want = np.ones(self.n_envs, dtype=bool) if where is None else np.asarray(where, dtype=bool)
+        out = np.where(want, self._backup_here, np.nan)
+        over = want & (self.slot >= self.num_slots)
+        out[over] = 0.0
+        miss = np.flatnonzero(want & ~over & ~np.isfinite(out))
+        if len(miss):
+            out[miss] = self._backup_mi(miss, self.pos[miss], self.slot[miss])[0].max(axis=1)
+        return out
 
     def mi_backup_bits(self) -> np.ndarray:
         """(E,) the most radar MI one of the backup rules (:data:`BACKUPS`) collects from the
@@ -659,6 +686,7 @@ class Simulator:
         self.last_delta = out_delta
         self.pos = nxt
         self.slot = new_slot
+        self._backup_here[:] = np.nan  # no MI shield on this path: capacity_bits() computes
         return SlotResult(n, rate, sum_rate, mi, out_delta, np.zeros(e), shield_m, separation, done, shortfall)
 
     # --- one slot ------------------------------------------------------------------------
@@ -823,6 +851,7 @@ class Simulator:
         # separation at slot n
         separation = np.empty(self.n_envs)
         _kernels.separation_shortfall(self.pos, self._altitudes, sc.d_min_m, separation)
+        self._backup_here = self._backup_next.copy()  # capacity_bits() of the new positions
         self.pos = nxt
         self.slot = n + 1
         done = self.slot >= self.num_slots
@@ -847,6 +876,7 @@ class Simulator:
         (E, K, 2) and shield distances (E,), overridden by the best backup where the proposed
         motion cannot keep the budget reachable (see :meth:`step`)."""
         need = remaining.copy()
+        self._backup_next[:] = np.nan
         envs = np.flatnonzero((n < self.num_slots - 1) & (remaining > 0))
         if len(envs) == 0:
             return need, nxt, shield_m
@@ -855,11 +885,13 @@ class Simulator:
         # the others give (the same need as from all of them, at a third of the cost)
         one, _ = self._backup_mi(envs, nxt[envs], n[envs] + 1, only=self._best_backup[envs])
         need[envs] = np.maximum(remaining[envs] - keep * one[:, 0], 0.0)
+        self._backup_next[envs] = one[:, 0]
         short = envs[need[envs] > 0]
         if len(short):
             later, _ = self._backup_mi(short, nxt[short], n[short] + 1)
             need[short] = np.maximum(remaining[short] - keep * later.max(axis=1), 0.0)
             self._best_backup[short] = np.argmax(later, axis=1)
+            self._backup_next[short] = later.max(axis=1)
         stuck = envs[need[envs] > m1[envs]]
         if len(stuck):
             nxt, shield_m = nxt.copy(), shield_m.copy()
@@ -871,6 +903,7 @@ class Simulator:
             shield_m[stuck] += np.linalg.norm(step_to - nxt[stuck], axis=-1).sum(axis=-1)
             nxt[stuck] = step_to
             need[stuck] = np.maximum(remaining[stuck] - keep * (own[np.arange(len(stuck)), best] - here), 0.0)
+            self._backup_next[stuck] = own[np.arange(len(stuck)), best] - here
         return need, nxt, shield_m
 
     # --- channel realizations (scenario.channel; docs/channels.md, "In the environments") ---

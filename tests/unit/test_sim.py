@@ -152,3 +152,29 @@ def test_batched_bs_randomization_gives_each_env_its_layout_and_plan():
         ev = plan.evaluate()
         assert abs(ev.sum_rate - sim.total_rate[e]) <= 1e-9 * ev.sum_rate
         assert abs(ev.radar_mi - sim.mi_bits[e]) <= 1e-9 * max(1.0, ev.radar_mi)
+
+
+def test_capacity_is_the_shields_backup_value_or_the_full_backup_bound():
+    sc = get_scenario("paper-2")
+    sim = Simulator(sc, mi_shield=True)
+    # at the start nothing is cached: the full bound over every backup rule
+    np.testing.assert_allclose(sim.capacity_bits(), sim.mi_backup_bits(), rtol=1e-12)
+    for _ in range(5):
+        sim.step(np.full((1, sc.num_uavs, 2), 12.0), np.zeros(1))
+        cap, full = sim.capacity_bits(), sim.mi_backup_bits()
+        assert 0 < cap[0] <= full[0] * (1 + 1e-12)  # one backup rule's value: a lower bound
+    assert np.isnan(sim.capacity_bits(np.zeros(1, dtype=bool))[0])
+    sim.reset()
+    np.testing.assert_allclose(sim.capacity_bits(), sim.mi_backup_bits(), rtol=1e-12)
+
+
+def test_unit_mi_is_the_physics_mi_at_full_delta_with_uniform_powers():
+    from coisac_env.allocation import uniform_sensing_power
+    from coisac_env.physics.sensing import sensing_coefficients, sensing_sinr, slot_mi
+
+    sc = get_scenario("paper-2")
+    sim = Simulator(sc)
+    coef = sensing_coefficients(np.asarray(sc.start_xy, dtype=float)[None], sc)
+    ones = np.ones((1, 1))
+    want = slot_mi(sensing_sinr(coef, uniform_sensing_power(ones, sc)), ones)[0, 0]
+    assert sim.unit_mi_bits()[0] == pytest.approx(want, rel=1e-9)
