@@ -10,6 +10,8 @@ spec                      policy
 ``static``,               the optimizer's benchmark schemes (``static``, ``uniform-power``,
 ``uniform-power``, ...    ``uniform-time``, ``best-server``), also through AOSCAPolicy
 ``greedy``, ``straight``  the heuristics of :mod:`agents.heuristics`
+``ascent``                the one-step rate ascent of :mod:`agents.ascent` (greedy's targets,
+                          moves chosen by the next slot's rate)
 ``NAME=PATH.zip``         a trained SB3 model (a ``ppo``, ``ippo`` or ``mappo`` run), rebuilt
                           from the run's ``config.json`` beside it without running code
                           from the file (:mod:`agents.model_file`);
@@ -47,7 +49,7 @@ OPTIMIZER_SCHEMES = {
     "best-server": "best-server",
     "bs-hover": "bs-hover",
 }
-HEURISTICS = ("greedy", "straight")
+HEURISTICS = ("greedy", "straight", "ascent")
 _LABEL = re.compile(r"[A-Za-z0-9_+\-][A-Za-z0-9_.+\-]{0,63}")
 
 
@@ -146,6 +148,10 @@ def make_policy(
         return name, GreedyPolicy()
     if name == "straight":
         return name, StraightPolicy()
+    if name == "ascent":
+        from agents.ascent import AscentPolicy
+
+        return name, AscentPolicy()
     known = ", ".join([*OPTIMIZER_SCHEMES, *HEURISTICS, "NAME=MODEL.zip", "NAME=PLAN.json"])
     raise InputError(f"--policies: unknown policy {spec!r} (known: {known})")
 

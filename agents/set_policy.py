@@ -23,6 +23,12 @@ networks are those above; :class:`SetVecEnv` steps a batch of missions whose K, 
 start and end points and budget are redrawn at every reset (:class:`ScenarioSampler`,
 ``--env-opt randomize={"k": [2, 3, 4], "m": [2, 3, 4]}``); :class:`SetPolicy` runs a trained
 network on any scenario (``run_episode``), unpadded.
+
+With ``prior="ascent"`` (``--env-opt prior=ascent``) the network is a residual: the velocity a
+UAV flies is the one-step rate ascent's (:mod:`agents.ascent`, a state-feedback rule computed
+from the same state) plus the network's output, clipped to V_max; cloning then fits the plan's
+tracking velocity minus the prior's. With zero output the policy flies the ascent rule, its
+delta still the network's vote under the MI shield.
 """
 
 from __future__ import annotations
@@ -67,6 +73,8 @@ __all__ = [
     "build_set_policy",
     "randomize_sampler",
     "set_training_env",
+    "PRIORS",
+    "prior_actions",
 ]
 
 UAV_FEATURES = ("to_end_x", "to_end_y", "reach_used", "last_rate")
@@ -79,6 +87,53 @@ HELDOUT_SEED0 = 1_000_000
 #: Network sizes (hidden units of the entity encoders and of the per-UAV MLP).
 HIDDEN = 64
 RATE_NORM = 20.0
+#: Priors a set policy's actions are residuals over (``--env-opt prior=...``).
+PRIORS = ("none", "ascent")
+#: The ascent prior's delta, min(1, PACE (B / C) (u / (C / S)) ** EFFICIENCY_POWER) (see
+#: :func:`prior_actions`). Picked on 50 training-side scenarios (cloning-pool seeds 0-39 and the
+#: benchmark's 10 moved-BS layouts; mean share of their AO-SCA plans, the ascent motion, the
+#: latest-safe shield under it): the shield alone 94.6 %; power 0 (pacing by capacity only) at
+#: PACE 0.25 / 0.5 / 0.75 / 1: 95.5 / 96.8 / 97.3 / 96.6 %; power 1 at 0.5 / 0.75 / 1: 98.7 /
+#: 98.8 / 98.3 %; power 2 at 0.25 / 0.35 / 0.5 / 0.75: 97.9 / 99.0 / 99.3 / 99.1 %; power 3 at
+#: 0.25 / 0.35 / 0.5: 98.9 / 99.2 / 99.2 %. (The same trajectories with the optimizer's delta
+#: schedule: 100.3 %.)
+PACE, EFFICIENCY_POWER = 0.5, 2.0
+
+
+def prior_actions(sim: Simulator, prior: str, k_max: int) -> np.ndarray | None:
+    """The prior's padded actions (E, 2 k_max + 1) for every environment of ``sim`` in action
+    units (velocity / V_max; delta's action 2 delta - 1 last); None for ``prior="none"``.
+
+    ``"ascent"``: the one-step rate ascent's velocities (:func:`agents.ascent.ascent_velocities`)
+    and delta = min(1, :data:`PACE` (B / C) (u / (C / S)) ** :data:`EFFICIENCY_POWER`), with B
+    the remaining MI budget, C what a backup rule still collects from here at delta = 1
+    (:meth:`~coisac_env.sim.Simulator.capacity_bits`), S the slots left (this one included) and u
+    this slot's MI at delta = 1 (:meth:`~coisac_env.sim.Simulator.unit_mi_bits`): sensing paced by
+    how much of the remaining capacity the budget needs, weighted toward the slots where sensing
+    is cheap (near the BSs), instead of all at the end (the latest-safe shield alone) or all at
+    the start (pacing by time). The latest-safe shield still raises delta where needed.
+    """
+    if prior == "none":
+        return None
+    if prior != "ascent":
+        raise InputError(f"prior: expected one of {PRIORS}, got {prior!r}")
+    from agents.ascent import ascent_velocities
+
+    k = sim.scenario.num_uavs
+    out = np.zeros((sim.n_envs, 2 * k_max + 1))
+    out[:, : 2 * k] = (ascent_velocities(sim) / sim.scenario.v_max_mps).reshape(sim.n_envs, 2 * k)
+    need = sim.mi_remaining()
+    delta = np.zeros(sim.n_envs)
+    due = need > 0
+    if due.any():
+        cap = sim.capacity_bits(due)[due]
+        unit = sim.unit_mi_bits()[due]
+        slots_left = (sim.num_slots - sim.slot[due]).astype(float)
+        weight = (unit / np.maximum(cap / slots_left, 1e-300)) ** EFFICIENCY_POWER
+        pace = PACE * need[due] / np.maximum(cap, 1e-300) * weight
+        delta[due] = np.where(cap > 0, np.minimum(1.0, pace), 1.0)
+    out[:, -1] = 2.0 * delta - 1.0
+    return out
 
 
 def set_features(sim: Simulator) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -128,9 +183,10 @@ class SetNet(nn.Module):
     Args:
         hidden: width H of every layer.
         d_min_over_l: D_min / L of the training scenarios (the separation feature's unit).
+        residual: the outputs are residuals over a prior's actions: both heads start at zero.
     """
 
-    def __init__(self, hidden: int = HIDDEN, d_min_over_l: float = 20.0 / 975.0) -> None:
+    def __init__(self, hidden: int = HIDDEN, d_min_over_l: float = 20.0 / 975.0, residual: bool = False) -> None:
         super().__init__()
         self.d_unit = float(d_min_over_l)
         self.enc_self = _mlp(len(UAV_FEATURES), hidden, hidden)
@@ -141,10 +197,12 @@ class SetNet(nn.Module):
         self.head_d = nn.Linear(hidden, 1)
         self.value = nn.Sequential(nn.Linear(2 * hidden + len(GLOBAL_FEATURES), hidden), nn.Tanh(),
                                    nn.Linear(hidden, 1))  # fmt: skip
-        nn.init.normal_(self.head_v.weight, std=0.01)
+        nn.init.normal_(self.head_v.weight, std=0.0 if residual else 0.01)
         nn.init.zeros_(self.head_v.bias)
-        nn.init.normal_(self.head_d.weight, std=0.01)
-        nn.init.constant_(self.head_d.bias, -1.0)  # delta actions start at -1: delta 0, the shield decides
+        nn.init.normal_(self.head_d.weight, std=0.0 if residual else 0.01)
+        # delta actions start at -1 (delta 0, the shield decides); a residual over a prior starts
+        # at exactly 0 (the prior's actions), its heads still get gradients through their weights
+        nn.init.constant_(self.head_d.bias, 0.0 if residual else -1.0)
 
     def latents(self, uav, bs, glob, mask_u, mask_b) -> torch.Tensor:
         """z (B, K, H) from uav (B, K, 6), bs (B, M, 2), glob (B, 4), masks (B, K), (B, M)."""
@@ -242,7 +300,7 @@ class _Extractor(nn.Module):
 
 class SetActorCriticPolicy(ActorCriticPolicy):
     """SB3 ``ActorCriticPolicy`` over :class:`SetNet` (PPO's ``policy=``; ``policy_kwargs``:
-    ``k_max``, ``m_max``, ``hidden``, ``d_min_over_l``, ``log_std_init``).
+    ``k_max``, ``m_max``, ``hidden``, ``d_min_over_l``, ``residual``, ``log_std_init``).
 
     The actor's means come straight from the set network (the action net and the value net
     are identities); the Gaussian's log-std is one learned scalar per action index, so the
@@ -251,15 +309,16 @@ class SetActorCriticPolicy(ActorCriticPolicy):
     """
 
     def __init__(self, observation_space, action_space, lr_schedule, k_max: int = 4, m_max: int = 4,
-                 hidden: int = HIDDEN, d_min_over_l: float = 20.0 / 975.0, **kwargs: Any) -> None:  # fmt: skip
+                 hidden: int = HIDDEN, d_min_over_l: float = 20.0 / 975.0, residual: bool = False,
+                 **kwargs: Any) -> None:  # fmt: skip
         self.set_layout = SetLayout(k_max, m_max)
-        self.set_hidden, self.d_min_over_l = hidden, d_min_over_l
+        self.set_hidden, self.d_min_over_l, self.residual = hidden, d_min_over_l, residual
         kwargs.pop("net_arch", None)
         kwargs.setdefault("ortho_init", False)
         super().__init__(observation_space, action_space, lr_schedule, net_arch=[], **kwargs)
 
     def _build_mlp_extractor(self) -> None:
-        self.mlp_extractor = _Extractor(self.set_layout, SetNet(self.set_hidden, self.d_min_over_l))
+        self.mlp_extractor = _Extractor(self.set_layout, SetNet(self.set_hidden, self.d_min_over_l, self.residual))
 
     def _build(self, lr_schedule) -> None:
         super()._build(lr_schedule)
@@ -327,7 +386,8 @@ class ScenarioSampler:
 
 def check_set_env_options(options: Mapping[str, Any]) -> dict[str, Any]:
     """``--env-opt`` of ``--arch set``: ``randomize`` is False or an object with ``k`` and ``m``
-    (lists of sizes), optional ``mi`` ([low, high] bits) and ``crossing`` (bool); ``mi_shield``
+    (lists of sizes), optional ``mi`` ([low, high] bits) and ``crossing`` (bool); ``prior``
+    (:data:`PRIORS`, default ``"none"``); ``mi_shield``
     (as the envs take it), ``power``. Returns the normalized options.
 
     Raises:
@@ -337,7 +397,11 @@ def check_set_env_options(options: Mapping[str, Any]) -> dict[str, Any]:
 
     opts = dict(options)
     rnd = opts.pop("randomize", False)
+    prior = opts.pop("prior", "none")
+    if prior not in PRIORS:
+        raise InputError(f"prior: expected one of {', '.join(PRIORS)}, got {prior!r}")
     check_env_options({k: v for k, v in opts.items()})
+    opts["prior"] = prior
     if rnd is False or rnd is None:
         return {**opts, "randomize": False}
     if rnd is True:
@@ -382,11 +446,15 @@ class SetVecEnv(VecEnv):
         sampler: a :class:`ScenarioSampler` or None.
         layout: the padding (K and M of every scenario must fit).
         mi_shield, power: as for the envs; separation_penalty, mi_penalty: reward weights.
+        prior: the motion prior the actions' velocities are added to (:data:`PRIORS`).
     """
 
     def __init__(self, n_envs: int, scenario: Scenario, sampler: ScenarioSampler | None = None,
                  layout: SetLayout | None = None, mi_shield: bool | str = True, power: str = "optimized",
-                 separation_penalty: float = 1.0, mi_penalty: float = 50.0) -> None:  # fmt: skip
+                 separation_penalty: float = 1.0, mi_penalty: float = 50.0, prior: str = "none") -> None:  # fmt: skip
+        if prior not in PRIORS:
+            raise InputError(f"prior: expected one of {PRIORS}, got {prior!r}")
+        self.prior = prior
         self.layout = layout or SetLayout()
         self.render_mode = None
         super().__init__(n_envs, self.layout.observation_space(), self.layout.action_space())
@@ -417,7 +485,8 @@ class SetVecEnv(VecEnv):
 
         obs, rewards, dones, infos = [], np.zeros(self.num_envs, dtype=np.float32), np.zeros(self.num_envs, bool), []
         for i, sim in enumerate(self.sims):
-            vel, delta = _controls(self._actions[i], sim.scenario)
+            base = prior_actions(sim, self.prior, self.layout.k_max)
+            vel, delta = _controls(self._actions[i] if base is None else self._actions[i] + base[0], sim.scenario)
             res = sim.step(vel[None], np.array([delta]))
             k = sim.scenario.num_uavs
             rewards[i] = step_rewards(res, sim, 1.0 / (10.0 * k), self.separation_penalty, self.mi_penalty)[0]
@@ -476,7 +545,8 @@ class SetPolicy:
     Args:
         net: the network (e.g. ``model.policy.mlp_extractor.net`` of a trained PPO).
         name: label in tables and plan files.
-        env_kwargs: simulator options for its episodes (``mi_shield``, ``power``).
+        env_kwargs: simulator options for its episodes (``mi_shield``, ``power``) and the
+            run's ``prior`` (:data:`PRIORS`).
     """
 
     def __init__(self, net: SetNet, name: str = "set", env_kwargs: Mapping[str, Any] | None = None) -> None:
@@ -489,6 +559,11 @@ class SetPolicy:
         """Deterministic velocities (E, K, 2) m/s and delta (E,) for every environment of ``sim``
         (the numpy forward pass :class:`NumpySetNet` of the weights given at construction)."""
         vel, delta = self.forward(*set_features(sim))
+        k = sim.scenario.num_uavs
+        base = prior_actions(sim, self.env_kwargs.get("prior", "none"), k)
+        if base is not None:
+            vel = vel + base[:, : 2 * k].reshape(vel.shape)
+            delta = delta + base[:, -1]
         v = np.clip(vel, -1.0, 1.0)
         v = v / np.maximum(np.linalg.norm(v, axis=-1, keepdims=True), 1.0) * sim.scenario.v_max_mps
         return v, 0.5 * (np.clip(delta, -1.0, 1.0) + 1.0)
@@ -512,9 +587,11 @@ class SetPolicy:
 
 
 def make_set_ppo(env: VecEnv, seed: int | None = None, k_max: int = 4, m_max: int = 4,
-                 hp: Mapping[str, Any] | None = None, d_min_over_l: float = 20.0 / 975.0):  # fmt: skip
+                 hp: Mapping[str, Any] | None = None, d_min_over_l: float = 20.0 / 975.0,
+                 prior: str = "none"):  # fmt: skip
     """A PPO with :class:`SetActorCriticPolicy` on ``env`` (hyperparameters of :mod:`agents.ppo`
-    except ``policy_kwargs``, which are the set policy's)."""
+    except ``policy_kwargs``, which are the set policy's; with a ``prior`` the network is a
+    residual that starts at zero: the policy starts as the prior)."""
     from stable_baselines3 import PPO
 
     from agents.ppo import hyperparameters
@@ -523,7 +600,8 @@ def make_set_ppo(env: VecEnv, seed: int | None = None, k_max: int = 4, m_max: in
     log_std = kw.pop("policy_kwargs").get("log_std_init", -0.5)
     return PPO(SetActorCriticPolicy, env, seed=seed, device="cpu", verbose=0,
                policy_kwargs={"k_max": k_max, "m_max": m_max, "log_std_init": log_std,
-                              "d_min_over_l": d_min_over_l}, **kw)  # fmt: skip
+                              "d_min_over_l": d_min_over_l, "residual": prior != "none"},
+               **kw)  # fmt: skip
 
 
 def set_unit(scenario: Scenario) -> float:
@@ -571,7 +649,7 @@ def set_training_env(n_envs: int, scenario: Scenario, env_kwargs: Mapping[str, A
 
     kw = dict(env_kwargs)
     sampler = randomize_sampler(scenario, kw.pop("randomize", False))
-    unknown = set(kw) - {"mi_shield", "power", "separation_penalty", "mi_penalty"}
+    unknown = set(kw) - {"mi_shield", "power", "separation_penalty", "mi_penalty", "prior"}
     if unknown:
         raise InputError(f"--env-opt: {', '.join(sorted(unknown))}: not options of --arch set")
     env = SetVecEnv(n_envs, scenario, sampler, SetLayout(*set_sizes(scenario, env_kwargs)), **kw)
@@ -702,10 +780,14 @@ def _replay_set(plan, layout: SetLayout, kw: Mapping[str, Any], gamma: float, no
         flat = tracking_action(plan, n, sim.pos[0])  # (2K + 1,)
         padded = np.zeros(2 * layout.k_max + 1, dtype=np.float32)
         padded[: 2 * k], padded[-1] = flat[:-1], flat[-1]
-        acts.append(padded)
         executed = padded.copy()
         if noise > 0:
             executed[: 2 * k] = np.clip(executed[: 2 * k] + rng.normal(0.0, noise, 2 * k), -1.0, 1.0)
+        base = prior_actions(sim, kw.get("prior", "none"), layout.k_max)
+        if base is not None:  # the network's target is the residual over the prior
+            padded[: 2 * k] -= base[0, : 2 * k]
+            padded[-1] -= base[0, -1]
+        acts.append(padded)
         vel, delta = _controls(executed, sc)
         res = sim.step(vel[None], np.array([delta]))
         rewards.append(float(step_rewards(res, sim, 1.0 / (10.0 * k), float(kw.get("separation_penalty", 1.0)),
@@ -723,7 +805,8 @@ def set_demonstrations(plans, layout: SetLayout, env_kwargs: Mapping[str, Any] |
     ``noisy_replays`` further replays per plan whose executed velocities get N(0, ``noise``)
     per entry (DART; ``noise`` None: :data:`agents.bc.NOISE`), every visited state labelled with
     the tracking action. ``env_kwargs``:
-    ``mi_shield``, ``power``, ``separation_penalty``, ``mi_penalty`` (others are ignored).
+    ``mi_shield``, ``power``, ``separation_penalty``, ``mi_penalty``, ``prior`` (the targets are
+    then the tracking velocities minus the prior's; others are ignored).
     """
     from agents.bc import NOISE, check_replay_args
 

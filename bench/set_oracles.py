@@ -6,6 +6,9 @@ of the ranges (``A:B`` = A..B-1, or single seeds) it writes ``DIR/s<seed>.json``
 and ``DIR/oracle-<seed>.json`` (:func:`optimizer.solve` with ``search="fast"``, or ``--search``, the plan), one
 at a time, skipping seeds whose plan exists (so a killed run resumes). Held-out scenarios use
 seeds >= :data:`agents.set_policy.HELDOUT_SEED0`, training pools seeds below it.
+``--teacher ascent`` writes ``DIR/ascent-<seed>.json`` instead: the plan of
+:class:`agents.ascent.AscentPolicy` (well under a second each), a cloning pool for a set policy
+whose prior is the same rule.
 """
 
 from __future__ import annotations
@@ -37,9 +40,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--search", default="fast", choices=("none", "fast", "full"),
                    help="optimizer.solve's search (fast: the oracle of the held-out shares; none: AO-SCA alone, "
                    "cheaper plans for a cloning pool)")  # fmt: skip
+    p.add_argument("--teacher", default="aosca", choices=("aosca", "ascent"),
+                   help="aosca: optimizer.solve (oracle-<seed>.json); ascent: the ascent heuristic's plan "
+                   "(ascent-<seed>.json)")  # fmt: skip
     args = p.parse_args(argv)
 
     import optimizer
+    from agents.ascent import AscentPolicy
     from agents.set_policy import ScenarioSampler
     from coisac_env.plan import write_json_atomic
     from coisac_env.scenario import get_scenario
@@ -48,7 +55,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     folder = Path(args.out)
     folder.mkdir(parents=True, exist_ok=True)
     for seed in parse_seeds(args.seeds):
-        target = folder / f"oracle-{seed}.json"
+        target = folder / f"{'oracle' if args.teacher == 'aosca' else 'ascent'}-{seed}.json"
         if target.is_file():
             continue
         sc = sampler.draw_seeded(seed)
@@ -56,12 +63,16 @@ def main(argv: Sequence[str] | None = None) -> int:
         t = time.time()
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", RuntimeWarning)
-            res = optimizer.solve(sc, search=args.search)
-        if res.plan is None:
+            if args.teacher == "ascent":
+                plan = AscentPolicy().plan(sc)
+            else:
+                res = optimizer.solve(sc, search=args.search)
+                plan = res.plan
+        if plan is None:
             print(f"{seed}: K={sc.num_uavs} M={sc.num_bs}: {res.status}", flush=True)
             continue
-        write_json_atomic(target, res.plan.to_dict())
-        print(f"{seed}: K={sc.num_uavs} M={sc.num_bs} R={sc.mi_min_bits:.1f}: {res.plan.evaluate().sum_rate:.2f} "
+        write_json_atomic(target, plan.to_dict())
+        print(f"{seed}: K={sc.num_uavs} M={sc.num_bs} R={sc.mi_min_bits:.1f}: {plan.evaluate().sum_rate:.2f} "
               f"in {time.time() - t:.0f} s", flush=True)  # fmt: skip
     return 0
 

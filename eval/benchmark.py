@@ -6,7 +6,7 @@ layouts. Every case is run by two kinds of *task*:
 
 * ``reference``: the strong oracle (:class:`agents.aosca.AOSCAPolicy`, the global search +
   AO-SCA, level ``search``), the quick upper bound (:func:`eval.main.quick_bound`) and the
-  heuristics (``greedy``, ``straight``) on each test scenario. They are deterministic: one run.
+  heuristics (``greedy``, ``ascent``, ``straight``) on each test scenario. They are deterministic: one run.
 * ``train``: one learned policy (``ppo``, ``mappo``, ... any ``coisac train --algo``) trained with
   one seed (:func:`train.main.train`, run folder ``DIR/runs/<case>/<algo>-s<seed>``), one model
   selected, then rolled out on each test scenario.
@@ -62,7 +62,7 @@ __all__ = [
     "RUN_FIELDS",
 ]
 
-REFERENCE_POLICIES = ("aosca", "greedy", "straight")
+REFERENCE_POLICIES = ("aosca", "greedy", "ascent", "straight")
 #: A learned policy named ``ALGO+bc`` is pretrained by behaviour cloning on the case's oracle
 #: plan (``coisac train --pretrain``, :mod:`agents.bc`) before the same PPO training.
 BC_SUFFIX = "+bc"
@@ -269,6 +269,7 @@ def _episode(policy: Any, label: str, sc: Scenario) -> tuple[dict[str, Any], Pla
 
 def _reference_task(case: Case, search: str, out: Path) -> dict[str, Any]:
     from agents.aosca import AOSCAPolicy
+    from agents.ascent import AscentPolicy
     from agents.heuristics import GreedyPolicy, StraightPolicy
     from eval.main import quick_bound
 
@@ -276,7 +277,7 @@ def _reference_task(case: Case, search: str, out: Path) -> dict[str, Any]:
     rows, plans = [], {}
     for label, sc in case.test_scenarios().items():
         bound = quick_bound(sc)
-        for policy in (oracle, GreedyPolicy(), StraightPolicy()):
+        for policy in (oracle, GreedyPolicy(), AscentPolicy(), StraightPolicy()):
             row, plan = _episode(policy, label, sc)
             rows.append({"policy": policy.name, "bound": bound, **row})
             plans[f"{case.name}/{label}/{policy.name}"] = plan.to_dict()

@@ -140,7 +140,8 @@ class TrainConfig:
         check_counts(
             self,
             (
-                ("timesteps", 0 if self.pretrain else 1),  # 0 with --pretrain: behaviour cloning only
+                # 0 with --pretrain: behaviour cloning only; with a set prior: the prior alone (zero residual)
+                ("timesteps", 0 if starts_trained(self.pretrain, self.env_kwargs) else 1),
                 ("n_envs", 1),
                 ("eval_episodes", 1),
                 ("eval_every", 0),
@@ -152,7 +153,7 @@ class TrainConfig:
         )
         check_minutes(self.max_minutes)
         self._hp_overrides = dict(self.hyperparameters)  # --hp as given (not a field: not in config.json)
-        self.set_hyperparameters(pretrained=bool(self.pretrain))
+        self.set_hyperparameters(pretrained=starts_trained(self.pretrain, self.env_kwargs))
         if self.arch not in ("mlp", "set"):
             raise InputError(f"--arch: expected mlp or set, got {self.arch!r}")
         if self.arch == "set":
@@ -179,7 +180,8 @@ class TrainConfig:
             raise InputError(f"--pretrain: expected plan file names, got {self.pretrain!r}")
 
     def set_hyperparameters(self, pretrained: bool) -> None:
-        """PPO's hyperparameters from ``--hp``: a run that cloned first fine-tunes under
+        """PPO's hyperparameters from ``--hp``: a run that cloned first, or whose set policy is a
+        residual over a prior (:func:`starts_trained`), fine-tunes under
         :data:`agents.bc.FINETUNE_HYPERPARAMETERS` (the run's own ``--hp`` on top)."""
         from agents.ppo import hyperparameters
 
@@ -192,6 +194,15 @@ class TrainConfig:
             self.hyperparameters = hyperparameters(**hp)
         except InputError as exc:
             raise InputError(f"--hp: {exc}") from None
+
+
+def starts_trained(pretrain: Any, env_kwargs: Any) -> bool:
+    """Whether a run starts from a working policy: it clones plans first (``--pretrain``), or its
+    set policy is a residual over a prior (``--env-opt prior=ascent``: the prior alone flies the
+    missions). Such runs explore at the cloning noise, not at PPO's own (std 0.61 V_max would
+    throw the start away)."""
+    prior = env_kwargs.get("prior", "none") if isinstance(env_kwargs, dict) else "none"
+    return bool(pretrain) or prior not in (None, "none")
 
 
 def agents_per_step(algo: str, scenario: Scenario) -> int:
@@ -506,7 +517,7 @@ def _check_resume(cfg: TrainConfig, out: Path) -> Path:
         )
     saved = json.loads(cfg_file.read_text())
     # the run's own cloning decides the fine-tuning hyperparameters: the continuation need not repeat --pretrain
-    cfg.set_hyperparameters(pretrained=bool(saved.get("pretrain")))
+    cfg.set_hyperparameters(pretrained=starts_trained(saved.get("pretrain"), saved.get("env_kwargs")))
     absent = {"lagrangian": {}, "arch": "mlp"}  # runs saved before these options existed
     for key in ("scenario", "algo", "hyperparameters", "env_kwargs", "n_envs", "lagrangian", "arch"):
         if saved.get(key, absent.get(key)) != asdict(cfg)[key]:
@@ -589,7 +600,7 @@ def train(cfg: TrainConfig, resume: bool = False, trust_model: bool = False) -> 
         from agents.set_policy import make_set_ppo, set_sizes, set_unit
 
         model = make_set_ppo(env, cfg.seed, *set_sizes(scenario, cfg.env_kwargs), hp=cfg.hyperparameters,
-                             d_min_over_l=set_unit(scenario))  # fmt: skip
+                             d_min_over_l=set_unit(scenario), prior=cfg.env_kwargs.get("prior", "none"))  # fmt: skip
     else:
         model = make_model(cfg, env, scenario, tb)
     callback = _make_callback(cfg, scenario, out, start, cfg.timesteps)
@@ -715,7 +726,9 @@ def add_train_args(p: argparse.ArgumentParser) -> None:
                    help="PPO-Lagrangian dual option: lambda_init, lr, update_episodes, margin, lambda_max")  # fmt: skip
     p.add_argument("--arch", choices=("mlp", "set"), default="mlp",
                    help="mlp (fixed K, M) or set (one policy for any K, M, N: agents/set_policy.py)")  # fmt: skip
-    p.add_argument("--timesteps", type=int, default=50_000, help="total env steps (slots), for every algorithm")
+    p.add_argument("--timesteps", type=int, default=50_000,
+                   help="total env steps (slots), for every algorithm; 0 with --pretrain: cloning only, with a set "
+                   "prior (--env-opt prior=ascent): the prior alone")  # fmt: skip
     p.add_argument("--seed", type=int, default=0, help="seeds the model, the envs and the evaluations")
     p.add_argument("--out", required=True, metavar="runs/NAME", help="run folder")
     p.add_argument("--n-envs", type=int, default=8, help="parallel envs")

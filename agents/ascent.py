@@ -1,0 +1,234 @@
+"""One-step rate ascent: a motion rule that looks at the rate of the next slot before it moves.
+
+:class:`~agents.heuristics.GreedyPolicy` flies straight at "its" BS and hovers above it. On
+the paper's scenarios that loses 12-18 % of the oracle, mostly in transit: the straight lines
+pass where a UAV sits in another UAV's beams, and the rate per UAV drops from 13-15 to 7-10
+bits/s/Hz (oracle plans detour around those places, docs/search.md). The ascent rule keeps
+greedy's targets (a distinct BS per UAV, :func:`coisac_env.trajectories._assign_bs`; the end
+point for a UAV without one) and a full step toward them as the first guess (the step to the
+end point where that would leave the end out of reach), then, ``passes`` times over, moves
+each UAV to the candidate of highest
+
+    r(q[n+1]) - attraction * ||q_k[n+1] - target_k|| / (V_max tau)
+
+with r the next slot's sum_k log2(1 + gamma_k) (the physics' SINR at comm powers from the
+allocator's ascent, warm-started at the first guess's allocation) and the other UAVs at their
+current choices, UAV after UAV. (A first sweep of all UAVs at once against the first guesses,
+one batched evaluation, was 7 % faster and 0.3 points of the oracle worse on the 50
+training-side scenarios of :data:`agents.set_policy.PACE`.)
+
+Candidates: ``directions`` headings x ``scales`` of a full step, hovering, the first guess and
+the straight step to the end point; only those that keep the end point reachable in the moves
+left and keep D_min from the others' choices, now and along every UAV's straight-to-end backup
+over the next ``lookahead`` moves (the invariant of the env's separation shield; 8 and 40 moves
+gave the same plans on those 50 scenarios); if none does, the UAV takes the one that comes
+least close.
+
+The rule needs only the current positions, the slot and the scenario, so it is a
+state-feedback policy: it serves as a heuristic of its own (:class:`AscentPolicy`, which also
+re-allocates delta and the powers for the trajectory it flew) and as the prior a learned set
+policy corrects (:mod:`agents.set_policy`, ``prior="ascent"``).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from coisac_env.allocation import ascend_comm_power, optimize_comm_power
+from coisac_env.physics.comm import channel_gains
+from coisac_env.plan import Plan
+from coisac_env.scenario import Scenario
+from coisac_env.trajectories import _assign_bs
+
+__all__ = ["AscentRule", "AscentPolicy", "ascent_next", "ascent_velocities", "ascent_trajectory"]
+
+#: moves are capped at (1 - margin) V_max tau, as greedy's (the shields' tolerance)
+_MARGIN = 1e-6
+
+
+@dataclass(frozen=True)
+class AscentRule:
+    """Settings of the one-step rate ascent (see the module docstring).
+
+    Attributes:
+        attraction: bits/s/Hz the score loses per V_max tau of distance to the UAV's target.
+            Picked on the 10 moved-BS layouts of the benchmark's ``random-bs`` (K = M = 3):
+            mean share of the oracle 91.8 % at 1, 92.8 % at 4 with full allocations.
+        directions: headings of the candidate moves.
+        scales: lengths of the candidate moves, in full steps (V_max tau).
+        passes: sweeps over the UAVs.
+        iterations: comm-power ascent iterations per candidate.
+        lookahead: moves of the straight-to-end backups checked for D_min: the conflicts the
+            check avoids come in the last slots, when the end points pin the UAVs to those
+            paths (the env's separation shield keeps D_min in any case; the check only keeps
+            the rule from proposing what the shield would undo).
+    """
+
+    attraction: float = 4.0
+    directions: int = 16
+    scales: tuple[float, ...] = (1.0, 0.5)
+    passes: int = 2
+    iterations: int = 4
+    lookahead: int = 8
+
+    def moves(self, step: float) -> np.ndarray:
+        """(C, 2) candidate displacements, metres (hovering last)."""
+        ang = np.linspace(0.0, 2.0 * np.pi, int(self.directions), endpoint=False)
+        units = np.stack([np.cos(ang), np.sin(ang)], -1)
+        return np.concatenate([units * s for s in self.scales] + [np.zeros((1, 2))]) * step
+
+
+def _toward(q: np.ndarray, target: np.ndarray, step: float) -> np.ndarray:
+    """(K, 2): each row of ``q`` moved at most ``step`` toward its ``target`` row."""
+    gap = target - q
+    dist = np.sqrt(np.einsum("kx,kx->k", gap, gap))
+    return q + gap * (np.minimum(dist, step) / np.maximum(dist, 1e-300))[:, None]
+
+
+def _backup(start: np.ndarray, end: np.ndarray, step: float, moves: int) -> np.ndarray:
+    """(..., moves + 1, 2): straight from ``start`` (..., 2) to ``end`` at ``step`` per move, then hovering."""
+    gap = end - start
+    dist = np.sqrt(np.einsum("...x,...x->...", gap, gap))[..., None]
+    done = np.minimum(np.arange(moves + 1) * step, dist) / np.maximum(dist, 1e-300)  # (..., T)
+    return start[..., None, :] + done[..., None] * gap[..., None, :]
+
+
+def _targets(sc: Scenario) -> np.ndarray:
+    """(K, 2) each UAV's target: its BS of :func:`_assign_bs`, or its end point if it has none."""
+    assign = _assign_bs(sc)
+    return np.array([sc.end_xy[i] if a is None else sc.bs_xy[a] for i, a in enumerate(assign)])
+
+
+def ascent_next(sc: Scenario, pos: np.ndarray, slot: int, rule: AscentRule = AscentRule(),
+                targets: np.ndarray | None = None) -> np.ndarray:  # fmt: skip
+    """The rule's next positions (K, 2) metres from ``pos`` (K, 2) at slot ``slot`` (0-based).
+
+    On the second-to-last slot the UAVs go to their end points; on the last they stay.
+    """
+    k, n_slots = sc.num_uavs, sc.num_slots
+    pos = np.asarray(pos, dtype=float)
+    if slot >= n_slots - 1:
+        return pos.copy()
+    if slot == n_slots - 2:
+        return np.array(sc.end_xy, dtype=float)
+    step = sc.max_step_m * (1 - _MARGIN)
+    left = n_slots - 2 - slot  # moves after this one
+    reach = left * step  # what they can still cover
+    tgt = _targets(sc) if targets is None else targets
+    end = sc.end_xy
+    straight = _toward(pos, end, step)  # the step to the end point: always keeps it reachable
+    nxt = _toward(pos, tgt, step)  # greedy's move toward the target, where it keeps the end reachable
+    gap = nxt - end
+    far = np.einsum("kx,kx->k", gap, gap) > (reach * (1 + 1e-12)) ** 2
+    nxt[far] = straight[far]
+    ahead = min(left, int(rule.lookahead))
+    backups = _backup(nxt, end, step, ahead)  # (K, T, 2), row i refreshed when UAV i moves
+    moves = rule.moves(step)
+    alt = np.asarray(sc.altitudes, dtype=float)
+    p_max, noise = sc.p_comm_max_w, sc.noise_uav_w
+    eta0 = optimize_comm_power(channel_gains(nxt[None, None], sc)[:, 0], p_max, noise)[0][0]  # (M, K)
+    d2 = sc.d_min_m**2 * (1 + _MARGIN)
+
+    def candidates(i: int) -> tuple[np.ndarray, bool]:
+        """UAV i's candidates that keep its end reachable and D_min from the others' guesses, now
+        and along the straight-to-end backups from here (the env's separation shield keeps that
+        invariant; a move that breaks it would be overridden later); else (the least close, False)."""
+        cand = np.concatenate([pos[i] + moves, nxt[i][None], straight[i][None]])
+        gap = cand - end[i]
+        inside = np.einsum("cx,cx->c", gap, gap) <= (reach * (1 + 1e-12)) ** 2
+        inside[-1] = True  # the straight step: the best a UAV can do for its end point
+        cand = cand[inside]
+        rel = _backup(cand, end[i], step, ahead)[:, None] - backups[None]  # (C, K, T, 2)
+        dist2 = np.einsum("cktx,cktx->ckt", rel, rel).min(axis=-1) + (alt[i] - alt) ** 2
+        dist2[:, i] = np.inf
+        closest = dist2.min(axis=1)
+        ok = closest >= d2
+        if not ok.any():
+            return cand[int(np.argmax(closest))][None], False
+        return cand[ok], True
+
+    def scores(i: int, cand: np.ndarray, rate: np.ndarray) -> np.ndarray:
+        to_tgt = cand - tgt[i]
+        return rate - rule.attraction * np.sqrt(np.einsum("cx,cx->c", to_tgt, to_tgt)) / step
+
+    def rates(states: np.ndarray) -> np.ndarray:
+        gains = channel_gains(states[:, None], sc)[:, 0]  # (S, M, K, K)
+        return ascend_comm_power(gains, p_max, noise, eta0[None], iterations=int(rule.iterations))[1]
+
+    for _ in range(int(rule.passes)):
+        for i in range(k):
+            cand, fine = candidates(i)
+            if fine:
+                states = np.repeat(nxt[None], len(cand), axis=0)
+                states[:, i] = cand
+                cand = cand[int(np.argmax(scores(i, cand, rates(states))))][None]
+            nxt[i] = cand[0]
+            backups[i] = _backup(nxt[i], end[i], step, ahead)
+    return nxt
+
+
+def ascent_velocities(sim, rule: AscentRule = AscentRule()) -> np.ndarray:
+    """The rule's velocities (E, K, 2) m/s for every environment of a :class:`~coisac_env.sim.Simulator`
+    (environments whose episode is over get zeros)."""
+    sc = sim.scenario
+    out = np.zeros_like(sim.pos)
+    tgt = _targets(sc)
+    for e in range(sim.n_envs):
+        n = int(sim.slot[e])
+        if n < sim.num_slots - 1:
+            out[e] = (ascent_next(sc, sim.pos[e], n, rule, tgt) - sim.pos[e]) / sc.slot_s
+    return out
+
+
+def ascent_trajectory(sc: Scenario, rule: AscentRule = AscentRule()) -> np.ndarray:
+    """(N, K, 2) metres: the rule flown from the start points (end points reached, speed kept)."""
+    traj = np.empty((sc.num_slots, sc.num_uavs, 2))
+    traj[0] = sc.start_xy
+    tgt = _targets(sc)
+    for n in range(sc.num_slots - 1):
+        traj[n + 1] = ascent_next(sc, traj[n], n, rule, tgt)
+    return traj
+
+
+@dataclass(frozen=True)
+class AscentPolicy:
+    """The ascent rule's trajectory, flown through the env, with the best allocation known for it.
+
+    The trajectory is flown as greedy's is (:func:`agents.heuristics.simulate_plan`, the smallest
+    constant delta meeting the budget, powers from the power model; the env's shields apply).
+    With ``schedule="optimal"`` (and the optimized power model) delta and both powers are then
+    re-chosen for that trajectory by the optimizer's re-allocation
+    (:func:`optimizer.reallocate.reallocate`: the env allocator's comm powers, the sensing-time
+    block's delta and water-filled sensing powers), kept only if that plan is feasible and
+    better. On the 20 held-out random scenarios of the set policy the schedule is worth about 5
+    points of the oracle over the env's latest-safe shield (docs/learning.md).
+
+    Attributes:
+        name: label in tables and plan files.
+        power: the power model (``"optimized"`` or ``"uniform"``).
+        rule: the ascent settings.
+        schedule: ``"optimal"`` (re-allocated) or ``"constant"`` (greedy's smallest constant delta).
+    """
+
+    name: str = "ascent"
+    power: str = "optimized"
+    rule: AscentRule = AscentRule()
+    schedule: str = "optimal"
+
+    def plan(self, scenario: Scenario) -> Plan:
+        from agents.heuristics import _plan
+
+        if self.schedule not in ("optimal", "constant"):
+            raise ValueError(f"schedule: expected 'optimal' or 'constant', got {self.schedule!r}")
+        flown = _plan(scenario, ascent_trajectory(scenario, self.rule), self.power, self.name)
+        if self.schedule == "constant" or self.power != "optimized":
+            return flown
+        from optimizer.reallocate import reallocate
+
+        alloc = reallocate(scenario, flown.trajectory, flown.comm_power)
+        ev = alloc.evaluation
+        if not alloc.ok or ev.violations or not ev.sum_rate > flown.evaluate().sum_rate:
+            return flown
+        return Plan(scenario, alloc.traj, alloc.delta, alloc.comm_power, alloc.sensing_power, self.name)

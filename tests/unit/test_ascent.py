@@ -1,0 +1,173 @@
+"""The one-step rate ascent (agents/ascent.py) and the set policy's residual over it."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from agents.ascent import AscentPolicy, AscentRule, ascent_next, ascent_trajectory, ascent_velocities
+from agents.heuristics import GreedyPolicy
+from agents.set_policy import (
+    ScenarioSampler,
+    SetLayout,
+    SetNet,
+    SetPolicy,
+    SetVecEnv,
+    check_set_env_options,
+    prior_actions,
+    set_demonstrations,
+)
+from coisac_env.errors import InputError
+from coisac_env.plan import Plan
+from coisac_env.scenario import get_scenario
+from coisac_env.sim import Simulator
+
+BASE = get_scenario("paper-1")
+SAMPLER = ScenarioSampler(BASE)
+
+
+@pytest.mark.parametrize("seed", [0, 3, 5, 8, 11])
+def test_trajectory_keeps_start_end_speed_and_separation(seed):
+    sc = SAMPLER.draw_seeded(seed)
+    traj = ascent_trajectory(sc)
+    np.testing.assert_array_equal(traj[0], sc.start_xy)
+    np.testing.assert_array_equal(traj[-1], sc.end_xy)
+    steps = np.linalg.norm(np.diff(traj, axis=0), axis=-1)
+    assert steps.max() <= sc.max_step_m * (1 + 1e-9)
+    gaps = [math.dist(traj[n, i], traj[n, j]) for n in range(sc.num_slots)
+            for i in range(sc.num_uavs) for j in range(i)]  # fmt: skip
+    assert min(gaps) >= sc.d_min_m * (1 - 1e-9)  # equal altitudes: horizontal distance is the 3-D one
+
+
+def _single_uav(bs):
+    return BASE.with_overrides(start_m=[[0.0, 0.0]], end_m=[[500.0, 0.0]], altitude_m=[80.0], bs_positions_m=bs)
+
+
+def test_one_uav_move_is_the_brute_force_argmax_of_the_closed_form_score():
+    # K = 1: no interference, each BS gives the UAV its whole budget, so
+    # log2(1 + gamma) = log2(1 + P Np beta0 sum_m 1 / (H^2 + ||q - v_m||^2) / sigma^2)
+    sc = _single_uav([[150.0, 60.0], [320.0, -90.0]])
+    rule = AscentRule(attraction=0.1)  # weak: the rate's pull toward the other BS wins
+    pos = np.array([[250.0, -60.0]])
+    got = ascent_next(sc, pos, 3, rule)
+    step = sc.max_step_m * (1 - 1e-6)
+    target = np.array(sc.bs_xy[0])  # the UAV's BS: the shorter detour start -> BS -> end
+    ang = np.linspace(0.0, 2 * np.pi, rule.directions, endpoint=False)
+    best, best_score = None, -np.inf
+    np_ = sc.array.num_elements
+    toward = [pos[0] + step * (p - pos[0]) / math.dist(p, pos[0]) for p in (target, np.array(sc.end_xy[0]))]
+    moves = [pos[0] + s * step * np.array([math.cos(a), math.sin(a)]) for s in rule.scales for a in ang]
+    for c in [*moves, pos[0], *toward]:  # headings x lengths, hovering, greedy's step, the step to the end
+        snr = sum(sc.p_comm_max_w * np_ * sc.beta0 / (80.0**2 + math.dist(c, v) ** 2) for v in sc.bs_xy)
+        score = math.log2(1 + snr / sc.noise_uav_w) - rule.attraction * math.dist(c, target) / step
+        if score > best_score:
+            best, best_score = c, score
+    np.testing.assert_allclose(got[0], best, atol=1e-9)
+    assert math.dist(best, sc.bs_xy[1]) < math.dist(pos[0], sc.bs_xy[1]) - 10.0  # toward the other BS
+
+
+def test_last_two_slots_go_to_the_end_and_stay():
+    sc = SAMPLER.draw_seeded(2)
+    pos = np.array(sc.end_xy) + 10.0
+    np.testing.assert_array_equal(ascent_next(sc, pos, sc.num_slots - 2), sc.end_xy)
+    np.testing.assert_array_equal(ascent_next(sc, pos, sc.num_slots - 1), pos)
+
+
+def test_ascent_beats_greedy_on_paper_1_and_is_feasible():
+    sc = BASE.with_overrides(mi_min_bits=60.0)
+    ascent, greedy = AscentPolicy().plan(sc).evaluate(), GreedyPolicy().plan(sc).evaluate()
+    assert not ascent.violations
+    assert ascent.sum_rate > 1.05 * greedy.sum_rate
+
+
+def test_velocities_of_a_simulator_are_the_rule_for_every_env():
+    sc = SAMPLER.draw_seeded(4)
+    sim = Simulator(sc, n_envs=2)
+    sim.step(np.zeros((2, sc.num_uavs, 2)) + np.array([5.0, 0.0]), np.zeros(2))
+    vel = ascent_velocities(sim)
+    for e in range(2):
+        want = (ascent_next(sc, sim.pos[e], int(sim.slot[e])) - sim.pos[e]) / sc.slot_s
+        np.testing.assert_allclose(vel[e], want, rtol=0, atol=1e-12)
+
+
+def _zero_residual_net():
+    net = SetNet()
+    with torch.no_grad():
+        net.head_v.weight.zero_()
+        net.head_v.bias.zero_()
+    return net.eval()
+
+
+def test_zero_residual_set_policy_flies_the_ascent_rule():
+    sc = SAMPLER.draw_seeded(6)
+    policy = SetPolicy(_zero_residual_net(), env_kwargs={"mi_shield": False, "prior": "ascent"})
+    plan, _ = policy.run_episode(sc)
+    np.testing.assert_allclose(plan.trajectory, ascent_trajectory(sc), rtol=0, atol=1e-9)
+
+
+def test_set_vec_env_adds_the_prior_to_the_actions():
+    sc = SAMPLER.draw_seeded(9)
+    env = SetVecEnv(1, sc, None, SetLayout(4, 4), mi_shield=False, prior="ascent")
+    env.reset()
+    start = env.sims[0].pos[0].copy()
+    env.step(np.zeros((1, 9)))
+    np.testing.assert_allclose(env.sims[0].pos[0], ascent_next(sc, start, 0), rtol=0, atol=1e-9)
+
+
+def test_cloning_targets_are_the_residual_over_the_prior():
+    sc = SAMPLER.draw_seeded(1)
+    plan = GreedyPolicy().plan(sc)
+    plan = Plan(plan.scenario, plan.trajectory, plan.delta, plan.comm_power, plan.sensing_power, "greedy")
+    layout = SetLayout(4, 4)
+    kw = {"mi_shield": True}
+    plain = set_demonstrations([plan], layout, kw, noisy_replays=1, noise=0.1, seed=3)
+    resid = set_demonstrations([plan], layout, {**kw, "prior": "ascent"}, noisy_replays=1, noise=0.1, seed=3)
+    np.testing.assert_array_equal(plain.obs, resid.obs)  # the same states: the executed actions are the plan's
+    base = prior_actions(Simulator(sc, mi_shield=True), "ascent", 4)[0]
+    np.testing.assert_allclose(plain.actions[0] - resid.actions[0], base, atol=1e-6)
+    assert np.abs(base).max() > 0.1
+
+
+def test_prior_option_is_checked():
+    with pytest.raises(InputError, match="prior"):
+        check_set_env_options({"prior": "nope"})
+    assert check_set_env_options({})["prior"] == "none"
+    with pytest.raises(InputError, match="prior"):
+        SetVecEnv(1, BASE, prior="nope")
+
+
+def test_prior_delta_is_the_paced_share_of_the_capacity():
+    from agents.set_policy import EFFICIENCY_POWER, PACE
+
+    sc = SAMPLER.draw_seeded(13)
+    sim = Simulator(sc, mi_shield=True)
+    for _ in range(6):
+        base = prior_actions(sim, "ascent", 4)[0]
+        need, cap, unit = sim.mi_remaining()[0], sim.capacity_bits()[0], sim.unit_mi_bits()[0]
+        left = sc.num_slots - int(sim.slot[0])
+        want = min(1.0, PACE * need / cap * (unit * left / cap) ** EFFICIENCY_POWER)
+        assert 0 < want < 1
+        assert 0.5 * (base[-1] + 1) == pytest.approx(want, rel=1e-12)
+        np.testing.assert_allclose(base[: 2 * sc.num_uavs].reshape(-1, 2) * sc.v_max_mps, ascent_velocities(sim)[0])
+        sim.step(ascent_velocities(sim), np.array([want]))
+    # the budget met: no sensing asked for
+    sim.mi_bits[:] = sc.mi_min_bits
+    assert prior_actions(sim, "ascent", 4)[0, -1] == -1.0
+
+
+def test_policy_reallocates_its_trajectory_and_is_named_in_the_registry():
+    from agents.registry import parse_policies
+
+    sc = SAMPLER.draw_seeded(15)
+    optimal, constant = AscentPolicy().plan(sc), AscentPolicy(schedule="constant").plan(sc)
+    np.testing.assert_array_equal(optimal.trajectory, constant.trajectory)  # the same flight
+    ev_o, ev_c = optimal.evaluate(), constant.evaluate()
+    assert not ev_o.violations and not ev_c.violations
+    assert ev_o.sum_rate > ev_c.sum_rate  # the sensing-time block beats the constant delta
+    assert np.ptp(optimal.delta) > 0.1 and np.ptp(constant.delta[:-1]) == 0
+    assert isinstance(parse_policies("ascent")["ascent"], AscentPolicy)
+    with pytest.raises(ValueError, match="schedule"):
+        AscentPolicy(schedule="nope").plan(sc)
