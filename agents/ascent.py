@@ -157,8 +157,13 @@ def ascent_next(sc: Scenario, pos: np.ndarray, slot: int, rule: AscentRule = Asc
         gains = channel_gains(states[:, None], sc)[:, 0]  # (S, M, K, K)
         return ascend_comm_power(gains, p_max, noise, eta0[None], iterations=int(rule.iterations))[1]
 
+    seen: list[np.ndarray | None] = [None] * k  # the others' positions when UAV i last chose
     for _ in range(int(rule.passes)):
         for i in range(k):
+            others = np.delete(nxt, i, axis=0)
+            if seen[i] is not None and np.array_equal(seen[i], others):
+                continue  # the same others: the same choice (its candidates are a subset of last time's)
+            seen[i] = others
             cand, fine = candidates(i)
             if fine:
                 states = np.repeat(nxt[None], len(cand), axis=0)

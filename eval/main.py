@@ -209,7 +209,7 @@ def demo_main(args: argparse.Namespace | Sequence[str] | None = None) -> tuple[l
     ns = argparse.Namespace(
         scenario=args.scenario, set=args.set, mi_min=args.mi_min, aosca_opt=[f"{k}={json.dumps(v)}" for k, v in
         options.items()], cache=cache, no_figures=args.no_figures, no_bound=args.no_bound,
-        policies=f"ppo={args.run}/model.zip,aosca,greedy,straight", episodes=args.episodes, out=str(out),
+        policies=f"ppo={args.run}/model.zip,aosca,ascent,greedy,straight", episodes=args.episodes, out=str(out),
         randomize=False, seeds="", spread=50.0, randomize_bs=False,
     )  # fmt: skip
     return compare_main(ns)

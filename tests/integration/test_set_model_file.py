@@ -111,6 +111,7 @@ def test_timesteps_zero_clones_only_and_needs_pretrain(run, tmp_path, capsys):
 
 
 def test_heldout_scores_against_cached_oracles_of_the_held_out_seeds(run, tmp_path):
+    from agents.ascent import AscentPolicy
     from agents.set_policy import HELDOUT_SEED0
     from bench.set_heldout import heldout_rows, markdown
     from coisac_env.errors import InputError
@@ -129,6 +130,20 @@ def test_heldout_scores_against_cached_oracles_of_the_held_out_seeds(run, tmp_pa
         assert r["oracle_share"] == pytest.approx(r["sum_rate"] / refs[r["seed"]])
         assert r["decision_cpu_ms_per_slot"] > 0
     assert markdown(rows).count("\n") == 3
+    # with a second folder the reference is the stronger plan of each seed
+    second = tmp_path / "second"
+    second.mkdir()
+    other = {}
+    for seed in refs:
+        plan = AscentPolicy().plan(sampler.draw_seeded(seed))
+        write_plan(second / f"oracle-{seed}.json", plan)
+        other[seed] = plan.evaluate().sum_rate
+    for row in heldout_rows(out / "model.zip", 2, [tmp_path, second]):
+        seed = row["seed"]
+        assert row["oracle"] == pytest.approx(max(refs[seed], other[seed])) and row["ascent"] == pytest.approx(
+            other[seed]
+        )
+        assert row["oracle_dir"] == str(second if other[seed] > refs[seed] else tmp_path)
     # an oracle file of another scenario is refused
     first = (tmp_path / f"oracle-{HELDOUT_SEED0}.json").read_bytes()
     (tmp_path / f"oracle-{HELDOUT_SEED0 + 1}.json").write_bytes(first)

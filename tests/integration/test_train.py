@@ -128,7 +128,7 @@ def test_demo_runs_end_to_end_on_a_tiny_budget(tmp_path, monkeypatch, capsys):
             "--cache", str(tmp_path / "cache"), "--out", str(out), "--run", str(run_dir)]  # fmt: skip
     summary, rows = demo_main(argv)
     text = capsys.readouterr().out
-    assert [r["policy"] for r in summary] == ["ppo", "aosca", "greedy", "straight"]
+    assert [r["policy"] for r in summary] == ["ppo", "aosca", "ascent", "greedy", "straight"]
     assert "/aosca" in text and (out / "compare_paper-1.png").is_file() and (out / "aosca.json").is_file()
     assert (run_dir / "model.zip").is_file() and (run_dir / "learning_curve.png").is_file()
     with open(run_dir / "progress.csv") as fh:

@@ -171,3 +171,15 @@ def test_policy_reallocates_its_trajectory_and_is_named_in_the_registry():
     assert isinstance(parse_policies("ascent")["ascent"], AscentPolicy)
     with pytest.raises(ValueError, match="schedule"):
         AscentPolicy(schedule="nope").plan(sc)
+
+
+def test_set_oracles_writes_ascent_plans_of_the_seeded_scenarios(tmp_path):
+    from bench.set_oracles import main
+    from coisac_env.plan import read_plan
+
+    assert main(["5", "7", "--teacher", "ascent", "--out", str(tmp_path)]) == 0
+    for seed in (5, 7):
+        plan = read_plan(tmp_path / f"ascent-{seed}.json")
+        assert plan.scenario == SAMPLER.draw_seeded(seed) and plan.scheme == "ascent"
+        assert not plan.evaluate().violations
+    assert not list(tmp_path.glob("oracle-*.json"))
