@@ -64,6 +64,12 @@ class AscentRule:
             check avoids come in the last slots, when the end points pin the UAVs to those
             paths (the env's separation shield keeps D_min in any case; the check only keeps
             the rule from proposing what the shield would undo).
+        refine: after the best candidate, try the two headings halfway to its neighbours (at its
+            length and half of it). On the 50 training-side scenarios of
+            :data:`agents.set_policy.PACE` (the set policy's prior alone, shares of their AO-SCA
+            plans, CPU per decision on a quiet core at K = 4): off 99.3 %, 1.6 ms; on 100.5 %,
+            2.1 ms; on with one sweep (``passes=1``) 99.5 %, 1.4 ms. Off by default: the issue's
+            1 ms per decision is missed either way, and the held-out figures were measured off.
     """
 
     attraction: float = 4.0
@@ -72,6 +78,7 @@ class AscentRule:
     passes: int = 2
     iterations: int = 4
     lookahead: int = 8
+    refine: bool = False
 
     def moves(self, step: float) -> np.ndarray:
         """(C, 2) candidate displacements, metres (hovering last)."""
@@ -131,14 +138,21 @@ def ascent_next(sc: Scenario, pos: np.ndarray, slot: int, rule: AscentRule = Asc
     eta0 = optimize_comm_power(channel_gains(nxt[None, None], sc)[:, 0], p_max, noise)[0][0]  # (M, K)
     d2 = sc.d_min_m**2 * (1 + _MARGIN)
 
-    def candidates(i: int) -> tuple[np.ndarray, bool]:
+    def candidates(i: int, extra: np.ndarray | None = None) -> tuple[np.ndarray, bool]:
         """UAV i's candidates that keep its end reachable and D_min from the others' guesses, now
         and along the straight-to-end backups from here (the env's separation shield keeps that
-        invariant; a move that breaks it would be overridden later); else (the least close, False)."""
-        cand = np.concatenate([pos[i] + moves, nxt[i][None], straight[i][None]])
+        invariant; a move that breaks it would be overridden later); else (the least close, False).
+        ``extra``: other positions to filter instead (none of them kept: ([], False))."""
+        if extra is None:
+            cand = np.concatenate([pos[i] + moves, nxt[i][None], straight[i][None]])
+        else:
+            cand = extra
         gap = cand - end[i]
         inside = np.einsum("cx,cx->c", gap, gap) <= (reach * (1 + 1e-12)) ** 2
-        inside[-1] = True  # the straight step: the best a UAV can do for its end point
+        if extra is None:
+            inside[-1] = True  # the straight step: the best a UAV can do for its end point
+        elif not inside.any():
+            return cand[:0], False
         cand = cand[inside]
         rel = _backup(cand, end[i], step, ahead)[:, None] - backups[None]  # (C, K, T, 2)
         dist2 = np.einsum("cktx,cktx->ckt", rel, rel).min(axis=-1) + (alt[i] - alt) ** 2
@@ -146,7 +160,7 @@ def ascent_next(sc: Scenario, pos: np.ndarray, slot: int, rule: AscentRule = Asc
         closest = dist2.min(axis=1)
         ok = closest >= d2
         if not ok.any():
-            return cand[int(np.argmax(closest))][None], False
+            return (cand[int(np.argmax(closest))][None] if extra is None else cand[:0]), False
         return cand[ok], True
 
     def scores(i: int, cand: np.ndarray, rate: np.ndarray) -> np.ndarray:
@@ -157,6 +171,13 @@ def ascent_next(sc: Scenario, pos: np.ndarray, slot: int, rule: AscentRule = Asc
         gains = channel_gains(states[:, None], sc)[:, 0]  # (S, M, K, K)
         return ascend_comm_power(gains, p_max, noise, eta0[None], iterations=int(rule.iterations))[1]
 
+    def best_of(i: int, cand: np.ndarray) -> np.ndarray:
+        states = np.repeat(nxt[None], len(cand), axis=0)
+        states[:, i] = cand
+        sc_ = scores(i, cand, rates(states))
+        j = int(np.argmax(sc_))
+        return cand[j], float(sc_[j])
+
     seen: list[np.ndarray | None] = [None] * k  # the others' positions when UAV i last chose
     for _ in range(int(rule.passes)):
         for i in range(k):
@@ -165,10 +186,23 @@ def ascent_next(sc: Scenario, pos: np.ndarray, slot: int, rule: AscentRule = Asc
                 continue  # the same others: the same choice (its candidates are a subset of last time's)
             seen[i] = others
             cand, fine = candidates(i)
-            if fine:
-                states = np.repeat(nxt[None], len(cand), axis=0)
-                states[:, i] = cand
-                cand = cand[int(np.argmax(scores(i, cand, rates(states))))][None]
+            if fine and rule.refine:
+                best, value = best_of(i, cand)
+                # then the headings between the best one and its neighbours, at its length and half of it
+                off = best - pos[i]
+                length = float(np.hypot(*off))
+                if length > 0:
+                    ang = np.arctan2(off[1], off[0]) + np.array([-0.5, 0.5]) * (2 * np.pi / rule.directions)
+                    units = np.stack([np.cos(ang), np.sin(ang)], -1)
+                    fine_moves = np.concatenate([units * length, units * 0.5 * length])
+                    more, ok = candidates(i, pos[i] + fine_moves)
+                    if ok:
+                        best2, value2 = best_of(i, more)
+                        if value2 > value:
+                            best = best2
+                cand = best[None]
+            elif fine:
+                cand = best_of(i, cand)[0][None]
             nxt[i] = cand[0]
             backups[i] = _backup(nxt[i], end[i], step, ahead)
     return nxt

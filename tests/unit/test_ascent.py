@@ -29,10 +29,10 @@ BASE = get_scenario("paper-1")
 SAMPLER = ScenarioSampler(BASE)
 
 
-@pytest.mark.parametrize("seed", [0, 3, 5, 8, 11])
-def test_trajectory_keeps_start_end_speed_and_separation(seed):
+@pytest.mark.parametrize(("seed", "refine"), [(0, False), (3, False), (5, False), (8, True), (11, True)])
+def test_trajectory_keeps_start_end_speed_and_separation(seed, refine):
     sc = SAMPLER.draw_seeded(seed)
-    traj = ascent_trajectory(sc)
+    traj = ascent_trajectory(sc, AscentRule(refine=refine))
     np.testing.assert_array_equal(traj[0], sc.start_xy)
     np.testing.assert_array_equal(traj[-1], sc.end_xy)
     steps = np.linalg.norm(np.diff(traj, axis=0), axis=-1)
