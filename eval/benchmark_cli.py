@@ -47,7 +47,13 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--suite", default="paper",
                    help="paper (the issue's suite), quick (paper-1 R60 only) or tight (paper-2 R150 only)")  # fmt: skip
     p.add_argument("--cases", default="", metavar="A,B", help="keep only these cases of the suite (default: all)")
-    p.add_argument("--policies", default="ppo,mappo", metavar="ALGO,...", help="learned algorithms to train")
+    p.add_argument(
+        "--policies",
+        default="ppo,mappo",
+        metavar="ALGO,...",
+        help="learned algorithms to train (coisac train --algo names, each also as NAME+bc; set: the "
+        "transferable set policy over the ascent prior)",
+    )
     p.add_argument("--seeds", type=int, default=5, help="training seeds per case and policy")
     p.add_argument("--timesteps", type=int, default=150_000, help="env steps per training run")
     p.add_argument("--max-minutes", type=float, default=0.0, help="wall-time cap per training run (0: none)")

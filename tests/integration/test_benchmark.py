@@ -165,3 +165,20 @@ def test_bc_policy_is_pretrained_on_the_cases_oracle_plan(tiny_suite, tmp_path):
     assert bc and [r["policy"] for r in summary][-1] == "ppo+bc"
     with pytest.raises(InputError, match="--policies"):
         B.BenchmarkConfig(policies=("ppo+xx",))
+
+
+def test_the_set_policy_trains_on_random_missions_and_is_tested_on_every_case(tiny_suite, tmp_path):
+    cfg = B.BenchmarkConfig(suite=tiny_suite, policies=("set",), seeds=1, timesteps=128, n_envs=2, search="none")
+    out = tmp_path / "bench"
+    summary, runs = B.run_benchmark(cfg, out, progress=False)
+    rows = [r for r in runs if r["policy"] == "set"]
+    assert {r["case"] for r in rows} == {"tiny", "tiny-rand"} and len(rows) == 3  # 1 + 2 test layouts
+    for case in ("tiny", "tiny-rand"):
+        saved = json.loads((out / "runs" / case / "set-s0" / "config.json").read_text())
+        assert saved["arch"] == "set" and saved["env_kwargs"]["prior"] == "ascent"
+        assert saved["env_kwargs"]["randomize"]["k"] == [2, 3, 4]
+    for r in rows:  # the numbers are the saved episode plans'
+        ev = read_plan(out / f"plans/{r['case']}/{r['scenario']}/set-s0.json").evaluate()
+        assert r["sum_rate"] == pytest.approx(ev.sum_rate, rel=1e-12) and r["budget_met"]
+    with pytest.raises(InputError, match="set"):
+        B.BenchmarkConfig(policies=("set+bc",))
