@@ -24,11 +24,12 @@ start and end points and budget are redrawn at every reset (:class:`ScenarioSamp
 ``--env-opt randomize={"k": [2, 3, 4], "m": [2, 3, 4]}``); :class:`SetPolicy` runs a trained
 network on any scenario (``run_episode``), unpadded.
 
-With ``prior="ascent"`` (``--env-opt prior=ascent``) the network is a residual: the velocity a
-UAV flies is the one-step rate ascent's (:mod:`agents.ascent`, a state-feedback rule computed
-from the same state) plus the network's output, clipped to V_max; cloning then fits the plan's
-tracking velocity minus the prior's. With zero output the policy flies the ascent rule, its
-delta still the network's vote under the MI shield.
+With ``prior="ascent"`` (``--env-opt prior=ascent``) the network is a residual over
+:func:`prior_actions`: the velocity a UAV flies is the one-step rate ascent's
+(:mod:`agents.ascent`, a state-feedback rule computed from the same state) plus the network's
+output, clipped to V_max, and delta is a capacity-paced rule's plus the network's vote; cloning
+then fits the plan's tracking velocity and delta minus the prior's. Both heads start at zero,
+so an untrained network is the prior itself, under the env's shields.
 """
 
 from __future__ import annotations
@@ -446,7 +447,7 @@ class SetVecEnv(VecEnv):
         sampler: a :class:`ScenarioSampler` or None.
         layout: the padding (K and M of every scenario must fit).
         mi_shield, power: as for the envs; separation_penalty, mi_penalty: reward weights.
-        prior: the motion prior the actions' velocities are added to (:data:`PRIORS`).
+        prior: the prior the actions (velocities and delta) are added to (:data:`PRIORS`).
     """
 
     def __init__(self, n_envs: int, scenario: Scenario, sampler: ScenarioSampler | None = None,
