@@ -67,9 +67,10 @@ class AscentRule:
         refine: after the best candidate, try the two headings halfway to its neighbours (at its
             length and half of it). On the 50 training-side scenarios of
             :data:`agents.set_policy.PACE` (the set policy's prior alone, shares of their AO-SCA
-            plans, CPU per decision on a quiet core at K = 4): off 99.3 %, 1.6 ms; on 100.5 %,
-            2.1 ms; on with one sweep (``passes=1``) 99.5 %, 1.4 ms. Off by default: the issue's
-            1 ms per decision is missed either way, and the held-out figures were measured off.
+            plans; CPU per decision at K = 4, one other job on the second core): off 99.3 %,
+            1.6 ms; on 100.5 %, 2.1 ms; on with one sweep (``passes=1``) 99.5 %, 1.4 ms. Off by
+            default: 1 ms per decision is missed either way, and the held-out figures were
+            measured off.
     """
 
     attraction: float = 4.0
