@@ -347,9 +347,8 @@ class Simulator:
         self._waypoints = np.zeros((e, len(self.BACKUPS), k, 2))
         self._waypoints_due = np.ones(e, dtype=bool)  # set on first use after a reset (_backup_paths)
         self._best_backup = np.full(e, self.BACKUPS.index("visit"))
-        # the latest-safe shield's backup MI from the next positions, kept for capacity_bits()
-        self._backup_next = np.full(e, np.nan)
-        self._backup_here = np.full(e, np.nan)
+        # capacity_bits() of the current positions, as the latest-safe shield's last step found it (NaN: not known)
+        self._capacity = np.full(e, np.nan)
         # the uniform sensing powers at delta = 1 (M, B) W, as uniform_sensing_power gives them
         self._unit_power = np.ascontiguousarray(uniform_sensing_power(np.ones(1), scenario)[0])
         self._unit_memo: dict[bytes, float] = {}  # (positions, BS layout) bytes -> unit MI, bits
@@ -393,7 +392,7 @@ class Simulator:
         self.last_delta[idx] = 0.0
         self._channel_reset(idx, rngs)
         self._waypoints_due[idx] = True  # the backup waypoints follow on first use
-        self._backup_here[idx] = np.nan
+        self._capacity[idx] = np.nan
         # history_* rows are not cleared: slots >= slot hold an earlier episode's values
 
     def mi_remaining(self) -> np.ndarray:
@@ -502,12 +501,12 @@ class Simulator:
             where: optional (E,) bool: only these environments (the others are NaN).
         """
         want = np.ones(self.n_envs, dtype=bool) if where is None else np.asarray(where, dtype=bool)
-        out = np.where(want, self._backup_here, np.nan)
+        out = np.where(want, self._capacity, np.nan)
         over = want & (self.slot >= self.num_slots)
         out[over] = 0.0
         miss = np.flatnonzero(want & ~over & ~np.isfinite(out))
         if len(miss):
-            out[miss] = self._backup_mi(miss, self.pos[miss], self.slot[miss])[0].max(axis=1)
+            out[miss] = self._best_backup_bits(miss)
         return out
 
     def mi_backup_bits(self) -> np.ndarray:
@@ -518,8 +517,12 @@ class Simulator:
         unresolved separation; see :meth:`step`)."""
         envs = np.flatnonzero(self.slot < self.num_slots)
         out = np.zeros(self.n_envs)
-        out[envs] = self._backup_mi(envs, self.pos[envs], self.slot[envs])[0].max(axis=1)
+        out[envs] = self._best_backup_bits(envs)
         return out
+
+    def _best_backup_bits(self, envs: np.ndarray) -> np.ndarray:
+        """(I,) the best backup rule's bits from the current positions and slots of ``envs``."""
+        return self._backup_mi(envs, self.pos[envs], self.slot[envs])[0].max(axis=1)
 
     # --- powers --------------------------------------------------------------------------
     def _sensing(self, coef, delta, out=None):
@@ -686,7 +689,7 @@ class Simulator:
         self.last_delta = out_delta
         self.pos = nxt
         self.slot = new_slot
-        self._backup_here[:] = np.nan  # no MI shield on this path: capacity_bits() computes
+        self._capacity[:] = np.nan  # no MI shield on this path: capacity_bits() computes
         return SlotResult(n, rate, sum_rate, mi, out_delta, np.zeros(e), shield_m, separation, done, shortfall)
 
     # --- one slot ------------------------------------------------------------------------
@@ -790,6 +793,7 @@ class Simulator:
                 self._hreq, self.separation_shield, self.SEPARATION_SWEEPS, nxt, shield_m,
             )  # fmt: skip
         raised = np.zeros(self.n_envs)
+        capacity = np.full(self.n_envs, np.nan)  # what the latest-safe shield finds from the next positions
         if self.replay is not None:
             comm = self.replay.comm_power[n]
             sense = self._replay_sense[n]
@@ -811,7 +815,7 @@ class Simulator:
                     mu1 = slot_mi(sensing_sinr(coef, unif1), ones)
                     sense1 = np.where((mu1 > m1)[:, None, None], unif1, sense1)
                     m1 = np.maximum(m1, mu1)
-                    need, nxt, shield_m = self._latest_safe_need(n, remaining, m1, nxt, shield_m)
+                    need, nxt, shield_m, capacity = self._latest_safe_need(n, remaining, m1, nxt, shield_m)
                 req = np.where(m1 > 0, np.minimum(need / np.maximum(m1, 1e-300), 1.0), np.where(need > 0, 1.0, 0.0))
                 new = np.maximum(delta, req)
                 raised = new - delta
@@ -851,7 +855,7 @@ class Simulator:
         # separation at slot n
         separation = np.empty(self.n_envs)
         _kernels.separation_shortfall(self.pos, self._altitudes, sc.d_min_m, separation)
-        self._backup_here = self._backup_next.copy()  # capacity_bits() of the new positions
+        self._capacity = capacity  # capacity_bits() of the new positions
         self.pos = nxt
         self.slot = n + 1
         done = self.slot >= self.num_slots
@@ -871,27 +875,28 @@ class Simulator:
 
     def _latest_safe_need(
         self, n: np.ndarray, remaining: np.ndarray, m1: np.ndarray, nxt: np.ndarray, shield_m: np.ndarray
-    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """The latest-safe MI shield's need (E,) bits for slot n, and the next positions
-        (E, K, 2) and shield distances (E,), overridden by the best backup where the proposed
-        motion cannot keep the budget reachable (see :meth:`step`)."""
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """The latest-safe MI shield's need (E,) bits for slot n, the next positions (E, K, 2)
+        and shield distances (E,), overridden by the best backup where the proposed motion cannot
+        keep the budget reachable (see :meth:`step`), and the bits (E,) the backup it judged by
+        collects from those positions (NaN where it judged none: budget met, last slot)."""
         need = remaining.copy()
-        self._backup_next[:] = np.nan
+        capacity = np.full(self.n_envs, np.nan)
         envs = np.flatnonzero((n < self.num_slots - 1) & (remaining > 0))
         if len(envs) == 0:
-            return need, nxt, shield_m
+            return need, nxt, shield_m, capacity
         keep = 1.0 - self.MI_SHIELD_MARGIN
         # the backup that was best last time first: when it covers the budget, need = 0 whatever
         # the others give (the same need as from all of them, at a third of the cost)
         one, _ = self._backup_mi(envs, nxt[envs], n[envs] + 1, only=self._best_backup[envs])
         need[envs] = np.maximum(remaining[envs] - keep * one[:, 0], 0.0)
-        self._backup_next[envs] = one[:, 0]
+        capacity[envs] = one[:, 0]
         short = envs[need[envs] > 0]
         if len(short):
             later, _ = self._backup_mi(short, nxt[short], n[short] + 1)
             need[short] = np.maximum(remaining[short] - keep * later.max(axis=1), 0.0)
             self._best_backup[short] = np.argmax(later, axis=1)
-            self._backup_next[short] = later.max(axis=1)
+            capacity[short] = later.max(axis=1)
         stuck = envs[need[envs] > m1[envs]]
         if len(stuck):
             nxt, shield_m = nxt.copy(), shield_m.copy()
@@ -902,9 +907,9 @@ class Simulator:
             step_to = paths[np.arange(len(stuck)), best, n[stuck] + 1]
             shield_m[stuck] += np.linalg.norm(step_to - nxt[stuck], axis=-1).sum(axis=-1)
             nxt[stuck] = step_to
-            need[stuck] = np.maximum(remaining[stuck] - keep * (own[np.arange(len(stuck)), best] - here), 0.0)
-            self._backup_next[stuck] = own[np.arange(len(stuck)), best] - here
-        return need, nxt, shield_m
+            capacity[stuck] = own[np.arange(len(stuck)), best] - here
+            need[stuck] = np.maximum(remaining[stuck] - keep * capacity[stuck], 0.0)
+        return need, nxt, shield_m, capacity
 
     # --- channel realizations (scenario.channel; docs/channels.md, "In the environments") ---
     def _channel_init(self, redraw: str) -> None:
