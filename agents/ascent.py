@@ -139,30 +139,19 @@ def ascent_next(sc: Scenario, pos: np.ndarray, slot: int, rule: AscentRule = Asc
     eta0 = optimize_comm_power(channel_gains(nxt[None, None], sc)[:, 0], p_max, noise)[0][0]  # (M, K)
     d2 = sc.d_min_m**2 * (1 + _MARGIN)
 
-    def candidates(i: int, extra: np.ndarray | None = None) -> tuple[np.ndarray, bool]:
-        """UAV i's candidates that keep its end reachable and D_min from the others' guesses, now
-        and along the straight-to-end backups from here (the env's separation shield keeps that
-        invariant; a move that breaks it would be overridden later); else (the least close, False).
-        ``extra``: other positions to filter instead (none of them kept: ([], False))."""
-        if extra is None:
-            cand = np.concatenate([pos[i] + moves, nxt[i][None], straight[i][None]])
-        else:
-            cand = extra
+    def admissible(i: int, cand: np.ndarray, keep_last: bool = False) -> tuple[np.ndarray, np.ndarray]:
+        """UAV i's positions ``cand`` that keep its end reachable (``keep_last``: the last one in
+        any case), and of those the closest squared 3-D distance to the others' choices, now and
+        along the straight-to-end backups from here (the env's separation shield keeps D_min
+        there; a move that breaks it would be overridden later)."""
         gap = cand - end[i]
         inside = np.einsum("cx,cx->c", gap, gap) <= (reach * (1 + 1e-12)) ** 2
-        if extra is None:
-            inside[-1] = True  # the straight step: the best a UAV can do for its end point
-        elif not inside.any():
-            return cand[:0], False
+        inside[-1] |= keep_last
         cand = cand[inside]
         rel = _backup(cand, end[i], step, ahead)[:, None] - backups[None]  # (C, K, T, 2)
         dist2 = np.einsum("cktx,cktx->ckt", rel, rel).min(axis=-1) + (alt[i] - alt) ** 2
         dist2[:, i] = np.inf
-        closest = dist2.min(axis=1)
-        ok = closest >= d2
-        if not ok.any():
-            return (cand[int(np.argmax(closest))][None] if extra is None else cand[:0]), False
-        return cand[ok], True
+        return cand, dist2.min(axis=1)
 
     def scores(i: int, cand: np.ndarray, rate: np.ndarray) -> np.ndarray:
         to_tgt = cand - tgt[i]
@@ -172,12 +161,26 @@ def ascent_next(sc: Scenario, pos: np.ndarray, slot: int, rule: AscentRule = Asc
         gains = channel_gains(states[:, None], sc)[:, 0]  # (S, M, K, K)
         return ascend_comm_power(gains, p_max, noise, eta0[None], iterations=int(rule.iterations))[1]
 
-    def best_of(i: int, cand: np.ndarray) -> np.ndarray:
+    def best_of(i: int, cand: np.ndarray) -> tuple[np.ndarray, float]:
         states = np.repeat(nxt[None], len(cand), axis=0)
         states[:, i] = cand
         sc_ = scores(i, cand, rates(states))
         j = int(np.argmax(sc_))
         return cand[j], float(sc_[j])
+
+    def refined(i: int, best: np.ndarray, value: float) -> np.ndarray:
+        """``best`` or, if one scores higher, one of the headings halfway to its neighbours (at its length and half)."""
+        off = best - pos[i]
+        length = float(np.hypot(*off))
+        if length == 0:
+            return best
+        ang = np.arctan2(off[1], off[0]) + np.array([-0.5, 0.5]) * (2 * np.pi / rule.directions)
+        units = np.stack([np.cos(ang), np.sin(ang)], -1)
+        more, closest = admissible(i, pos[i] + np.concatenate([units * length, units * 0.5 * length]))
+        if not (closest >= d2).any():
+            return best
+        other, other_value = best_of(i, more[closest >= d2])
+        return other if other_value > value else best
 
     seen: list[np.ndarray | None] = [None] * k  # the others' positions when UAV i last chose
     for _ in range(int(rule.passes)):
@@ -186,25 +189,16 @@ def ascent_next(sc: Scenario, pos: np.ndarray, slot: int, rule: AscentRule = Asc
             if seen[i] is not None and np.array_equal(seen[i], others):
                 continue  # the same others: the same choice (its candidates are a subset of last time's)
             seen[i] = others
-            cand, fine = candidates(i)
-            if fine and rule.refine:
-                best, value = best_of(i, cand)
-                # then the headings between the best one and its neighbours, at its length and half of it
-                off = best - pos[i]
-                length = float(np.hypot(*off))
-                if length > 0:
-                    ang = np.arctan2(off[1], off[0]) + np.array([-0.5, 0.5]) * (2 * np.pi / rule.directions)
-                    units = np.stack([np.cos(ang), np.sin(ang)], -1)
-                    fine_moves = np.concatenate([units * length, units * 0.5 * length])
-                    more, ok = candidates(i, pos[i] + fine_moves)
-                    if ok:
-                        best2, value2 = best_of(i, more)
-                        if value2 > value:
-                            best = best2
-                cand = best[None]
-            elif fine:
-                cand = best_of(i, cand)[0][None]
-            nxt[i] = cand[0]
+            # the straight step (last) is the best a UAV can do for its end point: always a candidate
+            cand, closest = admissible(i, np.concatenate([pos[i] + moves, nxt[i][None], straight[i][None]]), True)
+            ok = closest >= d2
+            if not ok.any():  # no candidate keeps D_min: the one that comes least close
+                best = cand[int(np.argmax(closest))]
+            else:
+                best, value = best_of(i, cand[ok])
+                if rule.refine:
+                    best = refined(i, best, value)
+            nxt[i] = best
             backups[i] = _backup(nxt[i], end[i], step, ahead)
     return nxt
 
