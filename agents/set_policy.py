@@ -75,6 +75,7 @@ __all__ = [
     "randomize_sampler",
     "set_training_env",
     "PRIORS",
+    "check_prior",
     "prior_actions",
 ]
 
@@ -101,6 +102,13 @@ PRIORS = ("none", "ascent")
 PACE, EFFICIENCY_POWER = 0.5, 2.0
 
 
+def check_prior(prior: Any) -> str:
+    """``prior`` if it is one of :data:`PRIORS`, else :class:`InputError` naming the option and the value."""
+    if prior not in PRIORS:
+        raise InputError(f"prior: expected one of {', '.join(PRIORS)}, got {prior!r}")
+    return prior
+
+
 def prior_actions(sim: Simulator, prior: str, k_max: int) -> np.ndarray | None:
     """The prior's padded actions (E, 2 k_max + 1) for every environment of ``sim`` in action
     units (velocity / V_max; delta's action 2 delta - 1 last); None for ``prior="none"``.
@@ -114,10 +122,8 @@ def prior_actions(sim: Simulator, prior: str, k_max: int) -> np.ndarray | None:
     is cheap (near the BSs), instead of all at the end (the latest-safe shield alone) or all at
     the start (pacing by time). The latest-safe shield still raises delta where needed.
     """
-    if prior == "none":
+    if check_prior(prior) == "none":
         return None
-    if prior != "ascent":
-        raise InputError(f"prior: expected one of {PRIORS}, got {prior!r}")
     from agents.ascent import ascent_velocities
 
     k = sim.scenario.num_uavs
@@ -398,9 +404,7 @@ def check_set_env_options(options: Mapping[str, Any]) -> dict[str, Any]:
 
     opts = dict(options)
     rnd = opts.pop("randomize", False)
-    prior = opts.pop("prior", "none")
-    if prior not in PRIORS:
-        raise InputError(f"prior: expected one of {', '.join(PRIORS)}, got {prior!r}")
+    prior = check_prior(opts.pop("prior", "none"))
     check_env_options({k: v for k, v in opts.items()})
     opts["prior"] = prior
     if rnd is False or rnd is None:
@@ -453,9 +457,7 @@ class SetVecEnv(VecEnv):
     def __init__(self, n_envs: int, scenario: Scenario, sampler: ScenarioSampler | None = None,
                  layout: SetLayout | None = None, mi_shield: bool | str = True, power: str = "optimized",
                  separation_penalty: float = 1.0, mi_penalty: float = 50.0, prior: str = "none") -> None:  # fmt: skip
-        if prior not in PRIORS:
-            raise InputError(f"prior: expected one of {PRIORS}, got {prior!r}")
-        self.prior = prior
+        self.prior = check_prior(prior)
         self.layout = layout or SetLayout()
         self.render_mode = None
         super().__init__(n_envs, self.layout.observation_space(), self.layout.action_space())

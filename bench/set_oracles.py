@@ -63,11 +63,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         t = time.time()
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", RuntimeWarning)
-            if args.teacher == "ascent":
-                plan = AscentPolicy().plan(sc)
-            else:
-                res = optimizer.solve(sc, search=args.search)
-                plan = res.plan
+            res = None if args.teacher == "ascent" else optimizer.solve(sc, search=args.search)
+            plan = AscentPolicy().plan(sc) if res is None else res.plan  # the heuristic always has a plan
         if plan is None:
             print(f"{seed}: K={sc.num_uavs} M={sc.num_bs}: {res.status}", flush=True)
             continue
