@@ -33,6 +33,7 @@ policy corrects (:mod:`agents.set_policy`, ``prior="ascent"``).
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import lru_cache
 
 import numpy as np
 
@@ -103,14 +104,17 @@ def _backup(start: np.ndarray, end: np.ndarray, step: float, moves: int) -> np.n
     return start[..., None, :] + done[..., None] * gap[..., None, :]
 
 
+@lru_cache(maxsize=64)
 def _targets(sc: Scenario) -> np.ndarray:
-    """(K, 2) each UAV's target: its BS of :func:`_assign_bs`, or its end point if it has none."""
+    """(K, 2) each UAV's target, read-only: its BS of :func:`_assign_bs`, or its end point if it
+    has none (cached: a policy asks at every decision, the assignment tries every permutation)."""
     assign = _assign_bs(sc)
-    return np.array([sc.end_xy[i] if a is None else sc.bs_xy[a] for i, a in enumerate(assign)])
+    out = np.array([sc.end_xy[i] if a is None else sc.bs_xy[a] for i, a in enumerate(assign)])
+    out.setflags(write=False)
+    return out
 
 
-def ascent_next(sc: Scenario, pos: np.ndarray, slot: int, rule: AscentRule = AscentRule(),
-                targets: np.ndarray | None = None) -> np.ndarray:  # fmt: skip
+def ascent_next(sc: Scenario, pos: np.ndarray, slot: int, rule: AscentRule = AscentRule()) -> np.ndarray:
     """The rule's next positions (K, 2) metres from ``pos`` (K, 2) at slot ``slot`` (0-based).
 
     On the second-to-last slot the UAVs go to their end points; on the last they stay.
@@ -124,7 +128,7 @@ def ascent_next(sc: Scenario, pos: np.ndarray, slot: int, rule: AscentRule = Asc
     step = sc.max_step_m * (1 - _MARGIN)
     left = n_slots - 2 - slot  # moves after this one
     reach = left * step  # what they can still cover
-    tgt = _targets(sc) if targets is None else targets
+    tgt = _targets(sc)
     end = sc.end_xy
     straight = _toward(pos, end, step)  # the step to the end point: always keeps it reachable
     nxt = _toward(pos, tgt, step)  # greedy's move toward the target, where it keeps the end reachable
@@ -208,11 +212,10 @@ def ascent_velocities(sim, rule: AscentRule = AscentRule()) -> np.ndarray:
     (environments whose episode is over get zeros)."""
     sc = sim.scenario
     out = np.zeros_like(sim.pos)
-    tgt = _targets(sc)
     for e in range(sim.n_envs):
         n = int(sim.slot[e])
         if n < sim.num_slots - 1:
-            out[e] = (ascent_next(sc, sim.pos[e], n, rule, tgt) - sim.pos[e]) / sc.slot_s
+            out[e] = (ascent_next(sc, sim.pos[e], n, rule) - sim.pos[e]) / sc.slot_s
     return out
 
 
@@ -220,9 +223,8 @@ def ascent_trajectory(sc: Scenario, rule: AscentRule = AscentRule()) -> np.ndarr
     """(N, K, 2) metres: the rule flown from the start points (end points reached, speed kept)."""
     traj = np.empty((sc.num_slots, sc.num_uavs, 2))
     traj[0] = sc.start_xy
-    tgt = _targets(sc)
     for n in range(sc.num_slots - 1):
-        traj[n + 1] = ascent_next(sc, traj[n], n, rule, tgt)
+        traj[n + 1] = ascent_next(sc, traj[n], n, rule)
     return traj
 
 
