@@ -37,7 +37,8 @@ from functools import lru_cache
 
 import numpy as np
 
-from coisac_env.allocation import ascend_comm_power, optimize_comm_power
+from agents._ascent_kernels import ascent_sweeps
+from coisac_env.allocation import optimize_comm_power
 from coisac_env.physics.comm import channel_gains
 from coisac_env.plan import Plan
 from coisac_env.scenario import Scenario
@@ -105,6 +106,14 @@ def _backup(start: np.ndarray, end: np.ndarray, step: float, moves: int) -> np.n
 
 
 @lru_cache(maxsize=64)
+def _moves(rule: AscentRule, step: float) -> np.ndarray:
+    """:meth:`AscentRule.moves` of ``step``, read-only (cached: asked at every decision)."""
+    out = np.ascontiguousarray(rule.moves(step))
+    out.setflags(write=False)
+    return out
+
+
+@lru_cache(maxsize=64)
 def _targets(sc: Scenario) -> np.ndarray:
     """(K, 2) each UAV's target, read-only: its BS of :func:`_assign_bs`, or its end point if it
     has none (cached: a policy asks at every decision, the assignment tries every permutation)."""
@@ -119,10 +128,10 @@ def ascent_next(sc: Scenario, pos: np.ndarray, slot: int, rule: AscentRule = Asc
 
     On the second-to-last slot the UAVs go to their end points; on the last they stay.
     """
-    k, n_slots = sc.num_uavs, sc.num_slots
-    pos = np.asarray(pos, dtype=float)
+    n_slots = sc.num_slots
+    pos = np.array(pos, dtype=float)  # a writable copy: one compiled specialization
     if slot >= n_slots - 1:
-        return pos.copy()
+        return pos
     if slot == n_slots - 2:
         return np.array(sc.end_xy, dtype=float)
     step = sc.max_step_m * (1 - _MARGIN)
@@ -136,74 +145,16 @@ def ascent_next(sc: Scenario, pos: np.ndarray, slot: int, rule: AscentRule = Asc
     far = np.einsum("kx,kx->k", gap, gap) > (reach * (1 + 1e-12)) ** 2
     nxt[far] = straight[far]
     ahead = min(left, int(rule.lookahead))
-    backups = _backup(nxt, end, step, ahead)  # (K, T, 2), row i refreshed when UAV i moves
-    moves = rule.moves(step)
-    alt = np.asarray(sc.altitudes, dtype=float)
     p_max, noise = sc.p_comm_max_w, sc.noise_uav_w
     eta0 = optimize_comm_power(channel_gains(nxt[None, None], sc)[:, 0], p_max, noise)[0][0]  # (M, K)
-    d2 = sc.d_min_m**2 * (1 + _MARGIN)
-
-    def admissible(i: int, cand: np.ndarray, keep_last: bool = False) -> tuple[np.ndarray, np.ndarray]:
-        """UAV i's positions ``cand`` that keep its end reachable (``keep_last``: the last one in
-        any case), and of those the closest squared 3-D distance to the others' choices, now and
-        along the straight-to-end backups from here (the env's separation shield keeps D_min
-        there; a move that breaks it would be overridden later)."""
-        gap = cand - end[i]
-        inside = np.einsum("cx,cx->c", gap, gap) <= (reach * (1 + 1e-12)) ** 2
-        inside[-1] |= keep_last
-        cand = cand[inside]
-        rel = _backup(cand, end[i], step, ahead)[:, None] - backups[None]  # (C, K, T, 2)
-        dist2 = np.einsum("cktx,cktx->ckt", rel, rel).min(axis=-1) + (alt[i] - alt) ** 2
-        dist2[:, i] = np.inf
-        return cand, dist2.min(axis=1)
-
-    def scores(i: int, cand: np.ndarray, rate: np.ndarray) -> np.ndarray:
-        to_tgt = cand - tgt[i]
-        return rate - rule.attraction * np.sqrt(np.einsum("cx,cx->c", to_tgt, to_tgt)) / step
-
-    def rates(states: np.ndarray) -> np.ndarray:
-        gains = channel_gains(states[:, None], sc)[:, 0]  # (S, M, K, K)
-        return ascend_comm_power(gains, p_max, noise, eta0[None], iterations=int(rule.iterations))[1]
-
-    def best_of(i: int, cand: np.ndarray) -> tuple[np.ndarray, float]:
-        states = np.repeat(nxt[None], len(cand), axis=0)
-        states[:, i] = cand
-        sc_ = scores(i, cand, rates(states))
-        j = int(np.argmax(sc_))
-        return cand[j], float(sc_[j])
-
-    def refined(i: int, best: np.ndarray, value: float) -> np.ndarray:
-        """``best`` or, if one scores higher, one of the headings halfway to its neighbours (at its length and half)."""
-        off = best - pos[i]
-        length = float(np.hypot(*off))
-        if length == 0:
-            return best
-        ang = np.arctan2(off[1], off[0]) + np.array([-0.5, 0.5]) * (2 * np.pi / rule.directions)
-        units = np.stack([np.cos(ang), np.sin(ang)], -1)
-        more, closest = admissible(i, pos[i] + np.concatenate([units * length, units * 0.5 * length]))
-        if not (closest >= d2).any():
-            return best
-        other, other_value = best_of(i, more[closest >= d2])
-        return other if other_value > value else best
-
-    seen: list[np.ndarray | None] = [None] * k  # the others' positions when UAV i last chose
-    for _ in range(int(rule.passes)):
-        for i in range(k):
-            others = np.delete(nxt, i, axis=0)
-            if seen[i] is not None and np.array_equal(seen[i], others):
-                continue  # the same others: the same choice (its candidates are a subset of last time's)
-            seen[i] = others
-            # the straight step (last) is the best a UAV can do for its end point: always a candidate
-            cand, closest = admissible(i, np.concatenate([pos[i] + moves, nxt[i][None], straight[i][None]]), True)
-            ok = closest >= d2
-            if not ok.any():  # no candidate keeps D_min: the one that comes least close
-                best = cand[int(np.argmax(closest))]
-            else:
-                best, value = best_of(i, cand[ok])
-                if rule.refine:
-                    best = refined(i, best, value)
-            nxt[i] = best
-            backups[i] = _backup(nxt[i], end[i], step, ahead)
+    arr = sc.array
+    geo = (float(sc.beta0), int(arr.nx), int(arr.ny), float(np.pi * arr.spacing_wavelengths), 1.0 / arr.num_elements)
+    ascent_sweeps(
+        pos, nxt, straight, np.asarray(tgt), np.asarray(end, dtype=float), _moves(rule, step),
+        np.asarray(sc.altitudes, dtype=float), np.asarray(sc.bs_xy, dtype=float)[None], np.ascontiguousarray(eta0),
+        step, reach, ahead, sc.d_min_m**2 * (1 + _MARGIN), float(rule.attraction), int(rule.passes),
+        int(rule.iterations), bool(rule.refine), int(rule.directions), geo, float(p_max), float(noise),
+    )  # fmt: skip
     return nxt
 
 

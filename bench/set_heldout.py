@@ -12,8 +12,9 @@ is read by the safe loader (:func:`agents.model_file.load_model`: weights only, 
 the run's config.json, nothing unpickled). For every scenario it plays one deterministic episode of the model and of
 the ``greedy`` heuristic (latest-safe MI shield), plans the ``ascent`` heuristic
 (:class:`agents.ascent.AscentPolicy`), and prints sum rate, radar MI and budget, violations,
-decision time per slot and the shares of the oracle, of greedy and of ascent; ``--out FILE``
-also writes the rows as JSON (atomically), ``--markdown`` prints a table for docs/learning.md.
+decision time per slot (after one untimed warm-up episode) and the shares of the oracle, of
+greedy and of ascent; ``--out FILE`` also writes the rows as JSON (atomically), ``--markdown``
+prints a table for docs/learning.md.
 """
 
 from __future__ import annotations
@@ -69,7 +70,9 @@ def heldout_rows(model_path: str | Path, count: int, oracles: str | Path | Seque
         refs.append(best[0])
         sources.append(best[1])
     env = {"mi_shield": True}
-    # every set episode first: the heuristic's threaded loops would slow the timed decisions down
+    # every set episode first: the heuristic's threaded loops would slow the timed decisions down;
+    # one untimed episode before them loads the compiled kernels and warms torch up
+    run_episode(policy, scenarios[0], 0, env)
     played, cpu = [], []
     for sc in scenarios:
         played.append(run_episode(policy, sc, 0, env))

@@ -69,6 +69,81 @@ def test_one_uav_move_is_the_brute_force_argmax_of_the_closed_form_score():
     assert math.dist(best, sc.bs_xy[1]) < math.dist(pos[0], sc.bs_xy[1]) - 10.0  # toward the other BS
 
 
+def _reference_next(sc, pos, slot, rule):
+    """The rule written out plainly: every candidate scored by the physics' channel_gains and the
+    allocator's ascent, one at a time (the compiled sweeps must choose the same positions)."""
+    from agents.ascent import _targets
+    from coisac_env.allocation import ascend_comm_power, optimize_comm_power
+    from coisac_env.physics.comm import channel_gains
+
+    k, step = sc.num_uavs, sc.max_step_m * (1 - 1e-6)
+    left = sc.num_slots - 2 - slot
+    reach2, end, tgt = (left * step * (1 + 1e-12)) ** 2, np.asarray(sc.end_xy), _targets(sc)
+
+    def toward(p, q):
+        d = math.dist(p, q)
+        return np.array(q, dtype=float) if d <= step else p + (q - p) * (step / d)
+
+    def backup(p, e, moves):
+        d = math.dist(p, e)
+        return [p + (e - p) * (min(t * step, d) / max(d, 1e-300)) for t in range(moves + 1)]
+
+    straight = [toward(pos[i], end[i]) for i in range(k)]
+    nxt = np.array([toward(pos[i], tgt[i]) for i in range(k)])
+    for i in range(k):
+        if np.sum((nxt[i] - end[i]) ** 2) > reach2:
+            nxt[i] = straight[i]
+    ahead = min(left, rule.lookahead)
+    eta0 = optimize_comm_power(channel_gains(nxt[None, None], sc)[:, 0], sc.p_comm_max_w, sc.noise_uav_w)[0][0]
+    ang = np.linspace(0.0, 2 * np.pi, rule.directions, endpoint=False)
+    offsets = [s * step * np.array([math.cos(a), math.sin(a)]) for s in rule.scales for a in ang] + [np.zeros(2)]
+    seen = [None] * k
+    for _ in range(rule.passes):
+        for i in range(k):
+            others = np.delete(nxt, i, axis=0)
+            if seen[i] is not None and np.array_equal(seen[i], others):
+                continue
+            seen[i] = others
+            found = []  # (closest squared distance, score or None, position)
+            for j, c in enumerate([pos[i] + o for o in offsets] + [nxt[i], straight[i]]):
+                if np.sum((c - end[i]) ** 2) > reach2 and j < len(offsets) + 1:
+                    continue
+                mine = backup(c, end[i], ahead)
+                closest = np.inf
+                for o in range(k):
+                    if o != i:
+                        theirs = backup(nxt[o], end[o], ahead)
+                        near = min(np.sum((a - b) ** 2) for a, b in zip(mine, theirs, strict=True))
+                        closest = min(closest, near + (sc.altitudes[i] - sc.altitudes[o]) ** 2)
+                found.append((closest, c))
+            ok = [c for d, c in found if d >= sc.d_min_m**2 * (1 + 1e-6)]
+            if not ok:
+                nxt[i] = max(found, key=lambda f: f[0])[1]
+                continue
+            scores = []
+            for c in ok:
+                state = nxt.copy()
+                state[i] = c
+                gains = channel_gains(state[None, None], sc)[:, 0]
+                rate = ascend_comm_power(gains, sc.p_comm_max_w, sc.noise_uav_w, eta0[None], rule.iterations)[1][0]
+                scores.append(rate - rule.attraction * math.dist(c, tgt[i]) / step)
+            nxt[i] = ok[int(np.argmax(scores))]
+    return nxt
+
+
+@pytest.mark.parametrize(
+    ("seed", "rule"), [(1, AscentRule()), (6, AscentRule()), (10, AscentRule(passes=3, attraction=1.0))]
+)
+def test_compiled_sweeps_fly_what_the_plain_rule_flies(seed, rule):
+    sc = SAMPLER.draw_seeded(seed)
+    want = np.empty((sc.num_slots, sc.num_uavs, 2))
+    want[0] = sc.start_xy
+    for n in range(sc.num_slots - 2):
+        want[n + 1] = _reference_next(sc, want[n], n, rule)
+    want[-1] = sc.end_xy
+    np.testing.assert_allclose(ascent_trajectory(sc, rule), want, rtol=0, atol=1e-9)
+
+
 def test_last_two_slots_go_to_the_end_and_stay():
     sc = SAMPLER.draw_seeded(2)
     pos = np.array(sc.end_xy) + 10.0

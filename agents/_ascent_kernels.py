@@ -1,0 +1,233 @@
+"""Compiled sweeps of the one-step rate ascent (:func:`agents.ascent.ascent_next`).
+
+The rule scores about 200 candidate states per decision at K = 4 (35 per UAV and sweep). As
+numpy calls that took 1.4-2.2 ms per decision, most of it per-call overhead around arrays of a
+few dozen numbers. These loops run the same steps in one compiled call; the numbers are the
+physics' own: the gains come from :mod:`coisac_env.physics._kernels` (direction cosines,
+phases, pair gains: :func:`coisac_env.physics.comm.channel_gains` of the nominal channel) and
+the rates from :func:`coisac_env._allocation_kernels.comm_ascend` (the allocator's ascent of
+:func:`coisac_env.allocation.ascend_comm_power`). Nothing here re-derives a gain or a SINR: the
+code of this module is the rule's geometry (candidates, reach, separation along the backups)
+and its bookkeeping. :mod:`agents.ascent` documents the rule and is the only caller.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+from coisac_env._allocation_kernels import comm_ascend
+from coisac_env.physics._kernels import cosines_table, pair_gain_table, phases_table
+
+
+@njit(cache=True)
+def backup_path(sx, sy, ex, ey, step, moves, out):
+    """out (moves + 1, 2): straight from (sx, sy) to (ex, ey) at ``step`` per move, then hovering
+    (the numbers of :func:`agents.ascent._backup`)."""
+    gx, gy = ex - sx, ey - sy
+    dist = math.sqrt(gx * gx + gy * gy)
+    den = max(dist, 1e-300)
+    for t in range(moves + 1):
+        done = min(t * step, dist) / den
+        out[t, 0] = sx + done * gx
+        out[t, 1] = sy + done * gy
+
+
+@njit(cache=True)
+def _admissible(i, cand, keep_last, end, reach, backups, alt, step, inside, closest, path):
+    """Which of UAV i's positions ``cand`` (C, 2) keep its end reachable (``keep_last``: the last
+    in any case), into ``inside`` (C,); for those, the closest squared 3-D distance to the others'
+    choices now and along their straight-to-end backups ``backups`` (K, T, 2), into ``closest``."""
+    k_, t_ = backups.shape[0], backups.shape[1]
+    lim = reach * (1 + 1e-12)
+    lim = lim * lim
+    n = cand.shape[0]
+    for c in range(n):
+        gx, gy = cand[c, 0] - end[i, 0], cand[c, 1] - end[i, 1]
+        inside[c] = gx * gx + gy * gy <= lim or (keep_last and c == n - 1)
+        closest[c] = np.inf
+        if not inside[c]:
+            continue
+        backup_path(cand[c, 0], cand[c, 1], end[i, 0], end[i, 1], step, t_ - 1, path)
+        for k in range(k_):
+            if k == i:
+                continue
+            near = np.inf
+            for t in range(t_):
+                rx, ry = path[t, 0] - backups[k, t, 0], path[t, 1] - backups[k, t, 1]
+                near = min(near, rx * rx + ry * ry)
+            dz = alt[i] - alt[k]
+            closest[c] = min(closest[c], near + dz * dz)
+
+
+@njit(cache=True)
+def _best_of(i, cand, use, nxt, tgt, alt, bs, eta0, step, attraction, iterations, geo, p_max, noise):
+    """The highest-scoring of UAV i's candidates ``cand[use]`` (the first of equal ones) and its
+    score r - attraction ||q - target|| / step, r the next slot's sum rate with the others at
+    ``nxt``. ``geo`` = (beta0, Nx, Ny, u / 2, 1 / Np)."""
+    beta0, nx, ny, half, inv_np = geo
+    k_, m_ = nxt.shape[0], bs.shape[1]
+    s_ = 0
+    for c in range(use.shape[0]):
+        s_ += use[c]
+    states = np.empty((s_, k_, 2))
+    rows = np.empty(s_, dtype=np.int64)
+    s = 0
+    for c in range(use.shape[0]):
+        if use[c]:
+            states[s] = nxt
+            states[s, i, 0], states[s, i, 1] = cand[c, 0], cand[c, 1]
+            rows[s] = c
+            s += 1
+    # channel_gains(states[:, None], scenario)[:, 0] of the nominal channel: the others' directions
+    # at nxt once, UAV i's per candidate (the same per-entry loops, so the same numbers)
+    phi0, omega0, dist0 = np.empty((1, m_, k_)), np.empty((1, m_, k_)), np.empty((1, m_, k_))
+    cosines_table(nxt.reshape((1, k_, 2)), bs, alt, phi0, omega0, dist0)
+    phases0 = np.empty((8, m_ * k_))
+    phases_table(phi0.reshape(-1), omega0.reshape(-1), half, half, float(nx), float(ny), phases0)
+    own = np.empty((s_, 1, 2))
+    for r in range(s_):
+        own[r, 0, 0], own[r, 0, 1] = states[r, i, 0], states[r, i, 1]
+    alt_i = np.full(1, alt[i])
+    phi_i, omega_i, dist_i = np.empty((s_, m_, 1)), np.empty((s_, m_, 1)), np.empty((s_, m_, 1))
+    cosines_table(own, bs, alt_i, phi_i, omega_i, dist_i)
+    phases_i = np.empty((8, s_ * m_))
+    phases_table(phi_i.reshape(-1), omega_i.reshape(-1), half, half, float(nx), float(ny), phases_i)
+    dist = np.empty((s_, m_, k_))
+    phases = np.empty((8, s_ * m_ * k_))
+    for r in range(s_):
+        for m in range(m_):
+            for k in range(k_):
+                a = (r * m_ + m) * k_ + k
+                if k == i:
+                    dist[r, m, k] = dist_i[r, m, 0]
+                    for c in range(8):
+                        phases[c, a] = phases_i[c, r * m_ + m]
+                else:
+                    dist[r, m, k] = dist0[0, m, k]
+                    for c in range(8):
+                        phases[c, a] = phases0[c, m * k_ + k]
+    beta = beta0 / (dist * dist)
+    gains = np.empty((s_, m_, k_, k_))
+    pair_gain_table(phases, beta, nx, ny, inv_np, gains)
+    init = np.empty((s_, m_, k_))
+    for r in range(s_):
+        init[r] = eta0
+    eta, rate = np.empty((s_, m_, k_)), np.empty(s_)
+    comm_ascend(gains, p_max, noise, init, iterations, eta, rate)
+    best, best_score = -1, -np.inf
+    for r in range(s_):
+        c = rows[r]
+        tx, ty = cand[c, 0] - tgt[i, 0], cand[c, 1] - tgt[i, 1]
+        score = rate[r] - attraction * math.sqrt(tx * tx + ty * ty) / step
+        if best < 0 or score > best_score:
+            best, best_score = c, score
+    return best, best_score
+
+
+@njit(cache=True)
+def _refined(
+    i,
+    pos,
+    best,
+    value,
+    directions,
+    end,
+    reach,
+    backups,
+    alt,
+    step,
+    d2,
+    nxt,
+    tgt,
+    bs,
+    eta0,
+    attraction,
+    iterations,
+    geo,
+    p_max,
+    noise,
+):
+    """``best`` (2,) or, if one scores higher, one of the headings halfway to its neighbours
+    (at its length and half of it) that keeps the end reachable and D_min."""
+    ox, oy = best[0] - pos[i, 0], best[1] - pos[i, 1]
+    length = math.hypot(ox, oy)
+    if length == 0:
+        return best
+    heading = math.atan2(oy, ox)
+    more = np.empty((4, 2))
+    for a, da in enumerate((-0.5, 0.5)):
+        ang = heading + da * (2 * math.pi / directions)
+        ux, uy = math.cos(ang), math.sin(ang)
+        more[a, 0], more[a, 1] = pos[i, 0] + ux * length, pos[i, 1] + uy * length
+        more[2 + a, 0], more[2 + a, 1] = pos[i, 0] + ux * 0.5 * length, pos[i, 1] + uy * 0.5 * length
+    inside, closest = np.empty(4, dtype=np.bool_), np.empty(4)
+    _admissible(i, more, False, end, reach, backups, alt, step, inside, closest, np.empty((backups.shape[1], 2)))
+    ok = np.empty(4, dtype=np.bool_)
+    for c in range(4):
+        ok[c] = inside[c] and closest[c] >= d2
+    if not ok.any():
+        return best
+    j, other = _best_of(i, more, ok, nxt, tgt, alt, bs, eta0, step, attraction, iterations, geo, p_max, noise)
+    return more[j].copy() if other > value else best
+
+
+@njit(cache=True)
+def ascent_sweeps(pos, nxt, straight, tgt, end, moves, alt, bs, eta0, step, reach, ahead, d2, attraction,
+                  passes, iterations, refine, directions, geo, p_max, noise):  # fmt: skip
+    """The rule's sweeps over the UAVs (see :func:`agents.ascent.ascent_next`), ``nxt`` (K, 2) in place.
+
+    Args:
+        pos: (K, 2) current positions; nxt: (K, 2) first guesses, overwritten with the choices;
+            straight: (K, 2) the steps to the end points; tgt, end: (K, 2) targets, end points.
+        moves: (C, 2) candidate displacements; alt: (K,) altitudes; bs: (1, M, 2) BS positions.
+        eta0: (M, K) comm powers the ascents start from, W.
+        step: V_max tau less the margin; reach: what the moves left still cover; ahead: backup
+            moves checked; d2: D_min^2 with its margin (all metres).
+        geo: (beta0, Nx, Ny, u / 2, 1 / Np) of the scenario's channel and arrays.
+    """
+    k_ = nxt.shape[0]
+    t_ = ahead + 1
+    backups = np.empty((k_, t_, 2))
+    for k in range(k_):
+        backup_path(nxt[k, 0], nxt[k, 1], end[k, 0], end[k, 1], step, ahead, backups[k])
+    c_ = moves.shape[0] + 2
+    cand = np.empty((c_, 2))
+    inside, closest, ok = np.empty(c_, dtype=np.bool_), np.empty(c_), np.empty(c_, dtype=np.bool_)
+    path = np.empty((t_, 2))
+    seen = np.empty((k_, k_, 2))  # the positions when UAV i last chose (its own row unused)
+    chose = np.zeros(k_, dtype=np.bool_)
+    for _ in range(passes):
+        for i in range(k_):
+            same = chose[i]
+            for k in range(k_):
+                if k != i and (seen[i, k, 0] != nxt[k, 0] or seen[i, k, 1] != nxt[k, 1]):
+                    same = False
+            if same:
+                continue  # the same others: the same choice (its candidates are a subset of last time's)
+            seen[i] = nxt
+            chose[i] = True
+            for c in range(moves.shape[0]):
+                cand[c, 0], cand[c, 1] = pos[i, 0] + moves[c, 0], pos[i, 1] + moves[c, 1]
+            cand[c_ - 2] = nxt[i]
+            cand[c_ - 1] = straight[i]  # the best a UAV can do for its end point: always a candidate
+            _admissible(i, cand, True, end, reach, backups, alt, step, inside, closest, path)
+            for c in range(c_):
+                ok[c] = inside[c] and closest[c] >= d2
+            if not ok.any():  # no candidate keeps D_min: the one that comes least close
+                j, far = -1, -np.inf
+                for c in range(c_):
+                    if inside[c] and (j < 0 or closest[c] > far):
+                        j, far = c, closest[c]
+                best = cand[j].copy()
+            else:
+                j, value = _best_of(i, cand, ok, nxt, tgt, alt, bs, eta0, step, attraction, iterations, geo,
+                                    p_max, noise)  # fmt: skip
+                best = cand[j].copy()
+                if refine:
+                    best = _refined(i, pos, best, value, directions, end, reach, backups, alt, step, d2, nxt, tgt,
+                                    bs, eta0, attraction, iterations, geo, p_max, noise)  # fmt: skip
+            nxt[i] = best
+            backup_path(best[0], best[1], end[i, 0], end[i, 1], step, ahead, backups[i])
