@@ -216,6 +216,10 @@ def ascent_sweeps(pos, nxt, straight, tgt, end, moves, alt, bs, eta0, step, reac
             _admissible(i, cand, True, end, reach, backups, alt, step, inside, closest, path)
             for c in range(c_):
                 ok[c] = inside[c] and closest[c] >= d2
+            for c in range(c_ - 2, c_):  # the first guess and the straight step often repeat a
+                for j in range(c):  # candidate (hovering, each other): an ok twin before wins the tie
+                    if ok[j] and cand[j, 0] == cand[c, 0] and cand[j, 1] == cand[c, 1]:
+                        ok[c] = False
             if not ok.any():  # no candidate keeps D_min: the one that comes least close
                 j, far = -1, -np.inf
                 for c in range(c_):

@@ -1,0 +1,97 @@
+# ruff: noqa: E402  (the import-path fix below must run before the imports)
+"""Decision time per slot of the transferable set policy and of the ascent rule under it, by K.
+
+    python bench/decision_time.py [--model runs/set/model.zip] [--scenarios 4] [--json]
+
+For K = 2, 3, 4 it draws ``--scenarios`` missions (:class:`agents.set_policy.ScenarioSampler`
+around paper-1, seeds 100, 101, ..., M in {2, 3, 4}) and prints, as CPU milliseconds of this
+thread per slot (mean and max over the scenarios):
+
+* ``rule``: :func:`agents.ascent.ascent_trajectory`, one decision per slot;
+* ``set+prior``: one episode of the set policy with ``prior=ascent`` (latest-safe MI shield),
+  the network's forward pass, the prior and the action assembly (``SetPolicy.last_cpu_s``);
+  ``--model``: a trained model (read by the safe loader), else an untrained residual network
+  (the same arithmetic per decision).
+
+One untimed episode first loads the compiled kernels and warms torch up. Run it beside a
+second tree (``PYTHONPATH=../old python bench/decision_time.py``), alternating, to compare two
+commits on this noisy machine; the figures move by tens of percent between runs of the same
+code, so quote ratios measured in one session.
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+# this folder has files named like the packages (bench/optimizer.py): keep it off the import path
+sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != Path(__file__).resolve().parent]
+
+import argparse
+import json
+import time
+import warnings
+
+
+def measure(model: str | None, count: int) -> dict[int, dict[str, list[float]]]:
+    """CPU ms per slot of each scenario, by K and by part (see the module docstring)."""
+    import torch
+
+    from agents.ascent import ascent_trajectory
+    from agents.set_policy import ScenarioSampler, SetNet, SetPolicy
+    from coisac_env.scenario import get_scenario
+
+    torch.set_num_threads(1)
+    if model is None:
+        policy = SetPolicy(SetNet(residual=True).eval(), env_kwargs={"mi_shield": True, "prior": "ascent"})
+    else:
+        from agents.registry import load_learned
+
+        policy = load_learned("set", model)
+    base = get_scenario("paper-1")
+    out: dict[int, dict[str, list[float]]] = {}
+    for k in (2, 3, 4):
+        sampler = ScenarioSampler(base, k=(k,), m=(2, 3, 4))
+        scenarios = [sampler.draw_seeded(100 + s) for s in range(count)]
+        if not out:
+            policy.run_episode(scenarios[0])  # untimed: kernels loaded, torch warmed up
+        rows = out.setdefault(k, {"rule": [], "set+prior": []})
+        for sc in scenarios:
+            t = time.thread_time()
+            ascent_trajectory(sc)
+            rows["rule"].append(1e3 * (time.thread_time() - t) / (sc.num_slots - 1))
+            policy.run_episode(sc)
+            rows["set+prior"].append(1e3 * policy.last_cpu_s / sc.num_slots)
+    return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--model", default=None, metavar="MODEL.zip")
+    p.add_argument("--scenarios", type=int, default=4)
+    p.add_argument("--json", action="store_true", help="print the figures as JSON")
+    args = p.parse_args(argv)
+    if args.scenarios < 1:
+        print(f"error: --scenarios: expected at least 1, got {args.scenarios}", file=sys.stderr)
+        return 2
+    warnings.simplefilter("ignore")
+    try:
+        got = measure(args.model, args.scenarios)
+    except Exception as exc:  # an unreadable model: say so, no traceback
+        from coisac_env.errors import InputError
+
+        if not isinstance(exc, InputError):
+            raise
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    if args.json:
+        print(json.dumps(got))
+        return 0
+    for k, parts in got.items():
+        cells = [f"{name} {sum(v) / len(v):.3f} (max {max(v):.3f})" for name, v in parts.items()]
+        print(f"K={k}: " + " | ".join(cells) + " ms CPU per slot")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
