@@ -258,3 +258,18 @@ def test_set_oracles_writes_ascent_plans_of_the_seeded_scenarios(tmp_path):
         assert plan.scenario == SAMPLER.draw_seeded(seed) and plan.scheme == "ascent"
         assert not plan.evaluate().violations
     assert not list(tmp_path.glob("oracle-*.json"))
+
+
+def test_decision_time_bench_prints_every_k_and_rejects_bad_input(tmp_path, capsys):
+    import json
+
+    from bench.decision_time import main
+
+    assert main(["--scenarios", "1", "--json"]) == 0
+    got = json.loads(capsys.readouterr().out)
+    assert sorted(got) == ["2", "3", "4"]
+    assert all(len(v) == 1 and 0 < v[0] < 1e3 for parts in got.values() for v in parts.values())
+    assert main(["--scenarios", "0"]) == 2
+    (tmp_path / "model.zip").write_bytes(b"not a zip")
+    assert main(["--model", str(tmp_path / "model.zip"), "--scenarios", "1"]) == 2
+    assert "error:" in capsys.readouterr().err
