@@ -63,10 +63,11 @@ def _admissible(i, cand, keep_last, end, reach, backups, alt, step, inside, clos
 
 
 @njit(cache=True)
-def _best_of(i, cand, use, nxt, tgt, alt, bs, eta0, step, attraction, iterations, geo, p_max, noise):
+def _best_of(i, cand, use, nxt, tgt, alt, bs, eta0, step, attraction, iterations, screen, geo, p_max, noise):
     """The highest-scoring of UAV i's candidates ``cand[use]`` (the first of equal ones) and its
     score r - attraction ||q - target|| / step, r the next slot's sum rate with the others at
-    ``nxt``. ``geo`` = (beta0, Nx, Ny, u / 2, 1 / Np)."""
+    ``nxt`` after ``iterations`` power-ascent steps from ``eta0``; ``screen`` > 0: only the
+    ``screen`` best scores at ``eta0`` itself are ascended. ``geo`` = (beta0, Nx, Ny, u / 2, 1 / Np)."""
     beta0, nx, ny, half, inv_np = geo
     k_, m_ = nxt.shape[0], bs.shape[1]
     s_ = 0
@@ -112,44 +113,38 @@ def _best_of(i, cand, use, nxt, tgt, alt, bs, eta0, step, attraction, iterations
     beta = beta0 / (dist * dist)
     gains = np.empty((s_, m_, k_, k_))
     pair_gain_table(phases, beta, nx, ny, inv_np, gains)
+    penalty = np.empty(s_)
+    for r in range(s_):
+        tx, ty = cand[rows[r], 0] - tgt[i, 0], cand[rows[r], 1] - tgt[i, 1]
+        penalty[r] = attraction * math.sqrt(tx * tx + ty * ty) / step
     init = np.empty((s_, m_, k_))
     for r in range(s_):
         init[r] = eta0
     eta, rate = np.empty((s_, m_, k_)), np.empty(s_)
+    if 0 < screen < s_:  # rank at the start powers, ascend the best ``screen`` only
+        comm_ascend(gains, p_max, noise, init, 0, eta, rate)
+        top = _top_rows(rate - penalty, screen)
+        rows, penalty, gains, init = rows[top], penalty[top], gains[top], init[:screen]
+        eta, rate = eta[:screen], rate[:screen]
     comm_ascend(gains, p_max, noise, init, iterations, eta, rate)
     best, best_score = -1, -np.inf
-    for r in range(s_):
-        c = rows[r]
-        tx, ty = cand[c, 0] - tgt[i, 0], cand[c, 1] - tgt[i, 1]
-        score = rate[r] - attraction * math.sqrt(tx * tx + ty * ty) / step
+    for r in range(rows.shape[0]):
+        score = rate[r] - penalty[r]
         if best < 0 or score > best_score:
-            best, best_score = c, score
+            best, best_score = rows[r], score
     return best, best_score
 
 
 @njit(cache=True)
-def _refined(
-    i,
-    pos,
-    best,
-    value,
-    directions,
-    end,
-    reach,
-    backups,
-    alt,
-    step,
-    d2,
-    nxt,
-    tgt,
-    bs,
-    eta0,
-    attraction,
-    iterations,
-    geo,
-    p_max,
-    noise,
-):
+def _top_rows(score, n):
+    """Indices of the ``n`` highest scores in increasing index order (ties to the lower index)."""
+    order = np.argsort(-score, kind="mergesort")[:n]
+    return np.sort(order)
+
+
+@njit(cache=True)
+def _refined(i, pos, best, value, directions, end, reach, backups, alt, step, d2, nxt, tgt, bs, eta0, attraction,
+             iterations, screen, geo, p_max, noise):  # fmt: skip
     """``best`` (2,) or, if one scores higher, one of the headings halfway to its neighbours
     (at its length and half of it) that keeps the end reachable and D_min."""
     ox, oy = best[0] - pos[i, 0], best[1] - pos[i, 1]
@@ -170,20 +165,21 @@ def _refined(
         ok[c] = inside[c] and closest[c] >= d2
     if not ok.any():
         return best
-    j, other = _best_of(i, more, ok, nxt, tgt, alt, bs, eta0, step, attraction, iterations, geo, p_max, noise)
+    j, other = _best_of(i, more, ok, nxt, tgt, alt, bs, eta0, step, attraction, iterations, screen, geo, p_max, noise)
     return more[j].copy() if other > value else best
 
 
 @njit(cache=True)
 def ascent_sweeps(pos, nxt, straight, tgt, end, moves, alt, bs, eta0, step, reach, ahead, d2, attraction,
-                  passes, iterations, refine, directions, geo, p_max, noise):  # fmt: skip
+                  passes, iterations, screen, refine, directions, geo, p_max, noise):  # fmt: skip
     """The rule's sweeps over the UAVs (see :func:`agents.ascent.ascent_next`), ``nxt`` (K, 2) in place.
 
     Args:
         pos: (K, 2) current positions; nxt: (K, 2) first guesses, overwritten with the choices;
             straight: (K, 2) the steps to the end points; tgt, end: (K, 2) targets, end points.
         moves: (C, 2) candidate displacements; alt: (K,) altitudes; bs: (1, M, 2) BS positions.
-        eta0: (M, K) comm powers the ascents start from, W.
+        eta0: (M, K) comm powers the ascents start from, W; screen: ascend only this many of a
+            UAV's best candidates at eta0 (0: all).
         step: V_max tau less the margin; reach: what the moves left still cover; ahead: backup
             moves checked; d2: D_min^2 with its margin (all metres).
         geo: (beta0, Nx, Ny, u / 2, 1 / Np) of the scenario's channel and arrays.
@@ -227,11 +223,11 @@ def ascent_sweeps(pos, nxt, straight, tgt, end, moves, alt, bs, eta0, step, reac
                         j, far = c, closest[c]
                 best = cand[j].copy()
             else:
-                j, value = _best_of(i, cand, ok, nxt, tgt, alt, bs, eta0, step, attraction, iterations, geo,
-                                    p_max, noise)  # fmt: skip
+                j, value = _best_of(i, cand, ok, nxt, tgt, alt, bs, eta0, step, attraction, iterations, screen,
+                                    geo, p_max, noise)  # fmt: skip
                 best = cand[j].copy()
                 if refine:
                     best = _refined(i, pos, best, value, directions, end, reach, backups, alt, step, d2, nxt, tgt,
-                                    bs, eta0, attraction, iterations, geo, p_max, noise)  # fmt: skip
+                                    bs, eta0, attraction, iterations, screen, geo, p_max, noise)  # fmt: skip
             nxt[i] = best
             backup_path(best[0], best[1], end[i, 0], end[i, 1], step, ahead, backups[i])

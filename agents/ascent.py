@@ -24,7 +24,9 @@ over the next ``lookahead`` moves (the invariant of the env's separation shield;
 gave the same plans on those 50 scenarios); if none does, the UAV takes the one that comes
 least close.
 
-The rule needs only the current positions, the slot and the scenario, so it is a
+The sweeps run as one compiled call (:mod:`agents._ascent_kernels`) over the physics' own
+kernels; the channel is the paper's nominal one (no planning-channel scope). The rule needs
+only the current positions, the slot and the scenario, so it is a
 state-feedback policy: it serves as a heuristic of its own (:class:`AscentPolicy`, which also
 re-allocates delta and the powers for the trajectory it flew) and as the prior a learned set
 policy corrects (:mod:`agents.set_policy`, ``prior="ascent"``).
@@ -69,10 +71,13 @@ class AscentRule:
         refine: after the best candidate, try the two headings halfway to its neighbours (at its
             length and half of it). On the 50 training-side scenarios of
             :data:`agents.set_policy.PACE` (the set policy's prior alone, shares of their AO-SCA
-            plans; CPU per decision at K = 4, one other job on the second core): off 99.3 %,
-            1.6 ms; on 100.5 %, 2.1 ms; on with one sweep (``passes=1``) 99.5 %, 1.4 ms. Off by
-            default: 1 ms per decision is missed either way, and the held-out figures were
-            measured off.
+            plans): off 99.3 %, on 100.5 %. The rule's CPU per decision at K = 4 (compiled
+            sweeps, 20 held-out scenarios, one run): off 0.52 ms, on 0.57 ms. Off by default:
+            the held-out figures and the trained residuals are of the rule without it.
+        screen: if > 0, rank a UAV's candidates by their score at the start powers (the first
+            guess's allocation, no ascent) and run the power ascent on the best ``screen`` only
+            (0: on all, about 33 per UAV and sweep). The compiled sweeps spend about 60 % of
+            their time in those ascents.
     """
 
     attraction: float = 4.0
@@ -82,6 +87,7 @@ class AscentRule:
     iterations: int = 4
     lookahead: int = 8
     refine: bool = False
+    screen: int = 0
 
     def moves(self, step: float) -> np.ndarray:
         """(C, 2) candidate displacements, metres (hovering last)."""
@@ -153,7 +159,8 @@ def ascent_next(sc: Scenario, pos: np.ndarray, slot: int, rule: AscentRule = Asc
         pos, nxt, straight, np.asarray(tgt), np.asarray(end, dtype=float), _moves(rule, step),
         np.asarray(sc.altitudes, dtype=float), np.asarray(sc.bs_xy, dtype=float)[None], np.ascontiguousarray(eta0),
         step, reach, ahead, sc.d_min_m**2 * (1 + _MARGIN), float(rule.attraction), int(rule.passes),
-        int(rule.iterations), bool(rule.refine), int(rule.directions), geo, float(p_max), float(noise),
+        int(rule.iterations), int(rule.screen), bool(rule.refine), int(rule.directions), geo, float(p_max),
+        float(noise),
     )  # fmt: skip
     return nxt
 

@@ -13,8 +13,10 @@ thread per slot (mean and max over the scenarios):
   ``--model``: a trained model (read by the safe loader), else an untrained residual network
   (the same arithmetic per decision).
 
-One untimed episode first loads the compiled kernels and warms torch up. Run it beside a
-second tree (``PYTHONPATH=../old python bench/decision_time.py``), alternating, to compare two
+One untimed episode first loads the compiled kernels and warms torch up. ``cartpole`` is the
+CPU time of one ``CartPole-v1`` step (gymnasium, fixed actions; measured before and after):
+this machine's speed moves by up to 1.6x between runs, and the ratio to it moves less. Run it
+beside a second tree (``PYTHONPATH=../old python bench/decision_time.py``), alternating, to compare two
 commits on this noisy machine; the figures move by tens of percent between runs of the same
 code, so quote ratios measured in one session.
 """
@@ -31,6 +33,19 @@ import argparse
 import json
 import time
 import warnings
+
+
+def cartpole_step_ms(steps: int = 4000) -> float:
+    """CPU ms of one CartPole-v1 step (a fixed peer workload: the machine's speed right now)."""
+    import gymnasium as gym
+
+    env = gym.make("CartPole-v1")
+    env.reset(seed=0)
+    t = time.thread_time()
+    for i in range(steps):
+        if env.step(i % 2)[2]:
+            env.reset()
+    return 1e3 * (time.thread_time() - t) / steps
 
 
 def measure(model: str | None, count: int) -> dict[int, dict[str, list[float]]]:
@@ -76,7 +91,9 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     warnings.simplefilter("ignore")
     try:
+        before = cartpole_step_ms()
         got = measure(args.model, args.scenarios)
+        cartpole = [before, cartpole_step_ms()]
     except Exception as exc:  # an unreadable model: say so, no traceback
         from coisac_env.errors import InputError
 
@@ -85,10 +102,13 @@ def main(argv: list[str] | None = None) -> int:
         print(f"error: {exc}", file=sys.stderr)
         return 2
     if args.json:
-        print(json.dumps(got))
+        print(json.dumps({"cartpole_step_ms": cartpole, **got}))
         return 0
+    unit = sum(cartpole) / 2
+    print(f"cartpole: {cartpole[0] * 1e3:.1f} / {cartpole[1] * 1e3:.1f} us CPU per step (before / after)")
     for k, parts in got.items():
-        cells = [f"{name} {sum(v) / len(v):.3f} (max {max(v):.3f})" for name, v in parts.items()]
+        cells = [f"{name} {sum(v) / len(v):.3f} (max {max(v):.3f}; {sum(v) / len(v) / unit:.0f} cartpole steps)"
+                 for name, v in parts.items()]  # fmt: skip
         print(f"K={k}: " + " | ".join(cells) + " ms CPU per slot")
     return 0
 

@@ -97,6 +97,42 @@ def _reference_next(sc, pos, slot, rule):
     eta0 = optimize_comm_power(channel_gains(nxt[None, None], sc)[:, 0], sc.p_comm_max_w, sc.noise_uav_w)[0][0]
     ang = np.linspace(0.0, 2 * np.pi, rule.directions, endpoint=False)
     offsets = [s * step * np.array([math.cos(a), math.sin(a)]) for s in rule.scales for a in ang] + [np.zeros(2)]
+    d2 = sc.d_min_m**2 * (1 + 1e-6)
+
+    def admissible(i, cands, keep_last):  # (closest squared distance, position) of those in reach
+        found = []
+        for j, c in enumerate(cands):
+            if np.sum((c - end[i]) ** 2) > reach2 and not (keep_last and j == len(cands) - 1):
+                continue
+            mine = backup(c, end[i], ahead)
+            closest = np.inf
+            for o in range(k):
+                if o != i:
+                    theirs = backup(nxt[o], end[o], ahead)
+                    near = min(np.sum((a - b) ** 2) for a, b in zip(mine, theirs, strict=True))
+                    closest = min(closest, near + (sc.altitudes[i] - sc.altitudes[o]) ** 2)
+            found.append((closest, c))
+        return found
+
+    def best_of(i, cands):  # screened at eta0 (the first of equal scores), then ascended
+        def scores(cs, iterations):
+            out = []
+            for c in cs:
+                state = nxt.copy()
+                state[i] = c
+                gains = channel_gains(state[None, None], sc)[:, 0]
+                rate = ascend_comm_power(gains, sc.p_comm_max_w, sc.noise_uav_w, eta0[None], iterations)[1][0]
+                out.append(rate - rule.attraction * math.dist(c, tgt[i]) / step)
+            return out
+
+        if 0 < rule.screen < len(cands):
+            first = scores(cands, 0)
+            keep = sorted(sorted(range(len(cands)), key=lambda j: -first[j])[: rule.screen])
+            cands = [cands[j] for j in keep]
+        got = scores(cands, rule.iterations)
+        j = int(np.argmax(got))
+        return cands[j], got[j]
+
     seen = [None] * k
     for _ in range(rule.passes):
         for i in range(k):
@@ -104,35 +140,38 @@ def _reference_next(sc, pos, slot, rule):
             if seen[i] is not None and np.array_equal(seen[i], others):
                 continue
             seen[i] = others
-            found = []  # (closest squared distance, score or None, position)
-            for j, c in enumerate([pos[i] + o for o in offsets] + [nxt[i], straight[i]]):
-                if np.sum((c - end[i]) ** 2) > reach2 and j < len(offsets) + 1:
-                    continue
-                mine = backup(c, end[i], ahead)
-                closest = np.inf
-                for o in range(k):
-                    if o != i:
-                        theirs = backup(nxt[o], end[o], ahead)
-                        near = min(np.sum((a - b) ** 2) for a, b in zip(mine, theirs, strict=True))
-                        closest = min(closest, near + (sc.altitudes[i] - sc.altitudes[o]) ** 2)
-                found.append((closest, c))
-            ok = [c for d, c in found if d >= sc.d_min_m**2 * (1 + 1e-6)]
+            found = admissible(i, [pos[i] + o for o in offsets] + [nxt[i], straight[i]], True)
+            ok = []  # one of each position (the first guess and the straight step often repeat one)
+            for d, c in found:
+                if d >= d2 and not any(np.array_equal(c, o) for o in ok):
+                    ok.append(c)
             if not ok:
                 nxt[i] = max(found, key=lambda f: f[0])[1]
                 continue
-            scores = []
-            for c in ok:
-                state = nxt.copy()
-                state[i] = c
-                gains = channel_gains(state[None, None], sc)[:, 0]
-                rate = ascend_comm_power(gains, sc.p_comm_max_w, sc.noise_uav_w, eta0[None], rule.iterations)[1][0]
-                scores.append(rate - rule.attraction * math.dist(c, tgt[i]) / step)
-            nxt[i] = ok[int(np.argmax(scores))]
+            best, value = best_of(i, ok)
+            length = math.dist(best, pos[i])
+            if rule.refine and length > 0:  # the headings halfway to the neighbours, at its length and half
+                heading = math.atan2(best[1] - pos[i][1], best[0] - pos[i][0])
+                units = [np.array([math.cos(heading + h * math.pi / rule.directions),
+                                   math.sin(heading + h * math.pi / rule.directions)]) for h in (-1, 1)]  # fmt: skip
+                more = [c for d, c in admissible(i, [pos[i] + u * f * length for f in (1, 0.5) for u in units], False)
+                        if d >= d2]  # fmt: skip
+                if more:
+                    other, other_value = best_of(i, more)
+                    best = other if other_value > value else best
+            nxt[i] = best
     return nxt
 
 
 @pytest.mark.parametrize(
-    ("seed", "rule"), [(1, AscentRule()), (6, AscentRule()), (10, AscentRule(passes=3, attraction=1.0))]
+    ("seed", "rule"),
+    [
+        (1, AscentRule()),
+        (6, AscentRule()),
+        (10, AscentRule(passes=3, attraction=1.0)),
+        (3, AscentRule(screen=6, refine=True)),
+        (12, AscentRule(screen=12, refine=True)),
+    ],
 )
 def test_compiled_sweeps_fly_what_the_plain_rule_flies(seed, rule):
     sc = SAMPLER.draw_seeded(seed)
@@ -267,7 +306,7 @@ def test_decision_time_bench_prints_every_k_and_rejects_bad_input(tmp_path, caps
 
     assert main(["--scenarios", "1", "--json"]) == 0
     got = json.loads(capsys.readouterr().out)
-    assert sorted(got) == ["2", "3", "4"]
+    assert len(got.pop("cartpole_step_ms")) == 2 and sorted(got) == ["2", "3", "4"]
     assert all(len(v) == 1 and 0 < v[0] < 1e3 for parts in got.values() for v in parts.values())
     assert main(["--scenarios", "0"]) == 2
     (tmp_path / "model.zip").write_bytes(b"not a zip")
