@@ -19,7 +19,7 @@ import numpy as np
 from numba import njit
 
 from coisac_env._allocation_kernels import comm_ascend
-from coisac_env.physics._kernels import cosines_table, pair_gain_table, phases_table
+from coisac_env.physics._kernels import cosines_table, pair_gain, pair_gain_table, phases_table
 
 
 @njit(cache=True)
@@ -111,8 +111,19 @@ def _best_of(i, cand, use, nxt, tgt, alt, bs, eta0, step, attraction, iterations
                     for c in range(8):
                         phases[c, a] = phases0[c, m * k_ + k]
     beta = beta0 / (dist * dist)
+    # pair_gain_table(phases, beta, ...) entry by entry: only UAV i's row and column differ from nxt's
+    same = np.empty((1, m_, k_, k_))
+    pair_gain_table(phases0, beta0 / (dist0 * dist0), nx, ny, inv_np, same)
     gains = np.empty((s_, m_, k_, k_))
-    pair_gain_table(phases, beta, nx, ny, inv_np, gains)
+    for r in range(s_):
+        for m in range(m_):
+            base = (r * m_ + m) * k_
+            for k in range(k_):
+                for j in range(k_):
+                    if k == i or j == i:
+                        gains[r, m, k, j] = inv_np * beta[r, m, k] * pair_gain(phases, base + k, base + j, nx, ny)
+                    else:
+                        gains[r, m, k, j] = same[0, m, k, j]
     penalty = np.empty(s_)
     for r in range(s_):
         tx, ty = cand[rows[r], 0] - tgt[i, 0], cand[rows[r], 1] - tgt[i, 1]

@@ -110,6 +110,16 @@ def phases_table(phi, omega, hx, hy, nx, ny, out):
 # --- communication ---------------------------------------------------------------------------
 
 
+@njit(cache=True, inline="always")
+def pair_gain(d, a, c, nx, ny):
+    """|a_a^H a_c|^2 = F_nx F_ny between directions a and c of the phases d (8, ...)."""
+    shx = d[0, a] * d[1, c] - d[1, a] * d[0, c]
+    snx = d[2, a] * d[3, c] - d[3, a] * d[2, c]
+    shy = d[4, a] * d[5, c] - d[5, a] * d[4, c]
+    sny = d[6, a] * d[7, c] - d[7, a] * d[6, c]
+    return array_gain_from_sines(shx, snx, shy, sny, nx, ny)
+
+
 @njit(cache=True)
 def pair_gain_table(d, beta, nx, ny, scale, out):
     """out[p, m, k, i] = scale beta[p, m, k] F_nx F_ny between the directions of UAVs k and i
@@ -119,15 +129,8 @@ def pair_gain_table(d, beta, nx, ny, scale, out):
         for m in range(m_):
             base = (p * m_ + m) * k_
             for k in range(k_):
-                a = base + k
                 for i in range(k_):
-                    c = base + i
-                    shx = d[0, a] * d[1, c] - d[1, a] * d[0, c]
-                    snx = d[2, a] * d[3, c] - d[3, a] * d[2, c]
-                    shy = d[4, a] * d[5, c] - d[5, a] * d[4, c]
-                    sny = d[6, a] * d[7, c] - d[7, a] * d[6, c]
-                    g = array_gain_from_sines(shx, snx, shy, sny, nx, ny)
-                    out[p, m, k, i] = scale * beta[p, m, k] * g
+                    out[p, m, k, i] = scale * beta[p, m, k] * pair_gain(d, base + k, base + i, nx, ny)
 
 
 # --- sensing ---------------------------------------------------------------------------------
