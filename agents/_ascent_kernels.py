@@ -63,67 +63,56 @@ def _admissible(i, cand, keep_last, end, reach, backups, alt, step, inside, clos
 
 
 @njit(cache=True)
+def _candidate_gains(i, cand, rows, nxt, alt, bs, geo):
+    """(S, M, K, K) :func:`coisac_env.physics.comm.channel_gains` (nominal channel, one slot) of
+    the states ``nxt`` with UAV i at ``cand[rows[s]]``: the others' directions and their pair
+    gains computed once at ``nxt``, UAV i's directions and its row and column per state (the
+    physics' per-entry loops, so the same numbers as the whole table)."""
+    beta0, nx, ny, half, inv_np = geo
+    k_, m_, s_ = nxt.shape[0], bs.shape[1], rows.shape[0]
+    phi0, omega0, dist0 = np.empty((1, m_, k_)), np.empty((1, m_, k_)), np.empty((1, m_, k_))
+    cosines_table(nxt.reshape((1, k_, 2)), bs, alt, phi0, omega0, dist0)
+    phases0 = np.empty((8, m_ * k_))
+    phases_table(phi0.reshape(-1), omega0.reshape(-1), half, half, float(nx), float(ny), phases0)
+    same = np.empty((1, m_, k_, k_))
+    pair_gain_table(phases0, beta0 / (dist0 * dist0), nx, ny, inv_np, same)
+    own = np.empty((s_, 1, 2))
+    for r in range(s_):
+        own[r, 0, 0], own[r, 0, 1] = cand[rows[r], 0], cand[rows[r], 1]
+    phi_i, omega_i, dist_i = np.empty((s_, m_, 1)), np.empty((s_, m_, 1)), np.empty((s_, m_, 1))
+    cosines_table(own, bs, np.full(1, alt[i]), phi_i, omega_i, dist_i)
+    phases_i = np.empty((8, s_ * m_))
+    phases_table(phi_i.reshape(-1), omega_i.reshape(-1), half, half, float(nx), float(ny), phases_i)
+    phases = np.empty((8, m_ * k_))  # one state's: the others' at nxt, UAV i's at its candidate
+    phases[:] = phases0
+    gains = np.empty((s_, m_, k_, k_))
+    for r in range(s_):
+        for m in range(m_):
+            for c in range(8):
+                phases[c, m * k_ + i] = phases_i[c, r * m_ + m]
+        for m in range(m_):
+            base = m * k_
+            beta_i = beta0 / (dist_i[r, m, 0] * dist_i[r, m, 0])
+            for k in range(k_):
+                for j in range(k_):
+                    if k == i or j == i:
+                        beta = beta_i if k == i else beta0 / (dist0[0, m, k] * dist0[0, m, k])
+                        gains[r, m, k, j] = inv_np * beta * pair_gain(phases, base + k, base + j, nx, ny)
+                    else:
+                        gains[r, m, k, j] = same[0, m, k, j]
+    return gains
+
+
+@njit(cache=True)
 def _best_of(i, cand, use, nxt, tgt, alt, bs, eta0, step, attraction, iterations, screen, geo, p_max, noise):
     """The highest-scoring of UAV i's candidates ``cand[use]`` (the first of equal ones) and its
     score r - attraction ||q - target|| / step, r the next slot's sum rate with the others at
     ``nxt`` after ``iterations`` power-ascent steps from ``eta0``; ``screen`` > 0: only the
     ``screen`` best scores at ``eta0`` itself are ascended. ``geo`` = (beta0, Nx, Ny, u / 2, 1 / Np)."""
-    beta0, nx, ny, half, inv_np = geo
     k_, m_ = nxt.shape[0], bs.shape[1]
-    s_ = 0
-    for c in range(use.shape[0]):
-        s_ += use[c]
-    states = np.empty((s_, k_, 2))
-    rows = np.empty(s_, dtype=np.int64)
-    s = 0
-    for c in range(use.shape[0]):
-        if use[c]:
-            states[s] = nxt
-            states[s, i, 0], states[s, i, 1] = cand[c, 0], cand[c, 1]
-            rows[s] = c
-            s += 1
-    # channel_gains(states[:, None], scenario)[:, 0] of the nominal channel: the others' directions
-    # at nxt once, UAV i's per candidate (the same per-entry loops, so the same numbers)
-    phi0, omega0, dist0 = np.empty((1, m_, k_)), np.empty((1, m_, k_)), np.empty((1, m_, k_))
-    cosines_table(nxt.reshape((1, k_, 2)), bs, alt, phi0, omega0, dist0)
-    phases0 = np.empty((8, m_ * k_))
-    phases_table(phi0.reshape(-1), omega0.reshape(-1), half, half, float(nx), float(ny), phases0)
-    own = np.empty((s_, 1, 2))
-    for r in range(s_):
-        own[r, 0, 0], own[r, 0, 1] = states[r, i, 0], states[r, i, 1]
-    alt_i = np.full(1, alt[i])
-    phi_i, omega_i, dist_i = np.empty((s_, m_, 1)), np.empty((s_, m_, 1)), np.empty((s_, m_, 1))
-    cosines_table(own, bs, alt_i, phi_i, omega_i, dist_i)
-    phases_i = np.empty((8, s_ * m_))
-    phases_table(phi_i.reshape(-1), omega_i.reshape(-1), half, half, float(nx), float(ny), phases_i)
-    dist = np.empty((s_, m_, k_))
-    phases = np.empty((8, s_ * m_ * k_))
-    for r in range(s_):
-        for m in range(m_):
-            for k in range(k_):
-                a = (r * m_ + m) * k_ + k
-                if k == i:
-                    dist[r, m, k] = dist_i[r, m, 0]
-                    for c in range(8):
-                        phases[c, a] = phases_i[c, r * m_ + m]
-                else:
-                    dist[r, m, k] = dist0[0, m, k]
-                    for c in range(8):
-                        phases[c, a] = phases0[c, m * k_ + k]
-    beta = beta0 / (dist * dist)
-    # pair_gain_table(phases, beta, ...) entry by entry: only UAV i's row and column differ from nxt's
-    same = np.empty((1, m_, k_, k_))
-    pair_gain_table(phases0, beta0 / (dist0 * dist0), nx, ny, inv_np, same)
-    gains = np.empty((s_, m_, k_, k_))
-    for r in range(s_):
-        for m in range(m_):
-            base = (r * m_ + m) * k_
-            for k in range(k_):
-                for j in range(k_):
-                    if k == i or j == i:
-                        gains[r, m, k, j] = inv_np * beta[r, m, k] * pair_gain(phases, base + k, base + j, nx, ny)
-                    else:
-                        gains[r, m, k, j] = same[0, m, k, j]
+    rows = np.flatnonzero(use)
+    s_ = rows.shape[0]
+    gains = _candidate_gains(i, cand, rows, nxt, alt, bs, geo)
     penalty = np.empty(s_)
     for r in range(s_):
         tx, ty = cand[rows[r], 0] - tgt[i, 0], cand[rows[r], 1] - tgt[i, 1]

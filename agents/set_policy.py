@@ -47,6 +47,7 @@ from stable_baselines3.common.policies import ActorCriticPolicy
 from stable_baselines3.common.vec_env import VecEnv
 from torch import nn
 
+from agents.ascent import AscentRule
 from coisac_env.errors import InputError
 from coisac_env.scenario import Scenario
 from coisac_env.sim import Simulator
@@ -100,6 +101,13 @@ PRIORS = ("none", "ascent")
 #: 0.25 / 0.35 / 0.5: 98.9 / 99.2 / 99.2 %. (The same trajectories with the optimizer's delta
 #: schedule: 100.3 %.)
 PACE, EFFICIENCY_POWER = 0.5, 2.0
+#: The ascent prior's motion rule. On the same 50 training-side scenarios (the prior alone,
+#: PACE as above; mean share of their AO-SCA plans, scenarios below 90 %): the default
+#: :class:`~agents.ascent.AscentRule` 99.3 % (3); ``refine`` 100.5 % (1); ``screen`` 8 / 12
+#: with ``refine`` 100.0 % (1) / 100.6 % (1). With ``screen=12, refine=True`` the rule takes 0.81x
+#: the default's CPU per decision at K = 4 (three interleaved runs), so the prior is both
+#: stronger and cheaper; the ``ascent`` heuristic (no time budget) keeps the default.
+PRIOR_RULE = AscentRule(screen=12, refine=True)
 
 
 def check_prior(prior: Any) -> str:
@@ -113,8 +121,8 @@ def prior_actions(sim: Simulator, prior: str, k_max: int) -> np.ndarray | None:
     """The prior's padded actions (E, 2 k_max + 1) for every environment of ``sim`` in action
     units (velocity / V_max; delta's action 2 delta - 1 last); None for ``prior="none"``.
 
-    ``"ascent"``: the one-step rate ascent's velocities (:func:`agents.ascent.ascent_velocities`)
-    and delta = min(1, :data:`PACE` (B / C) (u / (C / S)) ** :data:`EFFICIENCY_POWER`), with B
+    ``"ascent"``: the one-step rate ascent's velocities (:func:`agents.ascent.ascent_velocities`
+    with :data:`PRIOR_RULE`) and delta = min(1, :data:`PACE` (B / C) (u / (C / S)) ** :data:`EFFICIENCY_POWER`), with B
     the remaining MI budget, C what a backup rule still collects from here at delta = 1
     (:meth:`~coisac_env.sim.Simulator.capacity_bits`), S the slots left (this one included) and u
     this slot's MI at delta = 1 (:meth:`~coisac_env.sim.Simulator.unit_mi_bits`): sensing paced by
@@ -128,7 +136,7 @@ def prior_actions(sim: Simulator, prior: str, k_max: int) -> np.ndarray | None:
 
     k = sim.scenario.num_uavs
     out = np.zeros((sim.n_envs, 2 * k_max + 1))
-    out[:, : 2 * k] = (ascent_velocities(sim) / sim.scenario.v_max_mps).reshape(sim.n_envs, 2 * k)
+    out[:, : 2 * k] = (ascent_velocities(sim, PRIOR_RULE) / sim.scenario.v_max_mps).reshape(sim.n_envs, 2 * k)
     need = sim.mi_remaining()
     delta = np.zeros(sim.n_envs)
     due = need > 0

@@ -7,7 +7,8 @@ For K = 2, 3, 4 it draws ``--scenarios`` missions (:class:`agents.set_policy.Sce
 around paper-1, seeds 100, 101, ..., M in {2, 3, 4}) and prints, as CPU milliseconds of this
 thread per slot (mean and max over the scenarios):
 
-* ``rule``: :func:`agents.ascent.ascent_trajectory`, one decision per slot;
+* ``rule``: :func:`agents.ascent.ascent_trajectory` of the prior's rule
+  (:data:`agents.set_policy.PRIOR_RULE`), one decision per slot;
 * ``set+prior``: one episode of the set policy with ``prior=ascent`` (latest-safe MI shield),
   the network's forward pass, the prior and the action assembly (``SetPolicy.last_cpu_s``);
   ``--model``: a trained model (read by the safe loader), else an untrained residual network
@@ -52,9 +53,12 @@ def measure(model: str | None, count: int) -> dict[int, dict[str, list[float]]]:
     """CPU ms per slot of each scenario, by K and by part (see the module docstring)."""
     import torch
 
-    from agents.ascent import ascent_trajectory
+    import agents.set_policy
+    from agents.ascent import AscentRule, ascent_trajectory
     from agents.set_policy import ScenarioSampler, SetNet, SetPolicy
     from coisac_env.scenario import get_scenario
+
+    rule = getattr(agents.set_policy, "PRIOR_RULE", AscentRule())  # (an older tree: the default)
 
     torch.set_num_threads(1)
     if model is None:
@@ -73,7 +77,7 @@ def measure(model: str | None, count: int) -> dict[int, dict[str, list[float]]]:
         rows = out.setdefault(k, {"rule": [], "set+prior": []})
         for sc in scenarios:
             t = time.thread_time()
-            ascent_trajectory(sc)
+            ascent_trajectory(sc, rule)
             rows["rule"].append(1e3 * (time.thread_time() - t) / (sc.num_slots - 1))
             policy.run_episode(sc)
             rows["set+prior"].append(1e3 * policy.last_cpu_s / sc.num_slots)

@@ -11,6 +11,7 @@ import torch
 from agents.ascent import AscentPolicy, AscentRule, ascent_next, ascent_trajectory, ascent_velocities
 from agents.heuristics import GreedyPolicy
 from agents.set_policy import (
+    PRIOR_RULE,
     ScenarioSampler,
     SetLayout,
     SetNet,
@@ -219,7 +220,7 @@ def test_zero_residual_set_policy_flies_the_ascent_rule():
     sc = SAMPLER.draw_seeded(6)
     policy = SetPolicy(_zero_residual_net(), env_kwargs={"mi_shield": False, "prior": "ascent"})
     plan, _ = policy.run_episode(sc)
-    np.testing.assert_allclose(plan.trajectory, ascent_trajectory(sc), rtol=0, atol=1e-9)
+    np.testing.assert_allclose(plan.trajectory, ascent_trajectory(sc, PRIOR_RULE), rtol=0, atol=1e-9)
 
 
 def test_set_vec_env_adds_the_prior_to_the_actions():
@@ -228,7 +229,7 @@ def test_set_vec_env_adds_the_prior_to_the_actions():
     env.reset()
     start = env.sims[0].pos[0].copy()
     env.step(np.zeros((1, 9)))
-    np.testing.assert_allclose(env.sims[0].pos[0], ascent_next(sc, start, 0), rtol=0, atol=1e-9)
+    np.testing.assert_allclose(env.sims[0].pos[0], ascent_next(sc, start, 0, PRIOR_RULE), rtol=0, atol=1e-9)
 
 
 def test_cloning_targets_are_the_residual_over_the_prior():
@@ -265,8 +266,9 @@ def test_prior_delta_is_the_paced_share_of_the_capacity():
         want = min(1.0, PACE * need / cap * (unit * left / cap) ** EFFICIENCY_POWER)
         assert 0 < want < 1
         assert 0.5 * (base[-1] + 1) == pytest.approx(want, rel=1e-12)
-        np.testing.assert_allclose(base[: 2 * sc.num_uavs].reshape(-1, 2) * sc.v_max_mps, ascent_velocities(sim)[0])
-        sim.step(ascent_velocities(sim), np.array([want]))
+        vel = ascent_velocities(sim, PRIOR_RULE)
+        np.testing.assert_allclose(base[: 2 * sc.num_uavs].reshape(-1, 2) * sc.v_max_mps, vel[0])
+        sim.step(vel, np.array([want]))
     # the budget met: no sensing asked for
     sim.mi_bits[:] = sc.mi_min_bits
     assert prior_actions(sim, "ascent", 4)[0, -1] == -1.0
