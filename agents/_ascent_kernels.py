@@ -122,7 +122,7 @@ def _best_of(i, cand, use, nxt, tgt, alt, bs, eta0, step, attraction, iterations
         init[r] = eta0
     eta, rate = np.empty((s_, m_, k_)), np.empty(s_)
     if 0 < screen < s_:  # rank at the start powers, ascend the best ``screen`` only
-        comm_ascend(gains, p_max, noise, init, 0, eta, rate)
+        comm_ascend(gains, p_max, noise, init, iterations * 0, eta, rate)  # an int64, not a literal: one compile
         top = _top_rows(rate - penalty, screen)
         rows, penalty, gains, init = rows[top], penalty[top], gains[top], init[:screen]
         eta, rate = eta[:screen], rate[:screen]
@@ -137,36 +137,33 @@ def _best_of(i, cand, use, nxt, tgt, alt, bs, eta0, step, attraction, iterations
 
 @njit(cache=True)
 def _top_rows(score, n):
-    """Indices of the ``n`` highest scores in increasing index order (ties to the lower index)."""
-    order = np.argsort(-score, kind="mergesort")[:n]
-    return np.sort(order)
+    """Indices of the ``n`` highest scores in increasing index order (ties to the lower index).
+    Plain loops: n and the candidates are a few dozen, and numba's sorts take seconds to compile."""
+    taken = np.zeros(score.shape[0], dtype=np.bool_)
+    for _ in range(n):
+        j = -1
+        for r in range(score.shape[0]):
+            if not taken[r] and (j < 0 or score[r] > score[j]):
+                j = r
+        taken[j] = True
+    return np.flatnonzero(taken)
 
 
 @njit(cache=True)
-def _refined(i, pos, best, value, directions, end, reach, backups, alt, step, d2, nxt, tgt, bs, eta0, attraction,
-             iterations, screen, geo, p_max, noise):  # fmt: skip
-    """``best`` (2,) or, if one scores higher, one of the headings halfway to its neighbours
-    (at its length and half of it) that keeps the end reachable and D_min."""
-    ox, oy = best[0] - pos[i, 0], best[1] - pos[i, 1]
+def _refinements(start, best, directions, out):
+    """out (4, 2): the headings halfway between ``best``'s and its neighbours' (of ``directions``)
+    from ``start``, at ``best``'s length, then at half of it; False if ``best`` is ``start``."""
+    ox, oy = best[0] - start[0], best[1] - start[1]
     length = math.hypot(ox, oy)
     if length == 0:
-        return best
+        return False
     heading = math.atan2(oy, ox)
-    more = np.empty((4, 2))
-    for a, da in enumerate((-0.5, 0.5)):
-        ang = heading + da * (2 * math.pi / directions)
+    for a in range(2):
+        ang = heading + (a - 0.5) * (2 * math.pi / directions)  # half a heading either side
         ux, uy = math.cos(ang), math.sin(ang)
-        more[a, 0], more[a, 1] = pos[i, 0] + ux * length, pos[i, 1] + uy * length
-        more[2 + a, 0], more[2 + a, 1] = pos[i, 0] + ux * 0.5 * length, pos[i, 1] + uy * 0.5 * length
-    inside, closest = np.empty(4, dtype=np.bool_), np.empty(4)
-    _admissible(i, more, False, end, reach, backups, alt, step, inside, closest, np.empty((backups.shape[1], 2)))
-    ok = np.empty(4, dtype=np.bool_)
-    for c in range(4):
-        ok[c] = inside[c] and closest[c] >= d2
-    if not ok.any():
-        return best
-    j, other = _best_of(i, more, ok, nxt, tgt, alt, bs, eta0, step, attraction, iterations, screen, geo, p_max, noise)
-    return more[j].copy() if other > value else best
+        out[a, 0], out[a, 1] = start[0] + ux * length, start[1] + uy * length
+        out[2 + a, 0], out[2 + a, 1] = start[0] + ux * 0.5 * length, start[1] + uy * 0.5 * length
+    return True
 
 
 @njit(cache=True)
@@ -193,6 +190,12 @@ def ascent_sweeps(pos, nxt, straight, tgt, end, moves, alt, bs, eta0, step, reac
     cand = np.empty((c_, 2))
     inside, closest, ok = np.empty(c_, dtype=np.bool_), np.empty(c_), np.empty(c_, dtype=np.bool_)
     path = np.empty((t_, 2))
+    more, inside4, closest4, ok4 = (
+        np.empty((4, 2)),
+        np.empty(4, dtype=np.bool_),
+        np.empty(4),
+        np.empty(4, dtype=np.bool_),
+    )
     seen = np.empty((k_, k_, 2))  # the positions when UAV i last chose (its own row unused)
     chose = np.zeros(k_, dtype=np.bool_)
     for _ in range(passes):
@@ -226,8 +229,16 @@ def ascent_sweeps(pos, nxt, straight, tgt, end, moves, alt, bs, eta0, step, reac
                 j, value = _best_of(i, cand, ok, nxt, tgt, alt, bs, eta0, step, attraction, iterations, screen,
                                     geo, p_max, noise)  # fmt: skip
                 best = cand[j].copy()
-                if refine:
-                    best = _refined(i, pos, best, value, directions, end, reach, backups, alt, step, d2, nxt, tgt,
-                                    bs, eta0, attraction, iterations, screen, geo, p_max, noise)  # fmt: skip
+                # refine: one of the halfway headings if it scores higher (here, not in a helper:
+                # each compiled caller of _best_of links its whole library, seconds of compile time)
+                if refine and _refinements(pos[i], best, directions, more):
+                    _admissible(i, more, False, end, reach, backups, alt, step, inside4, closest4, path)
+                    for c in range(4):
+                        ok4[c] = inside4[c] and closest4[c] >= d2
+                    if ok4.any():
+                        j, other = _best_of(i, more, ok4, nxt, tgt, alt, bs, eta0, step, attraction, iterations,
+                                            screen, geo, p_max, noise)  # fmt: skip
+                        if other > value:
+                            best = more[j].copy()
             nxt[i] = best
             backup_path(best[0], best[1], end[i, 0], end[i, 1], step, ahead, backups[i])
