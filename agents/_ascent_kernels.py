@@ -9,6 +9,11 @@ the rates from :func:`coisac_env._allocation_kernels.comm_ascend` (the allocator
 :func:`coisac_env.allocation.ascend_comm_power`). Nothing here re-derives a gain or a SINR: the
 code of this module is the rule's geometry (candidates, reach, separation along the backups)
 and its bookkeeping. :mod:`agents.ascent` documents the rule and is the only caller.
+
+Compiled on first use and cached on disk (``cache=True``): about 16 s once per machine (numba
+compiles the physics kernels these loops call again for them; a disk-cached kernel cannot be
+linked into a new caller). Fewer compiled callers of :func:`_best_of` keep that down: each links
+its whole library.
 """
 
 from __future__ import annotations
