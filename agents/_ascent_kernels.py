@@ -30,7 +30,7 @@ from coisac_env.physics._kernels import cosines_table, pair_gain, pair_gain_tabl
 @njit(cache=True)
 def backup_path(sx, sy, ex, ey, step, moves, out):
     """out (moves + 1, 2): straight from (sx, sy) to (ex, ey) at ``step`` per move, then hovering
-    (the numbers of :func:`agents.ascent._backup`)."""
+    (the straight-to-end backup of the env's separation shield, over the next ``moves`` moves)."""
     gx, gy = ex - sx, ey - sy
     dist = math.sqrt(gx * gx + gy * gy)
     den = max(dist, 1e-300)

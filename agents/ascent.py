@@ -103,14 +103,6 @@ def _toward(q: np.ndarray, target: np.ndarray, step: float) -> np.ndarray:
     return q + gap * (np.minimum(dist, step) / np.maximum(dist, 1e-300))[:, None]
 
 
-def _backup(start: np.ndarray, end: np.ndarray, step: float, moves: int) -> np.ndarray:
-    """(..., moves + 1, 2): straight from ``start`` (..., 2) to ``end`` at ``step`` per move, then hovering."""
-    gap = end - start
-    dist = np.sqrt(np.einsum("...x,...x->...", gap, gap))[..., None]
-    done = np.minimum(np.arange(moves + 1) * step, dist) / np.maximum(dist, 1e-300)  # (..., T)
-    return start[..., None, :] + done[..., None] * gap[..., None, :]
-
-
 @lru_cache(maxsize=64)
 def _moves(rule: AscentRule, step: float) -> np.ndarray:
     """:meth:`AscentRule.moves` of ``step``, read-only (cached: asked at every decision)."""
