@@ -79,8 +79,9 @@ def _candidate_gains(i, cand, rows, nxt, alt, bs, geo):
     cosines_table(nxt.reshape((1, k_, 2)), bs, alt, phi0, omega0, dist0)
     phases0 = np.empty((8, m_ * k_))
     phases_table(phi0.reshape(-1), omega0.reshape(-1), half, half, float(nx), float(ny), phases0)
+    beta = beta0 / (dist0 * dist0)  # (1, M, K) path gains at nxt; UAV i's entry is replaced per state
     same = np.empty((1, m_, k_, k_))
-    pair_gain_table(phases0, beta0 / (dist0 * dist0), nx, ny, inv_np, same)
+    pair_gain_table(phases0, beta, nx, ny, inv_np, same)
     own = np.empty((s_, 1, 2))
     for r in range(s_):
         own[r, 0, 0], own[r, 0, 1] = cand[rows[r], 0], cand[rows[r], 1]
@@ -97,12 +98,11 @@ def _candidate_gains(i, cand, rows, nxt, alt, bs, geo):
                 phases[c, m * k_ + i] = phases_i[c, r * m_ + m]
         for m in range(m_):
             base = m * k_
-            beta_i = beta0 / (dist_i[r, m, 0] * dist_i[r, m, 0])
+            beta[0, m, i] = beta0 / (dist_i[r, m, 0] * dist_i[r, m, 0])
             for k in range(k_):
                 for j in range(k_):
                     if k == i or j == i:
-                        beta = beta_i if k == i else beta0 / (dist0[0, m, k] * dist0[0, m, k])
-                        gains[r, m, k, j] = inv_np * beta * pair_gain(phases, base + k, base + j, nx, ny)
+                        gains[r, m, k, j] = inv_np * beta[0, m, k] * pair_gain(phases, base + k, base + j, nx, ny)
                     else:
                         gains[r, m, k, j] = same[0, m, k, j]
     return gains
