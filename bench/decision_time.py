@@ -94,15 +94,13 @@ def main(argv: list[str] | None = None) -> int:
         print(f"error: --scenarios: expected at least 1, got {args.scenarios}", file=sys.stderr)
         return 2
     warnings.simplefilter("ignore")
+    from coisac_env.errors import InputError
+
     try:
         before = cartpole_step_ms()
         got = measure(args.model, args.scenarios)
         cartpole = [before, cartpole_step_ms()]
-    except Exception as exc:  # an unreadable model: say so, no traceback
-        from coisac_env.errors import InputError
-
-        if not isinstance(exc, InputError):
-            raise
+    except InputError as exc:  # an unreadable model: say so, no traceback
         print(f"error: {exc}", file=sys.stderr)
         return 2
     if args.json:
