@@ -109,9 +109,9 @@ def _candidate_gains(i, cand, rows, nxt, alt, bs, geo):
 
 
 @njit(cache=True)
-def _best_of(i, cand, use, nxt, tgt, alt, bs, eta0, step, attraction, iterations, screen, geo, p_max, noise):
+def _best_of(i, cand, use, nxt, tgt, alt, bs, eta0, step, attraction, slack, iterations, screen, geo, p_max, noise):
     """The highest-scoring of UAV i's candidates ``cand[use]`` (the first of equal ones) and its
-    score r - attraction ||q - target|| / step, r the next slot's sum rate with the others at
+    score r - attraction max(0, ||q - target|| / step - slack), r the next slot's sum rate with the others at
     ``nxt`` after ``iterations`` power-ascent steps from ``eta0``; ``screen`` > 0: only the
     ``screen`` best scores at ``eta0`` itself are ascended. ``geo`` = (beta0, Nx, Ny, u / 2, 1 / Np)."""
     k_, m_ = nxt.shape[0], bs.shape[1]
@@ -121,7 +121,7 @@ def _best_of(i, cand, use, nxt, tgt, alt, bs, eta0, step, attraction, iterations
     penalty = np.empty(s_)
     for r in range(s_):
         tx, ty = cand[rows[r], 0] - tgt[i, 0], cand[rows[r], 1] - tgt[i, 1]
-        penalty[r] = attraction * math.sqrt(tx * tx + ty * ty) / step
+        penalty[r] = attraction * max(0.0, math.sqrt(tx * tx + ty * ty) / step - slack)
     init = np.empty((s_, m_, k_))
     for r in range(s_):
         init[r] = eta0
@@ -172,7 +172,7 @@ def _refinements(start, best, directions, out):
 
 
 @njit(cache=True)
-def ascent_sweeps(pos, nxt, straight, tgt, end, moves, alt, bs, eta0, step, reach, ahead, d2, attraction,
+def ascent_sweeps(pos, nxt, straight, tgt, end, moves, alt, bs, eta0, step, reach, ahead, d2, attraction, slack,
                   passes, iterations, screen, refine, directions, geo, p_max, noise):  # fmt: skip
     """The rule's sweeps over the UAVs (see :func:`agents.ascent.ascent_next`), ``nxt`` (K, 2) in place.
 
@@ -231,7 +231,7 @@ def ascent_sweeps(pos, nxt, straight, tgt, end, moves, alt, bs, eta0, step, reac
                         j, far = c, closest[c]
                 best = cand[j].copy()
             else:
-                j, value = _best_of(i, cand, ok, nxt, tgt, alt, bs, eta0, step, attraction, iterations, screen,
+                j, value = _best_of(i, cand, ok, nxt, tgt, alt, bs, eta0, step, attraction, slack, iterations, screen,
                                     geo, p_max, noise)  # fmt: skip
                 best = cand[j].copy()
                 # refine: one of the halfway headings if it scores higher (here, not in a helper:
@@ -241,7 +241,7 @@ def ascent_sweeps(pos, nxt, straight, tgt, end, moves, alt, bs, eta0, step, reac
                     for c in range(4):
                         ok4[c] = inside4[c] and closest4[c] >= d2
                     if ok4.any():
-                        j, other = _best_of(i, more, ok4, nxt, tgt, alt, bs, eta0, step, attraction, iterations,
+                        j, other = _best_of(i, more, ok4, nxt, tgt, alt, bs, eta0, step, attraction, slack, iterations,
                                             screen, geo, p_max, noise)  # fmt: skip
                         if other > value:
                             best = more[j].copy()

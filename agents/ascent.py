@@ -4,12 +4,13 @@
 the paper's scenarios that loses 12-18 % of the oracle, mostly in transit: the straight lines
 pass where a UAV sits in another UAV's beams, and the rate per UAV drops from 13-15 to 7-10
 bits/s/Hz (oracle plans detour around those places, docs/search.md). The ascent rule keeps
-greedy's targets (a distinct BS per UAV, :func:`coisac_env.trajectories._assign_bs`; the end
-point for a UAV without one) and a full step toward them as the first guess (the step to the
+greedy's targets (a distinct BS per UAV, :func:`coisac_env.trajectories._assign_bs`; for a UAV
+without one, where K > M, its end point or, with ``spare="nearest"``, the BS nearest its straight
+path, shared) and a full step toward them as the first guess (the step to the
 end point where that would leave the end out of reach), then, ``passes`` times over, moves
 each UAV to the candidate of highest
 
-    r(q[n+1]) - attraction * ||q_k[n+1] - target_k|| / (V_max tau)
+    r(q[n+1]) - attraction * max(0, ||q_k[n+1] - target_k|| / (V_max tau) - slack)
 
 with r the next slot's sum_k log2(1 + gamma_k) (the physics' SINR at comm powers from the
 allocator's ascent, warm-started at the first guess's allocation) and the other UAVs at their
@@ -44,12 +45,14 @@ from coisac_env.allocation import optimize_comm_power
 from coisac_env.physics.comm import channel_gains
 from coisac_env.plan import Plan
 from coisac_env.scenario import Scenario
-from coisac_env.trajectories import _assign_bs
+from coisac_env.trajectories import _assign_bs, _detours
 
 __all__ = ["AscentRule", "AscentPolicy", "ascent_next", "ascent_velocities", "ascent_trajectory"]
 
 #: moves are capped at (1 - margin) V_max tau, as greedy's (the shields' tolerance)
 _MARGIN = 1e-6
+#: what a UAV without a BS of its own aims at (:attr:`AscentRule.spare`)
+SPARE_TARGETS = ("end", "nearest")
 
 
 @dataclass(frozen=True)
@@ -60,6 +63,12 @@ class AscentRule:
         attraction: bits/s/Hz the score loses per V_max tau of distance to the UAV's target.
             Picked on the 10 moved-BS layouts of the benchmark's ``random-bs`` (K = M = 3):
             mean share of the oracle 91.8 % at 1, 92.8 % at 4 with full allocations.
+        slack: full steps around the target in which the distance costs nothing, so that the
+            rate alone chooses where in that disc a UAV hovers (0: the pull is everywhere). Oracle
+            plans often hover between two BSs rather than above one (held-out seed 1000010: 47 m
+            short of the assigned BS, 58 m from the next one). On the 50 training-side scenarios
+            of :data:`agents.set_policy.PACE` (the set policy's prior alone, ``screen=12,
+            refine=True, spare="nearest"``): slack 0 / 0.5 / 1 / 2: 101.7 / 102.7 / 103.2 / 102.9 %.
         directions: headings of the candidate moves.
         scales: lengths of the candidate moves, in full steps (V_max tau).
         passes: sweeps over the UAVs.
@@ -78,9 +87,18 @@ class AscentRule:
             guess's allocation, no ascent) and run the power ascent on the best ``screen`` only
             (0: on all, about 33 per UAV and sweep). The compiled sweeps spend about 60 % of
             their time in those ascents.
+        spare: the target of a UAV left without a BS of its own (K > M): ``"end"``, its end point
+            (greedy's), or ``"nearest"``, the BS of least detour start -> BS -> end, shared with
+            the UAV assigned to it. Oracle plans keep such a UAV near the BSs rather than at its
+            end point (held-out seed 1000004: it hovers about 200 m from a BS while the rule
+            with ``"end"`` parks it at its end point, 340 m away, from slot 24 on). On the 50
+            training-side scenarios of :data:`agents.set_policy.PACE` (the set policy's prior
+            alone with ``screen=12, refine=True``): ``"end"`` 100.6 % (1 below 90 %),
+            ``"nearest"`` 101.7 % (0).
     """
 
     attraction: float = 4.0
+    slack: float = 0.0
     directions: int = 16
     scales: tuple[float, ...] = (1.0, 0.5)
     passes: int = 2
@@ -88,6 +106,11 @@ class AscentRule:
     lookahead: int = 8
     refine: bool = False
     screen: int = 0
+    spare: str = "end"
+
+    def __post_init__(self) -> None:
+        if self.spare not in SPARE_TARGETS:
+            raise ValueError(f"spare: expected one of {', '.join(SPARE_TARGETS)}, got {self.spare!r}")
 
     def moves(self, step: float) -> np.ndarray:
         """(C, 2) candidate displacements, metres (hovering last)."""
@@ -112,11 +135,14 @@ def _moves(rule: AscentRule, step: float) -> np.ndarray:
 
 
 @lru_cache(maxsize=64)
-def _targets(sc: Scenario) -> np.ndarray:
-    """(K, 2) each UAV's target, read-only: its BS of :func:`_assign_bs`, or its end point if it
-    has none (cached: a policy asks at every decision, the assignment tries every permutation)."""
+def _targets(sc: Scenario, spare: str = "end") -> np.ndarray:
+    """(K, 2) each UAV's target, read-only: its BS of :func:`_assign_bs`; if it has none, its end
+    point (``spare="end"``) or the BS of least detour start -> BS -> end (``"nearest"``) (cached:
+    a policy asks at every decision, the assignment tries every permutation)."""
     assign = _assign_bs(sc)
-    out = np.array([sc.end_xy[i] if a is None else sc.bs_xy[a] for i, a in enumerate(assign)])
+    end, bs = sc.end_xy, sc.bs_xy
+    spare_of = end if spare == "end" else bs[np.argmin(_detours(sc), axis=1)]
+    out = np.array([spare_of[i] if a is None else bs[a] for i, a in enumerate(assign)])
     out.setflags(write=False)
     return out
 
@@ -135,7 +161,7 @@ def ascent_next(sc: Scenario, pos: np.ndarray, slot: int, rule: AscentRule = Asc
     step = sc.max_step_m * (1 - _MARGIN)
     left = n_slots - 2 - slot  # moves after this one
     reach = left * step  # what they can still cover
-    tgt = _targets(sc)
+    tgt = _targets(sc, rule.spare)
     end = sc.end_xy
     straight = _toward(pos, end, step)  # the step to the end point: always keeps it reachable
     nxt = _toward(pos, tgt, step)  # greedy's move toward the target, where it keeps the end reachable
@@ -150,7 +176,8 @@ def ascent_next(sc: Scenario, pos: np.ndarray, slot: int, rule: AscentRule = Asc
     ascent_sweeps(
         pos, nxt, straight, np.asarray(tgt), np.asarray(end, dtype=float), _moves(rule, step),
         np.asarray(sc.altitudes, dtype=float), np.asarray(sc.bs_xy, dtype=float)[None], np.ascontiguousarray(eta0),
-        step, reach, ahead, sc.d_min_m**2 * (1 + _MARGIN), float(rule.attraction), int(rule.passes),
+        step, reach, ahead, sc.d_min_m**2 * (1 + _MARGIN), float(rule.attraction), float(rule.slack),
+        int(rule.passes),
         int(rule.iterations), int(rule.screen), bool(rule.refine), int(rule.directions), geo, float(p_max),
         float(noise),
     )  # fmt: skip

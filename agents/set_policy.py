@@ -106,8 +106,13 @@ PACE, EFFICIENCY_POWER = 0.5, 2.0
 #: :class:`~agents.ascent.AscentRule` 99.3 % (3); ``refine`` 100.5 % (1); ``screen`` 8 / 12
 #: with ``refine`` 100.0 % (1) / 100.6 % (1). With ``screen=12, refine=True`` the rule takes 0.81x
 #: the default's CPU per decision at K = 4 (three interleaved runs), so the prior is both
-#: stronger and cheaper; the ``ascent`` heuristic (no time budget) keeps the default.
-PRIOR_RULE = AscentRule(screen=12, refine=True)
+#: stronger and cheaper; the ``ascent`` heuristic (no time budget) keeps the default. With
+#: ``spare="nearest"`` on top (a UAV without a BS of its own aims at the nearest BS, shared,
+#: not at its end point): 101.7 % (0 below 90 %); attraction 2 / 3 / 6 / 8 with it: 101.1 /
+#: 101.9 / 100.3 / 98.4 % (3 / 1 / 0 / 2 below 90 %). With ``slack`` (the distance to the target
+#: free within that many steps) 0.5 / 1 / 1.5 / 2: 102.7 / 103.2 / 103.2 / 102.9 % (0 / 0 / 0 / 1);
+#: slack 1 at attraction 3 / 5 / 6: 102.6 / 102.6 / 102.7 % (1 / 0 / 0).
+PRIOR_RULE = AscentRule(screen=12, refine=True, spare="nearest", slack=1.0)
 
 
 def check_prior(prior: Any) -> str:

@@ -9,7 +9,8 @@ seeds already solved, and prints each sum rate beside the plain solve's when ``-
 holds it. On the 20 held-out scenarios of docs/learning.md it changed the oracle by -1.7 % to
 +4.5 % (14 higher, mean +1.0 %): the search keeps the best start as its incumbent, and another
 start can lead it into a worse basin, so the held-out shares take the strongest plan of the
-folders.
+folders. ``--rule prior`` offers the flight of the set policy's prior rule instead
+(:data:`agents.set_policy.PRIOR_RULE`; default: :class:`agents.ascent.AscentRule`'s defaults).
 """
 
 from __future__ import annotations
@@ -27,20 +28,23 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--base", default="paper-1")
     p.add_argument("--out", default="results/set-oracles-ascent", metavar="DIR")
     p.add_argument("--compare", default="results/set-oracles", metavar="DIR", help="plain solves to print beside")
+    p.add_argument("--rule", default="default", choices=("default", "prior"),
+                   help="the ascent rule of the extra start: its defaults, or the set prior's PRIOR_RULE")  # fmt: skip
     args = p.parse_args(argv)
 
     import optimizer
     import optimizer.search as search
-    from agents.ascent import ascent_trajectory
-    from agents.set_policy import ScenarioSampler
+    from agents.ascent import AscentRule, ascent_trajectory
+    from agents.set_policy import PRIOR_RULE, ScenarioSampler
     from bench.set_oracles import parse_seeds
     from coisac_env.plan import read_plan, write_plan
     from coisac_env.scenario import get_scenario
 
     plain_run = search._run
+    rule = PRIOR_RULE if args.rule == "prior" else AscentRule()
 
     def with_ascent(s, starts, seed):
-        return plain_run(s, (*starts, ascent_trajectory(s.sc)), seed)
+        return plain_run(s, (*starts, ascent_trajectory(s.sc, rule)), seed)
 
     sampler = ScenarioSampler(get_scenario(args.base))
     folder = Path(args.out)

@@ -25,10 +25,15 @@ from coisac_env.scenario import Scenario
 __all__ = ["straight_line_trajectory", "greedy_trajectory", "NAMED_TRAJECTORIES", "named_trajectory"]
 
 
+def _detours(scenario: Scenario) -> np.ndarray:
+    """(K, M) metres: each UAV's path length start -> BS -> end by way of each BS."""
+    start, end, bs = scenario.start_xy, scenario.end_xy, scenario.bs_xy
+    return np.linalg.norm(start[:, None] - bs[None], axis=-1) + np.linalg.norm(bs[None] - end[:, None], axis=-1)
+
+
 def _assign_bs(scenario: Scenario) -> list[int | None]:
     """A distinct BS per UAV minimising the total detour start -> BS -> end (None: no BS left)."""
-    start, end, bs = scenario.start_xy, scenario.end_xy, scenario.bs_xy
-    detour = np.linalg.norm(start[:, None] - bs[None], axis=-1) + np.linalg.norm(bs[None] - end[:, None], axis=-1)
+    detour = _detours(scenario)
     k, m = detour.shape
     if k <= m:
         best = min(permutations(range(m), k), key=lambda p: sum(detour[i, p[i]] for i in range(k)))

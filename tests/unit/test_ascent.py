@@ -79,7 +79,7 @@ def _reference_next(sc, pos, slot, rule):
 
     k, step = sc.num_uavs, sc.max_step_m * (1 - 1e-6)
     left = sc.num_slots - 2 - slot
-    reach2, end, tgt = (left * step * (1 + 1e-12)) ** 2, np.asarray(sc.end_xy), _targets(sc)
+    reach2, end, tgt = (left * step * (1 + 1e-12)) ** 2, np.asarray(sc.end_xy), _targets(sc, rule.spare)
 
     def toward(p, q):
         d = math.dist(p, q)
@@ -123,7 +123,7 @@ def _reference_next(sc, pos, slot, rule):
                 state[i] = c
                 gains = channel_gains(state[None, None], sc)[:, 0]
                 rate = ascend_comm_power(gains, sc.p_comm_max_w, sc.noise_uav_w, eta0[None], iterations)[1][0]
-                out.append(rate - rule.attraction * math.dist(c, tgt[i]) / step)
+                out.append(rate - rule.attraction * max(0.0, math.dist(c, tgt[i]) / step - rule.slack))
             return out
 
         if 0 < rule.screen < len(cands):
@@ -172,6 +172,7 @@ def _reference_next(sc, pos, slot, rule):
         (10, AscentRule(passes=3, attraction=1.0)),
         (3, AscentRule(screen=6, refine=True)),
         (12, AscentRule(screen=12, refine=True)),
+        (7, AscentRule(screen=12, refine=True, slack=1.0, spare="nearest")),
     ],
 )
 def test_compiled_sweeps_fly_what_the_plain_rule_flies(seed, rule):
@@ -182,6 +183,27 @@ def test_compiled_sweeps_fly_what_the_plain_rule_flies(seed, rule):
         want[n + 1] = _reference_next(sc, want[n], n, rule)
     want[-1] = sc.end_xy
     np.testing.assert_allclose(ascent_trajectory(sc, rule), want, rtol=0, atol=1e-9)
+
+
+def test_spare_uavs_aim_at_the_bs_of_least_detour_or_at_their_end():
+    from agents.ascent import _targets
+
+    sc = SAMPLER.draw_seeded(2)  # K = 4, M = 2: two UAVs without a BS of their own
+    own = {}
+    for i in range(sc.num_uavs):  # the assigned ones aim at their BS under either setting
+        hits = [m for m in range(sc.num_bs) if np.array_equal(_targets(sc, "end")[i], sc.bs_xy[m])]
+        if hits:
+            own[i] = hits[0]
+    assert len(own) == sc.num_bs and len(set(own.values())) == sc.num_bs
+    for i in range(sc.num_uavs):
+        if i in own:
+            np.testing.assert_array_equal(_targets(sc, "nearest")[i], sc.bs_xy[own[i]])
+            continue
+        np.testing.assert_array_equal(_targets(sc, "end")[i], sc.end_xy[i])
+        paths = [math.dist(sc.start_xy[i], b) + math.dist(b, sc.end_xy[i]) for b in sc.bs_xy]
+        np.testing.assert_array_equal(_targets(sc, "nearest")[i], sc.bs_xy[int(np.argmin(paths))])
+    with pytest.raises(ValueError, match="spare: expected one of end, nearest, got 'far'"):
+        AscentRule(spare="far")
 
 
 def test_last_two_slots_go_to_the_end_and_stay():
