@@ -47,7 +47,7 @@ from coisac_env.plan import Plan
 from coisac_env.scenario import Scenario
 from coisac_env.trajectories import _assign_bs, _detours
 
-__all__ = ["AscentRule", "AscentPolicy", "ascent_next", "ascent_velocities", "ascent_trajectory"]
+__all__ = ["AscentRule", "PLAIN_RULE", "AscentPolicy", "ascent_next", "ascent_velocities", "ascent_trajectory"]
 
 #: moves are capped at (1 - margin) V_max tau, as greedy's (the shields' tolerance)
 _MARGIN = 1e-6
@@ -59,16 +59,24 @@ SPARE_TARGETS = ("end", "nearest")
 class AscentRule:
     """Settings of the one-step rate ascent (see the module docstring).
 
+    The defaults are the strongest settings known (chosen on the 50 training-side scenarios of
+    :data:`agents.set_policy.PACE`, the set policy's prior alone, mean share of their AO-SCA
+    plans; never on the held-out ones): the settings before them (:data:`PLAIN_RULE`) 99.3 %
+    (3 below 90 %); ``refine`` 100.5 % (1); ``screen=12`` with it 100.6 % (1); ``spare="nearest"``
+    on top 101.7 % (0); ``slack=1`` on top 103.2 % (0). The ``ascent`` heuristic with re-allocated
+    delta and powers: 100.3 % (3 below 90 %) with :data:`PLAIN_RULE`, 104.2 % (0) with these.
+
     Attributes:
-        attraction: bits/s/Hz the score loses per V_max tau of distance to the UAV's target.
-            Picked on the 10 moved-BS layouts of the benchmark's ``random-bs`` (K = M = 3):
-            mean share of the oracle 91.8 % at 1, 92.8 % at 4 with full allocations.
+        attraction: bits/s/Hz the score loses per V_max tau of distance to the UAV's target
+            (beyond ``slack``). Picked on the 10 moved-BS layouts of the benchmark's
+            ``random-bs`` (K = M = 3): mean share of the oracle 91.8 % at 1, 92.8 % at 4 with
+            full allocations; with the other defaults, on the 50 training-side scenarios,
+            2 / 3 / 4 / 5 / 6: 101.1 (at slack 0) / 102.6 / 103.2 / 102.6 / 102.7 %.
         slack: full steps around the target in which the distance costs nothing, so that the
             rate alone chooses where in that disc a UAV hovers (0: the pull is everywhere). Oracle
             plans often hover between two BSs rather than above one (held-out seed 1000010: 47 m
-            short of the assigned BS, 58 m from the next one). On the 50 training-side scenarios
-            of :data:`agents.set_policy.PACE` (the set policy's prior alone, ``screen=12,
-            refine=True, spare="nearest"``): slack 0 / 0.5 / 1 / 2: 101.7 / 102.7 / 103.2 / 102.9 %.
+            short of the assigned BS, 58 m from the next one). Slack 0 / 0.5 / 1 / 1.5 / 2:
+            101.7 / 102.7 / 103.2 / 103.2 / 102.9 %.
         directions: headings of the candidate moves.
         scales: lengths of the candidate moves, in full steps (V_max tau).
         passes: sweeps over the UAVs.
@@ -78,35 +86,30 @@ class AscentRule:
             paths (the env's separation shield keeps D_min in any case; the check only keeps
             the rule from proposing what the shield would undo).
         refine: after the best candidate, try the two headings halfway to its neighbours (at its
-            length and half of it). On the 50 training-side scenarios of
-            :data:`agents.set_policy.PACE` (the set policy's prior alone, shares of their AO-SCA
-            plans): off 99.3 %, on 100.5 %. The rule's CPU per decision at K = 4 (compiled
-            sweeps, 20 held-out scenarios, one run): off 0.52 ms, on 0.57 ms. Off by default:
-            the held-out figures and the trained residuals are of the rule without it.
+            length and half of it). The rule's CPU per decision at K = 4 (compiled sweeps, 20
+            held-out scenarios, one run, no screen): off 0.52 ms, on 0.57 ms.
         screen: if > 0, rank a UAV's candidates by their score at the start powers (the first
             guess's allocation, no ascent) and run the power ascent on the best ``screen`` only
             (0: on all, about 33 per UAV and sweep). The compiled sweeps spend about 60 % of
-            their time in those ascents.
+            their time in those ascents; ``screen=12, refine=True`` takes 0.81x the CPU of
+            neither at K = 4 (three interleaved runs).
         spare: the target of a UAV left without a BS of its own (K > M): ``"end"``, its end point
             (greedy's), or ``"nearest"``, the BS of least detour start -> BS -> end, shared with
             the UAV assigned to it. Oracle plans keep such a UAV near the BSs rather than at its
             end point (held-out seed 1000004: it hovers about 200 m from a BS while the rule
-            with ``"end"`` parks it at its end point, 340 m away, from slot 24 on). On the 50
-            training-side scenarios of :data:`agents.set_policy.PACE` (the set policy's prior
-            alone with ``screen=12, refine=True``): ``"end"`` 100.6 % (1 below 90 %),
-            ``"nearest"`` 101.7 % (0).
+            with ``"end"`` parks it at its end point, 340 m away, from slot 24 on).
     """
 
     attraction: float = 4.0
-    slack: float = 0.0
+    slack: float = 1.0
     directions: int = 16
     scales: tuple[float, ...] = (1.0, 0.5)
     passes: int = 2
     iterations: int = 4
     lookahead: int = 8
-    refine: bool = False
-    screen: int = 0
-    spare: str = "end"
+    refine: bool = True
+    screen: int = 12
+    spare: str = "nearest"
 
     def __post_init__(self) -> None:
         if self.spare not in SPARE_TARGETS:
@@ -117,6 +120,12 @@ class AscentRule:
         ang = np.linspace(0.0, 2.0 * np.pi, int(self.directions), endpoint=False)
         units = np.stack([np.cos(ang), np.sin(ang)], -1)
         return np.concatenate([units * s for s in self.scales] + [np.zeros((1, 2))]) * step
+
+
+#: The settings before the current defaults (no slack, refine or screen; a spare UAV aims at its
+#: end point): the held-out ``ascent`` column and the set models of docs/learning.md up to
+#: 2026-12-24 night, and ``results/set-oracles-ascent`` (``bench.oracle_starts --rule plain``).
+PLAIN_RULE = AscentRule(slack=0.0, refine=False, screen=0, spare="end")
 
 
 def _toward(q: np.ndarray, target: np.ndarray, step: float) -> np.ndarray:

@@ -101,18 +101,11 @@ PRIORS = ("none", "ascent")
 #: 0.25 / 0.35 / 0.5: 98.9 / 99.2 / 99.2 %. (The same trajectories with the optimizer's delta
 #: schedule: 100.3 %.)
 PACE, EFFICIENCY_POWER = 0.5, 2.0
-#: The ascent prior's motion rule. On the same 50 training-side scenarios (the prior alone,
-#: PACE as above; mean share of their AO-SCA plans, scenarios below 90 %): the default
-#: :class:`~agents.ascent.AscentRule` 99.3 % (3); ``refine`` 100.5 % (1); ``screen`` 8 / 12
-#: with ``refine`` 100.0 % (1) / 100.6 % (1). With ``screen=12, refine=True`` the rule takes 0.81x
-#: the default's CPU per decision at K = 4 (three interleaved runs), so the prior is both
-#: stronger and cheaper; the ``ascent`` heuristic (no time budget) keeps the default. With
-#: ``spare="nearest"`` on top (a UAV without a BS of its own aims at the nearest BS, shared,
-#: not at its end point): 101.7 % (0 below 90 %); attraction 2 / 3 / 6 / 8 with it: 101.1 /
-#: 101.9 / 100.3 / 98.4 % (3 / 1 / 0 / 2 below 90 %). With ``slack`` (the distance to the target
-#: free within that many steps) 0.5 / 1 / 1.5 / 2: 102.7 / 103.2 / 103.2 / 102.9 % (0 / 0 / 0 / 1);
-#: slack 1 at attraction 3 / 5 / 6: 102.6 / 102.6 / 102.7 % (1 / 0 / 0).
-PRIOR_RULE = AscentRule(screen=12, refine=True, spare="nearest", slack=1.0)
+#: The ascent prior's motion rule: :class:`~agents.ascent.AscentRule`'s defaults (see there for how
+#: they were chosen on the same 50 training-side scenarios). Models trained before 2026-12-24 late
+#: with ``prior=ascent`` were trained under :data:`agents.ascent.PLAIN_RULE` (evening) or
+#: ``AscentRule(screen=12, refine=True)`` (night) and now fly this rule under their residual.
+PRIOR_RULE = AscentRule()
 
 
 def check_prior(prior: Any) -> str:

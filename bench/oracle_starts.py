@@ -9,8 +9,9 @@ seeds already solved, and prints each sum rate beside the plain solve's when ``-
 holds it. On the 20 held-out scenarios of docs/learning.md it changed the oracle by -1.7 % to
 +4.5 % (14 higher, mean +1.0 %): the search keeps the best start as its incumbent, and another
 start can lead it into a worse basin, so the held-out shares take the strongest plan of the
-folders. ``--rule prior`` offers the flight of the set policy's prior rule instead
-(:data:`agents.set_policy.PRIOR_RULE`; default: :class:`agents.ascent.AscentRule`'s defaults).
+folders. The flight is of :class:`agents.ascent.AscentRule`'s defaults (the set policy's prior,
+:data:`agents.set_policy.PRIOR_RULE`), or with ``--rule plain`` of :data:`agents.ascent.PLAIN_RULE`,
+the settings ``results/set-oracles-ascent`` was made with.
 """
 
 from __future__ import annotations
@@ -28,20 +29,20 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--base", default="paper-1")
     p.add_argument("--out", default="results/set-oracles-ascent", metavar="DIR")
     p.add_argument("--compare", default="results/set-oracles", metavar="DIR", help="plain solves to print beside")
-    p.add_argument("--rule", default="default", choices=("default", "prior"),
-                   help="the ascent rule of the extra start: its defaults, or the set prior's PRIOR_RULE")  # fmt: skip
+    p.add_argument("--rule", default="default", choices=("default", "plain"),
+                   help="the extra start's ascent rule: its defaults, or PLAIN_RULE (the earlier ones)")  # fmt: skip
     args = p.parse_args(argv)
 
     import optimizer
     import optimizer.search as search
-    from agents.ascent import AscentRule, ascent_trajectory
-    from agents.set_policy import PRIOR_RULE, ScenarioSampler
+    from agents.ascent import PLAIN_RULE, AscentRule, ascent_trajectory
+    from agents.set_policy import ScenarioSampler
     from bench.set_oracles import parse_seeds
     from coisac_env.plan import read_plan, write_plan
     from coisac_env.scenario import get_scenario
 
     plain_run = search._run
-    rule = PRIOR_RULE if args.rule == "prior" else AscentRule()
+    rule = PLAIN_RULE if args.rule == "plain" else AscentRule()
 
     def with_ascent(s, starts, seed):
         return plain_run(s, (*starts, ascent_trajectory(s.sc, rule)), seed)

@@ -3,12 +3,13 @@
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
 import torch
 
-from agents.ascent import AscentPolicy, AscentRule, ascent_next, ascent_trajectory, ascent_velocities
+from agents.ascent import PLAIN_RULE, AscentPolicy, AscentRule, ascent_next, ascent_trajectory, ascent_velocities
 from agents.heuristics import GreedyPolicy
 from agents.set_policy import (
     PRIOR_RULE,
@@ -51,7 +52,8 @@ def test_one_uav_move_is_the_brute_force_argmax_of_the_closed_form_score():
     # K = 1: no interference, each BS gives the UAV its whole budget, so
     # log2(1 + gamma) = log2(1 + P Np beta0 sum_m 1 / (H^2 + ||q - v_m||^2) / sigma^2)
     sc = _single_uav([[150.0, 60.0], [320.0, -90.0]])
-    rule = AscentRule(attraction=0.1)  # weak: the rate's pull toward the other BS wins
+    # weak pull: the rate's toward the other BS wins (the plain candidates: no refine, no screen)
+    rule = replace(PLAIN_RULE, attraction=0.1, slack=1.0)
     pos = np.array([[250.0, -60.0]])
     got = ascent_next(sc, pos, 3, rule)
     step = sc.max_step_m * (1 - 1e-6)
@@ -63,7 +65,7 @@ def test_one_uav_move_is_the_brute_force_argmax_of_the_closed_form_score():
     moves = [pos[0] + s * step * np.array([math.cos(a), math.sin(a)]) for s in rule.scales for a in ang]
     for c in [*moves, pos[0], *toward]:  # headings x lengths, hovering, greedy's step, the step to the end
         snr = sum(sc.p_comm_max_w * np_ * sc.beta0 / (80.0**2 + math.dist(c, v) ** 2) for v in sc.bs_xy)
-        score = math.log2(1 + snr / sc.noise_uav_w) - rule.attraction * math.dist(c, target) / step
+        score = math.log2(1 + snr / sc.noise_uav_w) - rule.attraction * max(0.0, math.dist(c, target) / step - 1.0)
         if score > best_score:
             best, best_score = c, score
     np.testing.assert_allclose(got[0], best, atol=1e-9)
@@ -167,12 +169,12 @@ def _reference_next(sc, pos, slot, rule):
 @pytest.mark.parametrize(
     ("seed", "rule"),
     [
-        (1, AscentRule()),
+        (1, PLAIN_RULE),
         (6, AscentRule()),
-        (10, AscentRule(passes=3, attraction=1.0)),
-        (3, AscentRule(screen=6, refine=True)),
-        (12, AscentRule(screen=12, refine=True)),
-        (7, AscentRule(screen=12, refine=True, slack=1.0, spare="nearest")),
+        (10, replace(PLAIN_RULE, passes=3, attraction=1.0)),
+        (3, AscentRule(screen=6)),
+        (12, AscentRule(slack=0.0, spare="end")),
+        (7, AscentRule()),
     ],
 )
 def test_compiled_sweeps_fly_what_the_plain_rule_flies(seed, rule):
