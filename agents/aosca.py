@@ -41,6 +41,8 @@ PLAN_SOURCES = (
     "coisac_env/plan.py",
     "coisac_env/scenario.py",
     "coisac_env/trajectories.py",
+    "coisac_env/ascent.py",
+    "coisac_env/_ascent_kernels.py",
 )
 
 

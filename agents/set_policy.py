@@ -47,7 +47,7 @@ from stable_baselines3.common.policies import ActorCriticPolicy
 from stable_baselines3.common.vec_env import VecEnv
 from torch import nn
 
-from agents.ascent import AscentRule
+from coisac_env.ascent import AscentRule
 from coisac_env.errors import InputError
 from coisac_env.scenario import Scenario
 from coisac_env.sim import Simulator
@@ -101,9 +101,9 @@ PRIORS = ("none", "ascent")
 #: 0.25 / 0.35 / 0.5: 98.9 / 99.2 / 99.2 %. (The same trajectories with the optimizer's delta
 #: schedule: 100.3 %.)
 PACE, EFFICIENCY_POWER = 0.5, 2.0
-#: The ascent prior's motion rule: :class:`~agents.ascent.AscentRule`'s defaults (see there for how
+#: The ascent prior's motion rule: :class:`~coisac_env.ascent.AscentRule`'s defaults (see there for how
 #: they were chosen on the same 50 training-side scenarios). Models trained before 2026-12-24 late
-#: with ``prior=ascent`` were trained under :data:`agents.ascent.PLAIN_RULE` (evening) or
+#: with ``prior=ascent`` were trained under :data:`coisac_env.ascent.PLAIN_RULE` (evening) or
 #: ``AscentRule(screen=12, refine=True)`` (night) and now fly this rule under their residual.
 PRIOR_RULE = AscentRule()
 
@@ -119,7 +119,7 @@ def prior_actions(sim: Simulator, prior: str, k_max: int) -> np.ndarray | None:
     """The prior's padded actions (E, 2 k_max + 1) for every environment of ``sim`` in action
     units (velocity / V_max; delta's action 2 delta - 1 last); None for ``prior="none"``.
 
-    ``"ascent"``: the one-step rate ascent's velocities (:func:`agents.ascent.ascent_velocities`
+    ``"ascent"``: the one-step rate ascent's velocities (:func:`coisac_env.ascent.ascent_velocities`
     with :data:`PRIOR_RULE`) and delta = min(1, :data:`PACE` (B / C) (u / (C / S)) ** :data:`EFFICIENCY_POWER`), with B
     the remaining MI budget, C what a backup rule still collects from here at delta = 1
     (:meth:`~coisac_env.sim.Simulator.capacity_bits`), S the slots left (this one included) and u
@@ -130,7 +130,7 @@ def prior_actions(sim: Simulator, prior: str, k_max: int) -> np.ndarray | None:
     """
     if check_prior(prior) == "none":
         return None
-    from agents.ascent import ascent_velocities
+    from coisac_env.ascent import ascent_velocities
 
     k = sim.scenario.num_uavs
     out = np.zeros((sim.n_envs, 2 * k_max + 1))

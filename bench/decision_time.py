@@ -7,7 +7,7 @@ For K = 2, 3, 4 it draws ``--scenarios`` missions (:class:`agents.set_policy.Sce
 around paper-1, seeds 100, 101, ..., M in {2, 3, 4}) and prints, as CPU milliseconds of this
 thread per slot (mean and max over the scenarios):
 
-* ``rule``: :func:`agents.ascent.ascent_trajectory` of the prior's rule
+* ``rule``: :func:`coisac_env.ascent.ascent_trajectory` of the prior's rule
   (:data:`agents.set_policy.PRIOR_RULE`), one decision per slot;
 * ``set+prior``: one episode of the set policy with ``prior=ascent`` (latest-safe MI shield),
   the network's forward pass, the prior and the action assembly (``SetPolicy.last_cpu_s``);
@@ -54,7 +54,7 @@ def measure(model: str | None, count: int) -> dict[int, dict[str, list[float]]]:
     import torch
 
     import agents.set_policy
-    from agents.ascent import AscentRule, ascent_trajectory
+    from agents.ascent import AscentRule, ascent_trajectory  # (re-exported: also an older tree's)
     from agents.set_policy import ScenarioSampler, SetNet, SetPolicy
     from coisac_env.scenario import get_scenario
 

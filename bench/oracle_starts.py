@@ -35,9 +35,9 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     import optimizer
     import optimizer.search as search
-    from agents.ascent import PLAIN_RULE, AscentRule, ascent_trajectory
     from agents.set_policy import ScenarioSampler
     from bench.set_oracles import parse_seeds
+    from coisac_env.ascent import PLAIN_RULE, AscentRule, ascent_trajectory
     from coisac_env.plan import read_plan, write_plan
     from coisac_env.scenario import get_scenario
 

@@ -1,4 +1,4 @@
-"""Compiled sweeps of the one-step rate ascent (:func:`agents.ascent.ascent_next`).
+"""Compiled sweeps of the one-step rate ascent (:func:`coisac_env.ascent.ascent_next`).
 
 The rule scores about 200 candidate states per decision at K = 4 (35 per UAV and sweep). As
 numpy calls that took 1.4-2.2 ms per decision, most of it per-call overhead around arrays of a
@@ -8,7 +8,7 @@ phases, pair gains: :func:`coisac_env.physics.comm.channel_gains` of the nominal
 the rates from :func:`coisac_env._allocation_kernels.comm_ascend` (the allocator's ascent of
 :func:`coisac_env.allocation.ascend_comm_power`). Nothing here re-derives a gain or a SINR: the
 code of this module is the rule's geometry (candidates, reach, separation along the backups)
-and its bookkeeping. :mod:`agents.ascent` documents the rule and is the only caller.
+and its bookkeeping. :mod:`coisac_env.ascent` documents the rule and is the only caller.
 
 Compiled on first use and cached on disk (``cache=True``): about 16 s once per machine (numba
 compiles the physics kernels these loops call again for them; a disk-cached kernel cannot be
@@ -174,7 +174,7 @@ def _refinements(start, best, directions, out):
 @njit(cache=True)
 def ascent_sweeps(pos, nxt, straight, tgt, end, moves, alt, bs, eta0, step, reach, ahead, d2, attraction, slack,
                   passes, iterations, screen, refine, directions, geo, p_max, noise):  # fmt: skip
-    """The rule's sweeps over the UAVs (see :func:`agents.ascent.ascent_next`), ``nxt`` (K, 2) in place.
+    """The rule's sweeps over the UAVs (see :func:`coisac_env.ascent.ascent_next`), ``nxt`` (K, 2) in place.
 
     Args:
         pos: (K, 2) current positions; nxt: (K, 2) first guesses, overwritten with the choices;
