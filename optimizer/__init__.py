@@ -71,10 +71,11 @@ def solve(
             delta when they are feasible. Ignored by the static scheme (fixed trajectory).
         search: ``none``: the paper's AO-SCA alone, from the named starts (``init``) and
             ``init_plan``; ``fast`` (default) / ``full``: that, then the global trajectory
-            search of :mod:`optimizer.search` seeded with its plan (and offered bs-visit,
-            straight and ``init_plan``'s trajectory re-allocated), then AO-SCA from the search's
-            plan if it is better: never below ``none`` (``full`` runs the ``fast`` search
-            first, so never below ``fast``). Schemes with a fixed trajectory (``static``)
+            search of :mod:`optimizer.search`, twice: offered bs-visit, straight and
+            ``init_plan``'s trajectory re-allocated, and the same plus the one-step rate
+            ascent's flight (:data:`SEARCH_START_SETS`); then AO-SCA from each search's plan,
+            keeping the best: never below ``none`` (``full`` runs the ``fast`` searches first,
+            so never below ``fast``). Schemes with a fixed trajectory (``static``)
             always run ``none``. ``Result.search`` records the stages.
         search_log: optional callback receiving each search stage's record.
         budget_margin: plan for an MI of ``mi_min_bits * (1 + budget_margin)`` (>= 0), so that
@@ -246,12 +247,15 @@ def _solve_for_budget(scenario, cfg, search, ao, tr, progress, init_plan, search
 
 
 def _solve_with_search(scenario, cfg, level, ao, tr, progress, init_plan, search_log) -> Result:
-    """AO-SCA alone (the ``none`` result); the global search from its own starts; AO-SCA from the
-    search's plan; the better of the two AO-SCA results. So the result is never below
-    ``search="none"``, and ``full`` (the ``fast`` search, then the ``full`` stages from its
-    plan) never below ``fast``. The search is not seeded with AO-SCA's plan: from there it stays
-    in AO-SCA's basin (paper-2: 1523 seeded, 1540 unseeded)."""
+    """AO-SCA alone (the ``none`` result); the global search from each start set of
+    :data:`SEARCH_START_SETS`; AO-SCA from each search's plan; the best of these AO-SCA results.
+    So the result is never below ``search="none"`` nor below AO-SCA from either search, and
+    ``full`` (the ``fast`` searches, then the ``full`` stages from the better one) never below
+    ``fast``. The search is not seeded with AO-SCA's plan: from there it stays in AO-SCA's basin
+    (paper-2: 1523 seeded, 1540 unseeded)."""
     import time
+
+    import numpy as np
 
     from optimizer.search import allocation_plan
 
@@ -263,25 +267,31 @@ def _solve_with_search(scenario, cfg, level, ao, tr, progress, init_plan, search
     pool = _search_pool()
     if pool is None:
         base = run_ao(scenario, cfg, AOOptions(**ao, trajectory=tr), progress, init_plan=init_plan)
-        seed, stages = _search_levels(scenario, cfg, level, extra, search_log, channel)
+        seeds, stages = _search_levels(scenario, cfg, level, extra, search_log, channel)
     else:  # the search in a forked process while AO-SCA runs here: one core each
         with pool:
             # by name: the forked child has the registry, and a scheme's own rule need not pickle
             job = pool.submit(_search_levels, scenario, cfg.name, level, extra, None, channel)
             base = run_ao(scenario, cfg, AOOptions(**ao, trajectory=tr), progress, init_plan=init_plan)
-            seed, stages = job.result()
+            seeds, stages = job.result()
         for rec in stages if search_log else ():
             search_log(rec)
-    record = {"level": level, "sum_rate": None if seed is None else seed.sum_rate, "stages": stages,
+    valid = [a for a in seeds if a is not None]
+    record = {"level": level, "sum_rate": max((a.sum_rate for a in valid), default=None), "stages": stages,
+              "searches": [None if a is None else a.sum_rate for a in seeds],
               "time_s": sum(st["time_s"] for st in stages), "ao_time_s": base.time_s,
               "ao_sum_rate": None if base.plan is None else base.evaluation.sum_rate}  # fmt: skip
     res = base
-    base_rate = base.evaluation.sum_rate if base.plan is not None else float("-inf")
-    if seed is not None:
+    best_rate = base.evaluation.sum_rate if base.plan is not None else float("-inf")
+    polished = []
+    for seed in valid:  # AO-SCA from every search's plan: the best of them, never below one alone
+        if any(seed.sum_rate == other.sum_rate and np.array_equal(seed.traj, other.traj) for other in polished):
+            continue
+        polished.append(seed)
         with planning_channel(channel):
             plan = allocation_plan(scenario, seed, cfg.name)
         polish = run_ao(scenario, cfg, AOOptions(**{**ao, "init": ()}, trajectory=tr), progress, init_plan=plan)
-        if polish.plan is not None and polish.evaluation.sum_rate > base_rate:
+        if polish.plan is not None and polish.evaluation.sum_rate > best_rate:
             rename = {"init_plan": "search"}
             for st in polish.starts:
                 st["name"] = rename.get(st["name"], st["name"])
@@ -289,7 +299,7 @@ def _solve_with_search(scenario, cfg, level, ao, tr, progress, init_plan, search
             polish.start = rename.get(polish.start, polish.start)
             polish.start_histories = {**base.start_histories,
                                       **{rename.get(k, k): v for k, v in polish.start_histories.items()}}  # fmt: skip
-            res = polish
+            res, best_rate = polish, polish.evaluation.sum_rate
     res.search = record
     res.time_s = time.perf_counter() - t0
     if res.plan is not None:
@@ -300,29 +310,47 @@ def _solve_with_search(scenario, cfg, level, ao, tr, progress, init_plan, search
     return res
 
 
+#: the start sets the ``fast`` search runs from, one search each (see :func:`_search_levels`):
+#: its own starts (bs-visit, straight) and the same plus the one-step rate ascent's flight
+#: (:func:`coisac_env.ascent.ascent_trajectory`). The search keeps its best start as the
+#: incumbent, so one start set can lead it into a better basin and the other into a worse one:
+#: on the 20 held-out random scenarios of docs/learning.md the ascent set was -2.6 % to +10.3 %
+#: against the first (15 higher), on the paper suite -1.1 % to +2.0 % (paper-1-k4 higher).
+SEARCH_START_SETS = ("own", "ascent")
+
+
 def _search_levels(scenario, cfg, level, extra, search_log, channel=None):
-    """The search of one level for scheme ``cfg``, a config or a registered name (``full``: the
-    ``fast`` search, then the ``full`` stages from its plan): (best allocation or None, stage
-    records). ``channel``: plan on its average model
+    """The search of one level for scheme ``cfg``, a config or a registered name: ``fast`` from
+    each of :data:`SEARCH_START_SETS` (``extra`` in both); ``full``: those, then the ``full``
+    stages from the better of them. Returns (the allocations found, one per search, None where
+    nothing met the budget; stage records, each with its ``level`` and ``start`` set).
+    ``channel``: plan on its average model
     (:func:`~coisac_env.physics.channels.expected.planning_channel`); None: the paper's."""
     import dataclasses
     import time
 
+    from coisac_env.ascent import ascent_trajectory
     from optimizer.search import SearchOptions
     from optimizer.search import search as run_search
 
     cfg = SCHEMES[cfg] if isinstance(cfg, str) else cfg
     t0 = time.perf_counter()
-    seed, stages, found = None, [], None
+    found, stages = [], []
     with planning_channel(channel):
-        for lv in ("fast",) if level == "fast" else ("fast", "full"):
-            opts = SearchOptions.level(lv)
-            left = opts.time_limit_s - (time.perf_counter() - t0)
-            opts = dataclasses.replace(opts, time_limit_s=max(left, 0.0))
-            found = run_search(scenario, cfg, opts, log=search_log, starts=extra if found is None else (), seed=seed)
-            stages += [{**st, "level": lv} for st in found.stages]
-            seed = found.allocation or seed
-    return seed, stages
+        for name in SEARCH_START_SETS:
+            starts = list(extra) if name == "own" else [*extra, ascent_trajectory(scenario)]
+            res = run_search(scenario, cfg, SearchOptions.level("fast"), log=search_log, starts=starts)
+            stages += [{**st, "level": "fast", "start": name} for st in res.stages]
+            found.append(res.allocation)
+        valid = [a for a in found if a is not None]
+        if level == "full" and valid:  # its time limit counts the fast searches too
+            opts = SearchOptions.level("full")
+            opts = dataclasses.replace(opts, time_limit_s=max(opts.time_limit_s - (time.perf_counter() - t0), 0.0))
+            best = max(valid, key=lambda a: a.sum_rate)
+            res = run_search(scenario, cfg, opts, log=search_log, starts=(), seed=best)
+            stages += [{**st, "level": "full", "start": "best"} for st in res.stages]
+            found.append(res.allocation or best)
+    return found, stages
 
 
 def _search_pool():

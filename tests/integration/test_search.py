@@ -138,6 +138,35 @@ def test_solve_with_search_never_below_the_paper_algorithm(small):
     assert all(b >= a for a, b in itertools.pairwise(objs))
 
 
+def test_fast_searches_from_both_start_sets_and_keeps_the_best(small):
+    from agents.ascent import AscentPolicy
+    from coisac_env.ascent import ascent_trajectory
+
+    res = solve(small, "proposed", search="fast", max_iter=1)
+    assert {st["start"] for st in res.search["stages"]} == {"own", "ascent"}
+    own, with_ascent = res.search["searches"]
+    # each is the search run directly from its start set
+    assert own == search(small, SCHEMES["proposed"]).allocation.sum_rate
+    direct = search(small, SCHEMES["proposed"], starts=[ascent_trajectory(small)]).allocation.sum_rate
+    assert with_ascent == direct
+    best = res.plan.metrics["sum_rate"]
+    assert res.plan.evaluate().feasible and best >= max(own, with_ascent) * (1 - 1e-9)
+    assert best >= AscentPolicy().plan(small).evaluate().sum_rate * (1 - 1e-9)
+
+
+@pytest.mark.slow
+def test_the_oracle_is_not_below_the_ascent_heuristic_where_its_own_starts_were():
+    # held-out seed 1000019 (K = 4, M = 2): the search from its own starts alone gave 1592.1,
+    # the ascent heuristic 1642.6 (docs/learning.md)
+    from agents.ascent import AscentPolicy
+    from agents.set_policy import ScenarioSampler
+
+    sc = ScenarioSampler(get_scenario("paper-1")).draw_seeded(1000019)
+    res = solve(sc, "proposed", search="fast")
+    heuristic = AscentPolicy().plan(sc).evaluate().sum_rate
+    assert res.search["searches"][0] < heuristic < res.plan.metrics["sum_rate"]
+
+
 @pytest.mark.parametrize("scheme", ["uniform-time", "best-server", "uniform-power"])
 def test_benchmarks_take_the_same_search(small, scheme):
     res = solve(small, scheme, search="fast", max_iter=1)
