@@ -1,17 +1,18 @@
-"""The oracle with the ascent flight as one more search start: ``python -m bench.oracle_starts 1000000:1000020``.
+"""The oracle's search from one start set with the ascent flight: ``python -m bench.oracle_starts 1000000:1000020``.
 
-An experiment, not the default oracle: :func:`optimizer.solve` (``search="fast"``) with the
-global search (:mod:`optimizer.search`) offered :func:`agents.ascent.ascent_trajectory` beside
-its own starts (bs-visit, straight), by wrapping ``optimizer.search._run`` for the run; AO-SCA's
-own starts are unchanged. It writes ``DIR/oracle-<seed>.json`` for the scenarios of
-:meth:`agents.set_policy.ScenarioSampler.draw_seeded` (as ``bench.set_oracles``), skipping
-seeds already solved, and prints each sum rate beside the plain solve's when ``--compare DIR``
-holds it. On the 20 held-out scenarios of docs/learning.md it changed the oracle by -1.7 % to
-+4.5 % (14 higher, mean +1.0 %): the search keeps the best start as its incumbent, and another
-start can lead it into a worse basin, so the held-out shares take the strongest plan of the
-folders. The flight is of :class:`agents.ascent.AscentRule`'s defaults (the set policy's prior,
-:data:`agents.set_policy.PRIOR_RULE`), or with ``--rule plain`` of :data:`agents.ascent.PLAIN_RULE`,
-the settings ``results/set-oracles-ascent`` was made with.
+An experiment beside the default oracle: :func:`optimizer.solve` (``search="fast"``) with one
+global search only (:data:`optimizer.SEARCH_START_SETS` set to ``("own",)`` for the run), offered
+:func:`coisac_env.ascent.ascent_trajectory` beside its own starts (bs-visit, straight) by
+wrapping ``optimizer.search._run``; AO-SCA's own starts are unchanged. That is the second of the
+default oracle's two searches (since 2026-12-24), alone. It writes ``DIR/oracle-<seed>.json``
+for the scenarios of :meth:`agents.set_policy.ScenarioSampler.draw_seeded` (as
+``bench.set_oracles``), skipping seeds already solved, and prints each sum rate beside the
+plain solve's when ``--compare DIR`` holds it. The flight is of
+:class:`coisac_env.ascent.AscentRule`'s defaults, or with ``--rule plain`` of
+:data:`coisac_env.ascent.PLAIN_RULE`, the settings ``results/set-oracles-ascent`` was made
+with. On the 20 held-out scenarios of docs/learning.md the default rule's start changed the
+one-search oracle by -2.6 % to +10.3 % (15 higher, mean +2.1 %); the plain rule's by -3.1 % to
++3.0 %.
 """
 
 from __future__ import annotations
@@ -51,6 +52,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     folder = Path(args.out)
     folder.mkdir(parents=True, exist_ok=True)
     search._run = with_ascent
+    start_sets, optimizer.SEARCH_START_SETS = optimizer.SEARCH_START_SETS, ("own",)  # one search: the experiment
     try:
         for seed in parse_seeds(args.seeds):
             target = folder / f"oracle-{seed}.json"
@@ -72,6 +74,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             print(f"{seed}: {new:.2f}{beside} in {time.time() - t:.0f} s", flush=True)
     finally:
         search._run = plain_run
+        optimizer.SEARCH_START_SETS = start_sets
     return 0
 
 

@@ -283,15 +283,18 @@ def _solve_with_search(scenario, cfg, level, ao, tr, progress, init_plan, search
               "ao_sum_rate": None if base.plan is None else base.evaluation.sum_rate}  # fmt: skip
     res = base
     best_rate = base.evaluation.sum_rate if base.plan is not None else float("-inf")
-    polished = []
-    for seed in valid:  # AO-SCA from every search's plan: the best of them, never below one alone
-        if any(seed.sum_rate == other.sum_rate and np.array_equal(seed.traj, other.traj) for other in polished):
+    polished, record["polished"] = [], []  # one per search (None: nothing found, or a repeat)
+    for seed in seeds:  # AO-SCA from every search's plan: the best of them, never below one alone
+        if seed is None or any(seed.sum_rate == o.sum_rate and np.array_equal(seed.traj, o.traj) for o in polished):
+            record["polished"].append(None)
             continue
         polished.append(seed)
         with planning_channel(channel):
             plan = allocation_plan(scenario, seed, cfg.name)
         polish = run_ao(scenario, cfg, AOOptions(**{**ao, "init": ()}, trajectory=tr), progress, init_plan=plan)
+        record["polished"].append(None if polish.plan is None else polish.evaluation.sum_rate)
         if polish.plan is not None and polish.evaluation.sum_rate > best_rate:
+            record["won"] = len(record["polished"]) - 1  # the index into ``searches``
             rename = {"init_plan": "search"}
             for st in polish.starts:
                 st["name"] = rename.get(st["name"], st["name"])
@@ -334,18 +337,21 @@ def _search_levels(scenario, cfg, level, extra, search_log, channel=None):
     from optimizer.search import search as run_search
 
     cfg = SCHEMES[cfg] if isinstance(cfg, str) else cfg
-    t0 = time.perf_counter()
-    found, stages = [], []
+    # the flight on the paper's channel, outside the planning scope (the rule's sweeps are nominal)
+    flight = ascent_trajectory(scenario) if "ascent" in SEARCH_START_SETS else None
+    found, stages, own_s = [], [], 0.0
     with planning_channel(channel):
         for name in SEARCH_START_SETS:
-            starts = list(extra) if name == "own" else [*extra, ascent_trajectory(scenario)]
+            t0 = time.perf_counter()
+            starts = list(extra) if name == "own" else [*extra, flight]
             res = run_search(scenario, cfg, SearchOptions.level("fast"), log=search_log, starts=starts)
             stages += [{**st, "level": "fast", "start": name} for st in res.stages]
             found.append(res.allocation)
+            own_s += time.perf_counter() - t0 if name == "own" else 0.0
         valid = [a for a in found if a is not None]
-        if level == "full" and valid:  # its time limit counts the fast searches too
+        if level == "full" and valid:  # its time limit counts the first fast search, as with one
             opts = SearchOptions.level("full")
-            opts = dataclasses.replace(opts, time_limit_s=max(opts.time_limit_s - (time.perf_counter() - t0), 0.0))
+            opts = dataclasses.replace(opts, time_limit_s=max(opts.time_limit_s - own_s, 0.0))
             best = max(valid, key=lambda a: a.sum_rate)
             res = run_search(scenario, cfg, opts, log=search_log, starts=(), seed=best)
             stages += [{**st, "level": "full", "start": "best"} for st in res.stages]

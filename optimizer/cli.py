@@ -122,13 +122,24 @@ def cmd_optimize(args: argparse.Namespace) -> int:
     if bound_line:
         print(bound_line)
     if res.search:
+
+        def _returned(r):
+            if r.start != "search":
+                return "AO-SCA alone"
+            sets = [st.get("start") for st in r.search["stages"] if st.get("stage") == "starts"]
+            won = r.search.get("won")
+            which = f" ({sets[won]} starts)" if won is not None and won < len(sets) else ""
+            return "AO-SCA from the search plan" + which
+
         stages = ", ".join(
-            f"{st['stage']} {st['sum_rate']:.2f}" for st in res.search["stages"] if st["sum_rate"] is not None
+            f"{st.get('start', '')}:{st['stage']} {st['sum_rate']:.2f}".lstrip(":")
+            for st in res.search["stages"]
+            if st["sum_rate"] is not None
         )
         ao = res.search["ao_sum_rate"]
         print(f"  AO-SCA alone {'infeasible' if ao is None else f'{ao:.2f}'} ({res.search['ao_time_s']:.1f} s); "
               f"search {res.search['level']} ({res.search['time_s']:.1f} s): {stages}; "
-              f"returned: {'AO-SCA from the search plan' if res.start == 'search' else 'AO-SCA alone'}")  # fmt: skip
+              f"returned: {_returned(res)}")  # fmt: skip
     if len(res.starts) > 1:
         each = ", ".join(
             f"{s['name']} {s['objective']:.2f}" if s["objective"] is not None else f"{s['name']} {s['status']}"

@@ -708,8 +708,8 @@ def env_options_help() -> str:
     rows.append(('vec="batched"', "ppo only: batched (one simulator for all envs) or dummy (SB3 DummyVecEnv)"))
     rows.append(('scheduler="vote"', "ippo and mappo only: vote (each UAV votes, delta = (mean + 1) / 2) or a "
                  "constant delta in [0, 1]"))  # fmt: skip
-    rows.append(('prior="none"', "--arch set only: none, or ascent (the network is a residual over agents/ascent.py's "
-                 "rule: its velocities and a capacity-paced delta)"))  # fmt: skip
+    rows.append(('prior="none"', "--arch set only: none, or ascent (the network is a residual over the rule of "
+                 "coisac_env/ascent.py: its velocities and a capacity-paced delta)"))  # fmt: skip
     width = max(len(r[0]) for r in rows)
     return "env options (--env-opt KEY=VALUE, JSON values) and their defaults in a run:\n" + "\n".join(
         f"  {key:<{width}s}  {note}".rstrip() for key, note in rows

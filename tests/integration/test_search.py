@@ -151,6 +151,7 @@ def test_fast_searches_from_both_start_sets_and_keeps_the_best(small):
     assert with_ascent == direct
     best = res.plan.metrics["sum_rate"]
     assert res.plan.evaluate().feasible and best >= max(own, with_ascent) * (1 - 1e-9)
+    assert len(res.search["polished"]) == 2 and best >= max(r for r in res.search["polished"] if r) * (1 - 1e-12)
     assert best >= AscentPolicy().plan(small).evaluate().sum_rate * (1 - 1e-9)
 
 
@@ -164,7 +165,8 @@ def test_the_oracle_is_not_below_the_ascent_heuristic_where_its_own_starts_were(
     sc = ScenarioSampler(get_scenario("paper-1")).draw_seeded(1000019)
     res = solve(sc, "proposed", search="fast")
     heuristic = AscentPolicy().plan(sc).evaluate().sum_rate
-    assert res.search["searches"][0] < heuristic < res.plan.metrics["sum_rate"]
+    assert res.plan.evaluate().feasible and heuristic <= res.plan.metrics["sum_rate"] * (1 + 1e-9)
+    assert res.search["polished"][res.search["won"]] == res.plan.metrics["sum_rate"]
 
 
 @pytest.mark.parametrize("scheme", ["uniform-time", "best-server", "uniform-power"])

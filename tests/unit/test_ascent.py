@@ -1,4 +1,4 @@
-"""The one-step rate ascent (agents/ascent.py) and the set policy's residual over it."""
+"""The one-step rate ascent (coisac_env/ascent.py; the heuristic agents/ascent.py) and the set policy's residual."""
 
 from __future__ import annotations
 
