@@ -105,7 +105,7 @@ def load_learned(name: str, path: str | Path, trust_model: bool = False):
         from agents.set_policy import SetPolicy
 
         net = getattr(learned.model, "policy", learned.model).mlp_extractor.net  # SB3's PPO when trusted
-        policy = SetPolicy(net, name=name)
+        policy = SetPolicy(net, name=name, env_kwargs=learned.env_kwargs)  # its prior's recorded rule too
     elif learned.algo == "mappo":
         from agents.mappo import MAPPOPolicy
 

@@ -34,6 +34,7 @@ so an untrained network is the prior itself, under the env's shields.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 from collections.abc import Mapping
@@ -47,7 +48,7 @@ from stable_baselines3.common.policies import ActorCriticPolicy
 from stable_baselines3.common.vec_env import VecEnv
 from torch import nn
 
-from coisac_env.ascent import AscentRule
+from coisac_env.ascent import SPARE_TARGETS, AscentRule
 from coisac_env.errors import InputError
 from coisac_env.scenario import Scenario
 from coisac_env.sim import Simulator
@@ -77,6 +78,8 @@ __all__ = [
     "set_training_env",
     "PRIORS",
     "check_prior",
+    "check_prior_rule",
+    "rule_options",
     "prior_actions",
 ]
 
@@ -115,18 +118,63 @@ def check_prior(prior: Any) -> str:
     return prior
 
 
-def prior_actions(sim: Simulator, prior: str, k_max: int) -> np.ndarray | None:
+def check_prior_rule(value: Any) -> AscentRule:
+    """The ascent prior's rule from the run option ``prior_rule``: None (:data:`PRIOR_RULE`) or an
+    object of :class:`~coisac_env.ascent.AscentRule` fields (the others at their defaults).
+
+    Raises:
+        InputError: naming the field and the value.
+    """
+    if value is None:
+        return PRIOR_RULE
+    if isinstance(value, AscentRule):
+        return value
+    if not isinstance(value, Mapping):
+        raise InputError(f"prior_rule: expected an object of AscentRule fields, got {value!r}")
+    known = {f.name: f for f in dataclasses.fields(AscentRule)}
+    out: dict[str, Any] = {}
+    for key, v in value.items():
+        if key not in known:
+            raise InputError(f"prior_rule.{key}: unknown (known: {', '.join(known)})")
+        number = isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+        if key in ("attraction", "slack"):
+            ok = number and v >= 0
+        elif key in ("directions", "passes", "iterations", "lookahead", "screen"):
+            ok = isinstance(v, int) and not isinstance(v, bool) and v >= (1 if key in ("directions", "passes") else 0)
+        elif key == "scales":
+            ok = isinstance(v, (list, tuple)) and bool(v)
+            ok = ok and all(isinstance(x, (int, float)) and not isinstance(x, bool) and 0 < x <= 1 for x in v)
+            v = tuple(float(x) for x in v) if ok else v
+        elif key == "refine":
+            ok = isinstance(v, bool)
+        else:  # spare
+            ok = v in SPARE_TARGETS
+        if not ok:
+            raise InputError(f"prior_rule.{key}: invalid value {v!r}")
+        out[key] = float(v) if key in ("attraction", "slack") else v
+    return AscentRule(**out)
+
+
+def rule_options(rule: AscentRule) -> dict[str, Any]:
+    """``rule`` as the JSON object a run's config records (``prior_rule``)."""
+    d = dataclasses.asdict(rule)
+    d["scales"] = list(d["scales"])
+    return d
+
+
+def prior_actions(sim: Simulator, prior: str, k_max: int, rule: AscentRule | None = None) -> np.ndarray | None:
     """The prior's padded actions (E, 2 k_max + 1) for every environment of ``sim`` in action
     units (velocity / V_max; delta's action 2 delta - 1 last); None for ``prior="none"``.
 
     ``"ascent"``: the one-step rate ascent's velocities (:func:`coisac_env.ascent.ascent_velocities`
-    with :data:`PRIOR_RULE`) and delta = min(1, :data:`PACE` (B / C) (u / (C / S)) ** :data:`EFFICIENCY_POWER`), with B
-    the remaining MI budget, C what a backup rule still collects from here at delta = 1
-    (:meth:`~coisac_env.sim.Simulator.capacity_bits`), S the slots left (this one included) and u
-    this slot's MI at delta = 1 (:meth:`~coisac_env.sim.Simulator.unit_mi_bits`): sensing paced by
-    how much of the remaining capacity the budget needs, weighted toward the slots where sensing
-    is cheap (near the BSs), instead of all at the end (the latest-safe shield alone) or all at
-    the start (pacing by time). The latest-safe shield still raises delta where needed.
+    with ``rule``, default :data:`PRIOR_RULE`) and delta = min(1, :data:`PACE` (B / C) (u / (C / S))
+    ** :data:`EFFICIENCY_POWER`), with B the remaining MI budget, C what a backup rule still
+    collects from here at delta = 1 (:meth:`~coisac_env.sim.Simulator.capacity_bits`), S the slots
+    left (this one included) and u this slot's MI at delta = 1
+    (:meth:`~coisac_env.sim.Simulator.unit_mi_bits`): sensing paced by how much of the remaining
+    capacity the budget needs, weighted toward the slots where sensing is cheap (near the BSs),
+    instead of all at the end (the latest-safe shield alone) or all at the start (pacing by time).
+    The latest-safe shield still raises delta where needed.
     """
     if check_prior(prior) == "none":
         return None
@@ -134,7 +182,8 @@ def prior_actions(sim: Simulator, prior: str, k_max: int) -> np.ndarray | None:
 
     k = sim.scenario.num_uavs
     out = np.zeros((sim.n_envs, 2 * k_max + 1))
-    out[:, : 2 * k] = (ascent_velocities(sim, PRIOR_RULE) / sim.scenario.v_max_mps).reshape(sim.n_envs, 2 * k)
+    vel = ascent_velocities(sim, PRIOR_RULE if rule is None else rule)
+    out[:, : 2 * k] = (vel / sim.scenario.v_max_mps).reshape(sim.n_envs, 2 * k)
     need = sim.mi_remaining()
     delta = np.zeros(sim.n_envs)
     due = need > 0
@@ -400,7 +449,9 @@ class ScenarioSampler:
 def check_set_env_options(options: Mapping[str, Any]) -> dict[str, Any]:
     """``--env-opt`` of ``--arch set``: ``randomize`` is False or an object with ``k`` and ``m``
     (lists of sizes), optional ``mi`` ([low, high] bits) and ``crossing`` (bool); ``prior``
-    (:data:`PRIORS`, default ``"none"``); ``mi_shield``
+    (:data:`PRIORS`, default ``"none"``); with ``prior="ascent"``, ``prior_rule`` (an object of
+    :class:`~coisac_env.ascent.AscentRule` fields, :func:`check_prior_rule`; returned in full,
+    default :data:`PRIOR_RULE`); ``mi_shield``
     (as the envs take it), ``power``. Returns the normalized options.
 
     Raises:
@@ -411,8 +462,13 @@ def check_set_env_options(options: Mapping[str, Any]) -> dict[str, Any]:
     opts = dict(options)
     rnd = opts.pop("randomize", False)
     prior = check_prior(opts.pop("prior", "none"))
+    rule = opts.pop("prior_rule", None)
+    if prior == "none" and rule is not None:
+        raise InputError(f"prior_rule: only with prior=ascent, got {rule!r} with prior=none")
     check_env_options({k: v for k, v in opts.items()})
     opts["prior"] = prior
+    if prior == "ascent":  # recorded in full, so that a saved model keeps the rule it was trained under
+        opts["prior_rule"] = rule_options(check_prior_rule(rule))
     if rnd is False or rnd is None:
         return {**opts, "randomize": False}
     if rnd is True:
@@ -458,12 +514,15 @@ class SetVecEnv(VecEnv):
         layout: the padding (K and M of every scenario must fit).
         mi_shield, power: as for the envs; separation_penalty, mi_penalty: reward weights.
         prior: the prior the actions (velocities and delta) are added to (:data:`PRIORS`).
+        prior_rule: the ascent prior's rule (:func:`check_prior_rule`; None: :data:`PRIOR_RULE`).
     """
 
     def __init__(self, n_envs: int, scenario: Scenario, sampler: ScenarioSampler | None = None,
                  layout: SetLayout | None = None, mi_shield: bool | str = True, power: str = "optimized",
-                 separation_penalty: float = 1.0, mi_penalty: float = 50.0, prior: str = "none") -> None:  # fmt: skip
+                 separation_penalty: float = 1.0, mi_penalty: float = 50.0, prior: str = "none",
+                 prior_rule: Mapping[str, Any] | AscentRule | None = None) -> None:  # fmt: skip
         self.prior = check_prior(prior)
+        self.rule = check_prior_rule(prior_rule)
         self.layout = layout or SetLayout()
         self.render_mode = None
         super().__init__(n_envs, self.layout.observation_space(), self.layout.action_space())
@@ -494,7 +553,7 @@ class SetVecEnv(VecEnv):
 
         obs, rewards, dones, infos = [], np.zeros(self.num_envs, dtype=np.float32), np.zeros(self.num_envs, bool), []
         for i, sim in enumerate(self.sims):
-            base = prior_actions(sim, self.prior, self.layout.k_max)
+            base = prior_actions(sim, self.prior, self.layout.k_max, self.rule)
             vel, delta = _controls(self._actions[i] if base is None else self._actions[i] + base[0], sim.scenario)
             res = sim.step(vel[None], np.array([delta]))
             k = sim.scenario.num_uavs
@@ -563,13 +622,15 @@ class SetPolicy:
         self.forward = NumpySetNet(self.net)
         self.name = name
         self.env_kwargs = dict(env_kwargs or {"mi_shield": True})
+        # a run's recorded rule; runs saved before it was recorded fly PRIOR_RULE
+        self.rule = check_prior_rule(self.env_kwargs.get("prior_rule"))
 
     def actions(self, sim: Simulator) -> tuple[np.ndarray, np.ndarray]:
         """Deterministic velocities (E, K, 2) m/s and delta (E,) for every environment of ``sim``
         (the numpy forward pass :class:`NumpySetNet` of the weights given at construction)."""
         vel, delta = self.forward(*set_features(sim))
         k = sim.scenario.num_uavs
-        base = prior_actions(sim, self.env_kwargs.get("prior", "none"), k)
+        base = prior_actions(sim, self.env_kwargs.get("prior", "none"), k, self.rule)
         if base is not None:
             vel = vel + base[:, : 2 * k].reshape(vel.shape)
             delta = delta + base[:, -1]
@@ -658,7 +719,7 @@ def set_training_env(n_envs: int, scenario: Scenario, env_kwargs: Mapping[str, A
 
     kw = dict(env_kwargs)
     sampler = randomize_sampler(scenario, kw.pop("randomize", False))
-    unknown = set(kw) - {"mi_shield", "power", "separation_penalty", "mi_penalty", "prior"}
+    unknown = set(kw) - {"mi_shield", "power", "separation_penalty", "mi_penalty", "prior", "prior_rule"}
     if unknown:
         raise InputError(f"--env-opt: {', '.join(sorted(unknown))}: not options of --arch set")
     env = SetVecEnv(n_envs, scenario, sampler, SetLayout(*set_sizes(scenario, env_kwargs)), **kw)
@@ -792,7 +853,7 @@ def _replay_set(plan, layout: SetLayout, kw: Mapping[str, Any], gamma: float, no
         executed = padded.copy()
         if noise > 0:
             executed[: 2 * k] = np.clip(executed[: 2 * k] + rng.normal(0.0, noise, 2 * k), -1.0, 1.0)
-        base = prior_actions(sim, kw.get("prior", "none"), layout.k_max)
+        base = prior_actions(sim, kw.get("prior", "none"), layout.k_max, check_prior_rule(kw.get("prior_rule")))
         if base is not None:  # the network's target is the residual over the prior
             padded[: 2 * k] -= base[0, : 2 * k]
             padded[-1] -= base[0, -1]
@@ -814,8 +875,8 @@ def set_demonstrations(plans, layout: SetLayout, env_kwargs: Mapping[str, Any] |
     ``noisy_replays`` further replays per plan whose executed velocities get N(0, ``noise``)
     per entry (DART; ``noise`` None: :data:`agents.bc.NOISE`), every visited state labelled with
     the tracking action. ``env_kwargs``:
-    ``mi_shield``, ``power``, ``separation_penalty``, ``mi_penalty``, ``prior`` (the targets are
-    then the tracking velocities minus the prior's; others are ignored).
+    ``mi_shield``, ``power``, ``separation_penalty``, ``mi_penalty``, ``prior`` and ``prior_rule``
+    (the targets are then the tracking velocities minus the prior's; others are ignored).
     """
     from agents.bc import NOISE, check_replay_args
 

@@ -710,6 +710,9 @@ def env_options_help() -> str:
                  "constant delta in [0, 1]"))  # fmt: skip
     rows.append(('prior="none"', "--arch set only: none, or ascent (the network is a residual over the rule of "
                  "coisac_env/ascent.py: its velocities and a capacity-paced delta)"))  # fmt: skip
+    rows.append(("prior_rule=null", "--arch set with prior=ascent: AscentRule fields of the prior's motion rule, "
+                 'e.g. {"slack":0,"spare":"end"} (null: agents.set_policy.PRIOR_RULE); recorded in full in the '
+                 "run config"))  # fmt: skip
     width = max(len(r[0]) for r in rows)
     return "env options (--env-opt KEY=VALUE, JSON values) and their defaults in a run:\n" + "\n".join(
         f"  {key:<{width}s}  {note}".rstrip() for key, note in rows

@@ -110,6 +110,22 @@ def test_timesteps_zero_clones_only_and_needs_pretrain(run, tmp_path, capsys):
     assert code == 2 and "timesteps" in capsys.readouterr().err
 
 
+def test_a_prior_runs_rule_is_recorded_and_flown_after_loading(tmp_path):
+    from agents.registry import load_learned
+    from coisac_env.ascent import PLAIN_RULE
+    from train.main import main
+
+    out = tmp_path / "prior"
+    rule = '{"slack": 0, "spare": "end", "screen": 0, "refine": false}'
+    words = [*SMALL, *TINY, *RAND, "--arch", "set", "--env-opt", "prior=ascent", "--env-opt", f"prior_rule={rule}",
+             "--eval-every", "0", "--checkpoint-every", "0", "--timesteps", "0", "--out", str(out)]  # fmt: skip
+    assert main(words)["timesteps"] == 0
+    saved = json.loads((out / "config.json").read_text())["env_kwargs"]["prior_rule"]
+    assert saved["slack"] == 0.0 and saved["spare"] == "end" and saved["scales"] == [1.0, 0.5]  # every field
+    assert load_learned("set", out / "model.zip").rule == PLAIN_RULE
+    assert coisac(["train", *words[:-2], "--out", str(tmp_path / "bad"), "--env-opt", 'prior_rule={"slack": -1}']) == 2
+
+
 def test_heldout_scores_against_cached_oracles_of_the_held_out_seeds(run, tmp_path):
     from agents.ascent import AscentPolicy
     from agents.set_policy import HELDOUT_SEED0

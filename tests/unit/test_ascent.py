@@ -247,6 +247,33 @@ def test_zero_residual_set_policy_flies_the_ascent_rule():
     np.testing.assert_allclose(plan.trajectory, ascent_trajectory(sc, PRIOR_RULE), rtol=0, atol=1e-9)
 
 
+def test_a_recorded_prior_rule_is_the_one_flown_and_is_checked():
+    from agents.set_policy import check_prior_rule, rule_options
+
+    sc = SAMPLER.draw_seeded(7)  # K = 4, M = 3: spare and slack both matter
+    assert not np.allclose(ascent_trajectory(sc, PLAIN_RULE), ascent_trajectory(sc, PRIOR_RULE))
+    opts = check_set_env_options({"prior": "ascent", "prior_rule": {"slack": 0, "spare": "end", "screen": 0,
+                                                                     "refine": False}})  # fmt: skip
+    assert check_prior_rule(opts["prior_rule"]) == PLAIN_RULE and opts["prior_rule"] == rule_options(PLAIN_RULE)
+    assert check_set_env_options({"prior": "ascent"})["prior_rule"] == rule_options(PRIOR_RULE)  # recorded in full
+    policy = SetPolicy(_zero_residual_net(), env_kwargs={"mi_shield": False, **opts})
+    plan, _ = policy.run_episode(sc)
+    np.testing.assert_allclose(plan.trajectory, ascent_trajectory(sc, PLAIN_RULE), rtol=0, atol=1e-9)
+    env = SetVecEnv(1, sc, None, SetLayout(4, 4), mi_shield=False, prior="ascent", prior_rule=opts["prior_rule"])
+    env.reset()
+    env.step(np.zeros((1, 9)))
+    np.testing.assert_allclose(env.sims[0].pos[0], ascent_next(sc, sc.start_xy, 0, PLAIN_RULE), rtol=0, atol=1e-9)
+    for bad, field in [({"slack": -1}, "slack"), ({"spare": "far"}, "spare"), ({"directions": 0}, "directions"),
+                       ({"scales": [2.0]}, "scales"), ({"refine": 1}, "refine"), ({"speed": 3}, "speed"),
+                       ({"attraction": float("nan")}, "attraction")]:  # fmt: skip
+        with pytest.raises(InputError, match=f"prior_rule.{field}"):
+            check_set_env_options({"prior": "ascent", "prior_rule": bad})
+    with pytest.raises(InputError, match="prior_rule: only with prior=ascent"):
+        check_set_env_options({"prior_rule": {"slack": 0}})
+    with pytest.raises(InputError, match="prior_rule: expected an object"):
+        check_set_env_options({"prior": "ascent", "prior_rule": [1]})
+
+
 def test_set_vec_env_adds_the_prior_to_the_actions():
     sc = SAMPLER.draw_seeded(9)
     env = SetVecEnv(1, sc, None, SetLayout(4, 4), mi_shield=False, prior="ascent")
