@@ -12,7 +12,6 @@ from coisac_env.ascent import (
     PLAIN_RULE,
     SPARE_TARGETS,
     AscentRule,
-    _targets,
     ascent_next,
     ascent_trajectory,
     ascent_velocities,
@@ -28,7 +27,6 @@ __all__ = [
     "ascent_next",
     "ascent_velocities",
     "ascent_trajectory",
-    "_targets",
 ]
 
 

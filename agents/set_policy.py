@@ -48,7 +48,7 @@ from stable_baselines3.common.policies import ActorCriticPolicy
 from stable_baselines3.common.vec_env import VecEnv
 from torch import nn
 
-from coisac_env.ascent import SPARE_TARGETS, AscentRule
+from coisac_env.ascent import AscentRule
 from coisac_env.errors import InputError
 from coisac_env.scenario import Scenario
 from coisac_env.sim import Simulator
@@ -131,28 +131,24 @@ def check_prior_rule(value: Any) -> AscentRule:
         return value
     if not isinstance(value, Mapping):
         raise InputError(f"prior_rule: expected an object of AscentRule fields, got {value!r}")
-    known = {f.name: f for f in dataclasses.fields(AscentRule)}
-    out: dict[str, Any] = {}
-    for key, v in value.items():
+    known = [f.name for f in dataclasses.fields(AscentRule)]
+    for key in value:
         if key not in known:
             raise InputError(f"prior_rule.{key}: unknown (known: {', '.join(known)})")
-        number = isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
-        if key in ("attraction", "slack"):
-            ok = number and v >= 0
-        elif key in ("directions", "passes", "iterations", "lookahead", "screen"):
-            ok = isinstance(v, int) and not isinstance(v, bool) and v >= (1 if key in ("directions", "passes") else 0)
-        elif key == "scales":
-            ok = isinstance(v, (list, tuple)) and bool(v)
-            ok = ok and all(isinstance(x, (int, float)) and not isinstance(x, bool) and 0 < x <= 1 for x in v)
-            v = tuple(float(x) for x in v) if ok else v
-        elif key == "refine":
-            ok = isinstance(v, bool)
-        else:  # spare
-            ok = v in SPARE_TARGETS
-        if not ok:
-            raise InputError(f"prior_rule.{key}: invalid value {v!r}")
-        out[key] = float(v) if key in ("attraction", "slack") else v
-    return AscentRule(**out)
+    fields = dict(value)
+
+    def as_float(v: Any) -> Any:  # JSON's 0 is an int; the rule's lengths are floats
+        return float(v) if isinstance(v, int) and not isinstance(v, bool) else v
+
+    if isinstance(fields.get("scales"), list):  # JSON has no tuples
+        fields["scales"] = tuple(as_float(x) for x in fields["scales"])
+    for key in ("attraction", "slack"):
+        if key in fields:
+            fields[key] = as_float(fields[key])
+    try:
+        return AscentRule(**fields)  # the rule checks its own fields
+    except ValueError as exc:
+        raise InputError(f"prior_rule.{exc}") from None
 
 
 def rule_options(rule: AscentRule) -> dict[str, Any]:
@@ -844,6 +840,7 @@ def _replay_set(plan, layout: SetLayout, kw: Mapping[str, Any], gamma: float, no
     sc = plan.scenario
     k = sc.num_uavs
     sim = Simulator(sc, power=kw.get("power", "optimized"), mi_shield=kw.get("mi_shield", True))
+    rule = check_prior_rule(kw.get("prior_rule"))
     xs, acts, rewards = [], [], []
     for n in range(sc.num_slots):
         xs.append(layout.pack(*set_features(sim))[0])
@@ -853,7 +850,7 @@ def _replay_set(plan, layout: SetLayout, kw: Mapping[str, Any], gamma: float, no
         executed = padded.copy()
         if noise > 0:
             executed[: 2 * k] = np.clip(executed[: 2 * k] + rng.normal(0.0, noise, 2 * k), -1.0, 1.0)
-        base = prior_actions(sim, kw.get("prior", "none"), layout.k_max, check_prior_rule(kw.get("prior_rule")))
+        base = prior_actions(sim, kw.get("prior", "none"), layout.k_max, rule)
         if base is not None:  # the network's target is the residual over the prior
             padded[: 2 * k] -= base[0, : 2 * k]
             padded[-1] -= base[0, -1]

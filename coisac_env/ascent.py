@@ -37,8 +37,10 @@ optimizer's global search (:mod:`optimizer.search`). It lives here, beside greed
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from functools import lru_cache
+from typing import Any
 
 import numpy as np
 
@@ -113,6 +115,25 @@ class AscentRule:
     spare: str = "nearest"
 
     def __post_init__(self) -> None:
+        """Every field checked (ValueError naming the field and the value)."""
+
+        def number(v: Any) -> bool:
+            return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+
+        def count(v: Any, low: int) -> bool:
+            return isinstance(v, int) and not isinstance(v, bool) and v >= low
+
+        for name in ("attraction", "slack"):
+            if not (number(getattr(self, name)) and getattr(self, name) >= 0):
+                raise ValueError(f"{name}: expected a finite number >= 0, got {getattr(self, name)!r}")
+        for name, low in (("directions", 1), ("passes", 1), ("iterations", 0), ("lookahead", 0), ("screen", 0)):
+            if not count(getattr(self, name), low):
+                raise ValueError(f"{name}: expected an integer >= {low}, got {getattr(self, name)!r}")
+        s = self.scales
+        if not (isinstance(s, tuple) and s and all(number(x) and 0 < x <= 1 for x in s)):
+            raise ValueError(f"scales: expected a non-empty tuple of step fractions in (0, 1], got {s!r}")
+        if not isinstance(self.refine, bool):
+            raise ValueError(f"refine: expected true or false, got {self.refine!r}")
         if self.spare not in SPARE_TARGETS:
             raise ValueError(f"spare: expected one of {', '.join(SPARE_TARGETS)}, got {self.spare!r}")
 

@@ -75,8 +75,8 @@ def test_one_uav_move_is_the_brute_force_argmax_of_the_closed_form_score():
 def _reference_next(sc, pos, slot, rule):
     """The rule written out plainly: every candidate scored by the physics' channel_gains and the
     allocator's ascent, one at a time (the compiled sweeps must choose the same positions)."""
-    from agents.ascent import _targets
     from coisac_env.allocation import ascend_comm_power, optimize_comm_power
+    from coisac_env.ascent import _targets
     from coisac_env.physics.comm import channel_gains
 
     k, step = sc.num_uavs, sc.max_step_m * (1 - 1e-6)
@@ -188,7 +188,7 @@ def test_compiled_sweeps_fly_what_the_plain_rule_flies(seed, rule):
 
 
 def test_spare_uavs_aim_at_the_bs_of_least_detour_or_at_their_end():
-    from agents.ascent import _targets
+    from coisac_env.ascent import _targets
 
     sc = SAMPLER.draw_seeded(2)  # K = 4, M = 2: two UAVs without a BS of their own
     own = {}
@@ -206,6 +206,10 @@ def test_spare_uavs_aim_at_the_bs_of_least_detour_or_at_their_end():
         np.testing.assert_array_equal(_targets(sc, "nearest")[i], sc.bs_xy[int(np.argmin(paths))])
     with pytest.raises(ValueError, match="spare: expected one of end, nearest, got 'far'"):
         AscentRule(spare="far")
+    for bad, field in [({"slack": -1.0}, "slack"), ({"passes": 0}, "passes"), ({"scales": [1.0]}, "scales"),
+                       ({"refine": 1}, "refine"), ({"attraction": True}, "attraction")]:  # fmt: skip
+        with pytest.raises(ValueError, match=f"^{field}: "):
+            AscentRule(**bad)
 
 
 def test_last_two_slots_go_to_the_end_and_stay():
