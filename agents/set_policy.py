@@ -48,6 +48,7 @@ from stable_baselines3.common.policies import ActorCriticPolicy
 from stable_baselines3.common.vec_env import VecEnv
 from torch import nn
 
+from agents._set_kernels import flat_weights, set_actor
 from coisac_env.ascent import AscentRule
 from coisac_env.errors import InputError
 from coisac_env.scenario import Scenario
@@ -63,7 +64,7 @@ __all__ = [
     "SetActorCriticPolicy",
     "SetPolicy",
     "SetVecEnv",
-    "NumpySetNet",
+    "CompiledSetNet",
     "SetDemonstrations",
     "pretrain_set",
     "read_set_plans",
@@ -615,7 +616,7 @@ class SetPolicy:
 
     def __init__(self, net: SetNet, name: str = "set", env_kwargs: Mapping[str, Any] | None = None) -> None:
         self.net = net.eval()
-        self.forward = NumpySetNet(self.net)
+        self.forward = CompiledSetNet(self.net)
         self.name = name
         self.env_kwargs = dict(env_kwargs or {"mi_shield": True})
         # a run's recorded rule; runs saved before it was recorded fly PRIOR_RULE
@@ -623,7 +624,7 @@ class SetPolicy:
 
     def actions(self, sim: Simulator) -> tuple[np.ndarray, np.ndarray]:
         """Deterministic velocities (E, K, 2) m/s and delta (E,) for every environment of ``sim``
-        (the numpy forward pass :class:`NumpySetNet` of the weights given at construction)."""
+        (the compiled forward pass :class:`CompiledSetNet` of the weights given at construction)."""
         vel, delta = self.forward(*set_features(sim))
         k = sim.scenario.num_uavs
         base = prior_actions(sim, self.env_kwargs.get("prior", "none"), k, self.rule)
@@ -723,69 +724,37 @@ def set_training_env(n_envs: int, scenario: Scenario, env_kwargs: Mapping[str, A
     return VecMonitor(env)
 
 
-# --- a numpy forward pass (decisions without torch's per-call overhead) ------------------------
+# --- a compiled forward pass (decisions without torch's per-call overhead) ----------------------
 
 
-def _np_mlp(layers: tuple[np.ndarray, ...], x: np.ndarray) -> np.ndarray:
-    w1, b1, w2, b2 = layers
-    return np.tanh(np.tanh(x @ w1.T + b1) @ w2.T + b2)
-
-
-def _np_pool(x: np.ndarray, axis_len: int, exclude_self: bool = False) -> np.ndarray:
-    """Mean and max over axis -2 of x (..., S, H) of full sets; ``exclude_self``: x is (E, K, K, H)
-    and the diagonal (a UAV and itself) is left out; zeros for empty sets."""
-    if exclude_self:
-        k = x.shape[-2]
-        if k < 2:
-            return np.zeros((*x.shape[:-2], 2 * x.shape[-1]))
-        off = ~np.eye(k, dtype=bool)
-        mean = (x * off[..., None]).sum(-2) / (k - 1)
-        big = np.where(off[..., None], x, -np.inf).max(-2)
-        return np.concatenate([mean, big], -1)
-    if axis_len == 0:
-        return np.zeros((*x.shape[:-2], 2 * x.shape[-1]))
-    return np.concatenate([x.mean(-2), x.max(-2)], -1)
-
-
-class NumpySetNet:
-    """The actor of a :class:`SetNet` in numpy (float64): same velocities and delta for sets
-    without padding (tested equal to the torch network to 1e-6), about 10x faster per decision
-    than torch for one mission.
+class CompiledSetNet:
+    """The actor of a :class:`SetNet` without torch (float64, one compiled call per decision:
+    :func:`agents._set_kernels.set_actor`): the same velocities and delta for sets without padding
+    (tested equal to the torch network to 1e-6).
 
     Args:
         net: the trained network (its weights are copied).
     """
 
     def __init__(self, net: SetNet) -> None:
-        def layers(seq: nn.Sequential) -> tuple[np.ndarray, ...]:
-            return tuple(p.detach().cpu().double().numpy().copy() for p in (seq[0].weight, seq[0].bias,
-                                                                            seq[2].weight, seq[2].bias))  # fmt: skip
+        def layers(seq: nn.Sequential) -> tuple[torch.Tensor, ...]:
+            return (seq[0].weight, seq[0].bias, seq[2].weight, seq[2].bias)
 
+        with torch.no_grad():
+            mlps = [[p.detach().cpu().double().numpy() for p in layers(seq)]
+                    for seq in (net.enc_self, net.enc_bs, net.enc_uav, net.body)]  # fmt: skip
+            heads = [p.detach().cpu().double().numpy() for p in (net.head_v.weight, net.head_v.bias,
+                                                                 net.head_d.weight, net.head_d.bias)]  # fmt: skip
         self.d_unit = float(net.d_unit)
-        self.enc_self, self.enc_bs = layers(net.enc_self), layers(net.enc_bs)
-        self.enc_uav, self.body = layers(net.enc_uav), layers(net.body)
-        self.wv = net.head_v.weight.detach().double().numpy().copy()
-        self.bv = net.head_v.bias.detach().double().numpy().copy()
-        self.wd = net.head_d.weight.detach().double().numpy().copy()
-        self.bd = net.head_d.bias.detach().double().numpy().copy()
+        self.hidden = int(net.head_v.weight.shape[1])
+        self.params = flat_weights(mlps, heads)
 
     def __call__(self, uav: np.ndarray, bs: np.ndarray, glob: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(velocity means (E, K, 2), delta action (E,)) from :func:`set_features`' arrays
         uav (E, K, 6), bs (E, M, 2), glob (E, 4) (every UAV and BS valid)."""
-        uav, bs, glob = (np.asarray(a, dtype=float) for a in (uav, bs, glob))
-        pos, end = uav[..., 0:2], uav[..., 2:4]
-        own = np.concatenate([end - pos, uav[..., 4:6]], -1)
-        rel_b = bs[:, None, :, :] - pos[:, :, None, :]  # (E, K, M, 2)
-        rel_b = np.concatenate([rel_b, np.linalg.norm(rel_b, axis=-1, keepdims=True)], -1)
-        rel_u = pos[:, None, :, :] - pos[:, :, None, :]  # [e, i, j] = q_j - q_i
-        sep = np.clip(np.linalg.norm(rel_u, axis=-1, keepdims=True) / self.d_unit - 1.0, -1.0, 4.0)
-        rel_u = np.concatenate([rel_u, sep], -1)
-        h_b = _np_pool(_np_mlp(self.enc_bs, rel_b), bs.shape[1])
-        h_u = _np_pool(_np_mlp(self.enc_uav, rel_u), uav.shape[1], exclude_self=True)
-        g = np.broadcast_to(glob[:, None, :], (*uav.shape[:2], glob.shape[-1]))
-        z = _np_mlp(self.body, np.concatenate([_np_mlp(self.enc_self, own), h_b, h_u, g], -1))
-        vel = z @ self.wv.T + self.bv
-        delta = (z @ self.wd.T + self.bd)[..., 0].mean(-1)
+        uav, bs, glob = (np.ascontiguousarray(a, dtype=np.float64) for a in (uav, bs, glob))
+        vel, delta = np.empty((*uav.shape[:2], 2)), np.empty(uav.shape[0])
+        set_actor(uav, bs, glob, self.d_unit, self.params, self.hidden, vel, delta)
         return vel, delta
 
 

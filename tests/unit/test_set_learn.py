@@ -1,4 +1,4 @@
-"""The set policy's numpy forward pass, its behaviour cloning from plans of many scenarios, and
+"""The set policy's compiled forward pass, its behaviour cloning from plans of many scenarios, and
 the disjoint training / held-out scenario seeds (agents/set_policy.py)."""
 
 from __future__ import annotations
@@ -9,7 +9,7 @@ import torch
 
 from agents.set_policy import (
     HELDOUT_SEED0,
-    NumpySetNet,
+    CompiledSetNet,
     ScenarioSampler,
     SetLayout,
     SetNet,
@@ -40,7 +40,7 @@ def net():
 
 
 @pytest.mark.parametrize(("k", "m"), [(1, 1), (2, 3), (3, 2), (4, 4)])
-def test_numpy_forward_equals_torch(net, k, m):
+def test_compiled_forward_equals_torch(net, k, m):
     g = torch.Generator().manual_seed(k * 10 + m)
     uav, bs, glob = torch.rand(5, k, 6, generator=g), torch.rand(5, m, 2, generator=g), torch.rand(5, 4, generator=g)
     uav[..., :2] *= 0.1  # some UAV pairs inside the separation feature's clip range
@@ -49,10 +49,21 @@ def test_numpy_forward_equals_torch(net, k, m):
         ones_u, ones_b = torch.ones(5, k).double(), torch.ones(5, m).double()
         vel, delta, _ = ref(uav.double(), bs.double(), glob.double(), ones_u, ones_b)
     net.float()
-    got_v, got_d = NumpySetNet(net)(uav.numpy(), bs.numpy(), glob.numpy())
+    got_v, got_d = CompiledSetNet(net)(uav.numpy(), bs.numpy(), glob.numpy())
     assert np.abs(vel.numpy()).max() > 0.05 and np.abs(delta.numpy()).max() > 0.05
     np.testing.assert_allclose(got_v, vel.numpy(), atol=1e-6, rtol=0)
     np.testing.assert_allclose(got_d, delta.numpy(), atol=1e-6, rtol=0)
+
+
+def test_compiled_tanh_equals_numpy_to_rounding():
+    from agents._set_kernels import _tanh
+
+    x = np.concatenate([np.linspace(-25, 25, 20001), np.geomspace(1e-300, 1e-3, 500), [0.0, 19.99, 20.01, 1e300]])
+    x = np.concatenate([x, -x])
+    got = np.array([_tanh(v) for v in x])
+    np.testing.assert_allclose(got, np.tanh(x), rtol=4e-16, atol=0)
+    assert np.all(np.signbit(got) == np.signbit(x))  # odd, signed zeros included
+    assert _tanh(np.inf) == 1.0 and _tanh(-np.inf) == -1.0 and np.isnan(_tanh(np.nan))
 
 
 def test_policy_actions_on_a_simulator_equal_the_torch_network(net):
