@@ -357,9 +357,10 @@ def _set_env_kwargs(cfg: dict[str, Any], where: str) -> dict[str, Any]:
 
 
 def _set_decision_kwargs(env_kwargs: dict[str, Any]) -> dict[str, Any]:
-    """The env options a set policy's episodes keep from its run (the shield, the allocator, the prior
-    and its rule)."""
-    return {k: v for k, v in env_kwargs.items() if k in ("mi_shield", "power", "prior", "prior_rule")}
+    """The env options a set policy's episodes keep from its run (the shield, the allocator, the prior,
+    its rule and portfolio)."""
+    keep = ("mi_shield", "power", "prior", "prior_rule", "prior_portfolio")
+    return {k: v for k, v in env_kwargs.items() if k in keep}
 
 
 def _load_set(path: Path, name: str, cfg: dict[str, Any], mf: ModelFile) -> LearnedModel:

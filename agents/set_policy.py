@@ -80,6 +80,9 @@ __all__ = [
     "PRIORS",
     "check_prior",
     "check_prior_rule",
+    "check_prior_portfolio",
+    "portfolio_rules",
+    "PORTFOLIO",
     "rule_options",
     "prior_actions",
 ]
@@ -110,6 +113,20 @@ PACE, EFFICIENCY_POWER = 0.5, 2.0
 #: with ``prior=ascent`` were trained under :data:`coisac_env.ascent.PLAIN_RULE` (evening) or
 #: ``AscentRule(screen=12, refine=True)`` (night) and now fly this rule under their residual.
 PRIOR_RULE = AscentRule()
+#: Variants of the prior's rule (fields that differ from the run's rule) that a set policy with
+#: ``prior_portfolio=true`` also flies: it plays the mission once under the run's rule and once
+#: under each variant on its own simulator (the nominal model of the mission: the policy knows the
+#: scenario), and keeps the best episode (:meth:`SetPolicy.run_episode`). The rule's outcome moves
+#: by a few points between close settings (each setting wins on some missions), so the best of a
+#: few is worth more than any one. Picked greedily on the same 50 training-side scenarios (prior
+#: alone, mean over the scenarios of the best episode's share of their AO-SCA plans; each variant
+#: alone is within 1.6 points of the run's rule): the rule alone 103.2 % (lowest 91.9 %); with the
+#: first variant 104.3; two 104.7 (lowest 94.7 %); three 105.0; five 105.3 (95.1 %); all seven
+#: 105.5 %. Of 27 variants tried (attraction 2-8, slack 0-2, 12 or 24 headings, a third step length,
+#: one or three passes, 2-6 ascent steps, screens 0-16, no refine, a spare UAV aiming at its end,
+#: the delta pacing's constants), these came first.
+PORTFOLIO = ({"screen": 0}, {"directions": 24}, {"slack": 1.5}, {"scales": [1.0, 0.5, 0.25]}, {"slack": 2.0},
+             {"attraction": 3.0}, {"screen": 16})  # fmt: skip
 
 
 def check_prior(prior: Any) -> str:
@@ -117,6 +134,36 @@ def check_prior(prior: Any) -> str:
     if prior not in PRIORS:
         raise InputError(f"prior: expected one of {', '.join(PRIORS)}, got {prior!r}")
     return prior
+
+
+def _rule_fields(value: Any, where: str) -> dict[str, Any]:
+    """The AscentRule fields of the JSON object ``value`` (lists as tuples, ints as floats where the
+    field is a length), names checked; :class:`InputError` naming ``where`` otherwise."""
+    if not isinstance(value, Mapping):
+        raise InputError(f"{where}: expected an object of AscentRule fields, got {value!r}")
+    known = [f.name for f in dataclasses.fields(AscentRule)]
+    for key in value:
+        if key not in known:
+            raise InputError(f"{where}.{key}: unknown (known: {', '.join(known)})")
+    fields = dict(value)
+
+    def as_float(v: Any) -> Any:  # JSON's 0 is an int; the rule's lengths are floats
+        return float(v) if isinstance(v, int) and not isinstance(v, bool) else v
+
+    if isinstance(fields.get("scales"), list):  # JSON has no tuples
+        fields["scales"] = tuple(as_float(x) for x in fields["scales"])
+    for key in ("attraction", "slack"):
+        if key in fields:
+            fields[key] = as_float(fields[key])
+    return fields
+
+
+def _rule_with(base: AscentRule, fields: Mapping[str, Any], where: str) -> AscentRule:
+    """``base`` with ``fields`` replaced; the rule checks its own fields (:class:`InputError` naming ``where``)."""
+    try:
+        return dataclasses.replace(base, **fields)
+    except ValueError as exc:
+        raise InputError(f"{where}.{exc}") from None
 
 
 def check_prior_rule(value: Any) -> AscentRule:
@@ -130,26 +177,36 @@ def check_prior_rule(value: Any) -> AscentRule:
         return PRIOR_RULE
     if isinstance(value, AscentRule):
         return value
-    if not isinstance(value, Mapping):
-        raise InputError(f"prior_rule: expected an object of AscentRule fields, got {value!r}")
-    known = [f.name for f in dataclasses.fields(AscentRule)]
-    for key in value:
-        if key not in known:
-            raise InputError(f"prior_rule.{key}: unknown (known: {', '.join(known)})")
-    fields = dict(value)
+    return _rule_with(AscentRule(), _rule_fields(value, "prior_rule"), "prior_rule")
 
-    def as_float(v: Any) -> Any:  # JSON's 0 is an int; the rule's lengths are floats
-        return float(v) if isinstance(v, int) and not isinstance(v, bool) else v
 
-    if isinstance(fields.get("scales"), list):  # JSON has no tuples
-        fields["scales"] = tuple(as_float(x) for x in fields["scales"])
-    for key in ("attraction", "slack"):
-        if key in fields:
-            fields[key] = as_float(fields[key])
-    try:
-        return AscentRule(**fields)  # the rule checks its own fields
-    except ValueError as exc:
-        raise InputError(f"prior_rule.{exc}") from None
+def check_prior_portfolio(value: Any, rule: AscentRule = PRIOR_RULE) -> list[dict[str, Any]]:
+    """The run option ``prior_portfolio`` as a list of rule variants (JSON objects of
+    :class:`~coisac_env.ascent.AscentRule` fields that differ from the run's ``rule``): None or
+    false, none (the run's rule alone); true, :data:`PORTFOLIO`; or such a list (at most 16).
+
+    Raises:
+        InputError: naming the entry, the field and the value.
+    """
+    if value is None or value is False:
+        return []
+    if value is True:
+        value = [dict(v) for v in PORTFOLIO]
+    if not isinstance(value, list) or len(value) > 16:
+        raise InputError(f"prior_portfolio: expected true, false or a list of at most 16 objects of AscentRule "
+                         f"fields, got {value!r}")  # fmt: skip
+    out = []
+    for i, variant in enumerate(value):
+        where = f"prior_portfolio[{i}]"
+        _rule_with(rule, _rule_fields(variant, where), where)  # checked against the run's rule
+        out.append({k: list(v) if isinstance(v, tuple) else v for k, v in variant.items()})
+    return out
+
+
+def portfolio_rules(rule: AscentRule, portfolio: Any) -> tuple[AscentRule, ...]:
+    """``rule`` and its variants of the run option ``prior_portfolio`` (:func:`check_prior_portfolio`)."""
+    variants = check_prior_portfolio(portfolio, rule)
+    return (rule, *(_rule_with(rule, _rule_fields(v, "prior_portfolio"), "prior_portfolio") for v in variants))
 
 
 def rule_options(rule: AscentRule) -> dict[str, Any]:
@@ -448,7 +505,8 @@ def check_set_env_options(options: Mapping[str, Any]) -> dict[str, Any]:
     (lists of sizes), optional ``mi`` ([low, high] bits) and ``crossing`` (bool); ``prior``
     (:data:`PRIORS`, default ``"none"``); with ``prior="ascent"``, ``prior_rule`` (an object of
     :class:`~coisac_env.ascent.AscentRule` fields, :func:`check_prior_rule`; returned in full,
-    default :data:`PRIOR_RULE`); ``mi_shield``
+    default :data:`PRIOR_RULE`) and ``prior_portfolio`` (:func:`check_prior_portfolio`, returned as
+    the list of variants; the episodes of a loaded model use it, training flies the rule alone); ``mi_shield``
     (as the envs take it), ``power``. Returns the normalized options.
 
     Raises:
@@ -460,12 +518,15 @@ def check_set_env_options(options: Mapping[str, Any]) -> dict[str, Any]:
     rnd = opts.pop("randomize", False)
     prior = check_prior(opts.pop("prior", "none"))
     rule = opts.pop("prior_rule", None)
-    if prior == "none" and rule is not None:
-        raise InputError(f"prior_rule: only with prior=ascent, got {rule!r} with prior=none")
+    portfolio = opts.pop("prior_portfolio", None)
+    for key, value in (("prior_rule", rule), ("prior_portfolio", portfolio)):
+        if prior == "none" and value not in (None, False, []):
+            raise InputError(f"{key}: only with prior=ascent, got {value!r} with prior=none")
     check_env_options({k: v for k, v in opts.items()})
     opts["prior"] = prior
     if prior == "ascent":  # recorded in full, so that a saved model keeps the rule it was trained under
         opts["prior_rule"] = rule_options(check_prior_rule(rule))
+        opts["prior_portfolio"] = check_prior_portfolio(portfolio, check_prior_rule(rule))
     if rnd is False or rnd is None:
         return {**opts, "randomize": False}
     if rnd is True:
@@ -611,7 +672,8 @@ class SetPolicy:
         net: the network (e.g. ``model.policy.mlp_extractor.net`` of a trained PPO).
         name: label in tables and plan files.
         env_kwargs: simulator options for its episodes (``mi_shield``, ``power``) and the
-            run's ``prior`` (:data:`PRIORS`).
+            run's ``prior`` (:data:`PRIORS`), ``prior_rule`` and ``prior_portfolio``
+            (:func:`check_set_env_options`).
     """
 
     def __init__(self, net: SetNet, name: str = "set", env_kwargs: Mapping[str, Any] | None = None) -> None:
@@ -621,13 +683,15 @@ class SetPolicy:
         self.env_kwargs = dict(env_kwargs or {"mi_shield": True})
         # a run's recorded rule; runs saved before it was recorded fly PRIOR_RULE
         self.rule = check_prior_rule(self.env_kwargs.get("prior_rule"))
+        portfolio_rules(self.rule, self.env_kwargs.get("prior_portfolio"))  # checked now, not at the first episode
 
-    def actions(self, sim: Simulator) -> tuple[np.ndarray, np.ndarray]:
+    def actions(self, sim: Simulator, rule: AscentRule | None = None) -> tuple[np.ndarray, np.ndarray]:
         """Deterministic velocities (E, K, 2) m/s and delta (E,) for every environment of ``sim``
-        (the compiled forward pass :class:`CompiledSetNet` of the weights given at construction)."""
+        (the compiled forward pass :class:`CompiledSetNet` of the weights given at construction;
+        the prior flies ``rule``, default the run's)."""
         vel, delta = self.forward(*set_features(sim))
         k = sim.scenario.num_uavs
-        base = prior_actions(sim, self.env_kwargs.get("prior", "none"), k, self.rule)
+        base = prior_actions(sim, self.env_kwargs.get("prior", "none"), k, self.rule if rule is None else rule)
         if base is not None:
             vel = vel + base[:, : 2 * k].reshape(vel.shape)
             delta = delta + base[:, -1]
@@ -636,21 +700,63 @@ class SetPolicy:
         return v, 0.5 * (np.clip(delta, -1.0, 1.0) + 1.0)
 
     def run_episode(self, scenario: Scenario, episode: int = 0, env_kwargs: Mapping[str, Any] | None = None):
-        """One episode on ``scenario``; returns (plan, decision time in seconds, wall clock);
+        """One episode on ``scenario``; returns (plan, decision wall time in seconds).
+
         ``last_cpu_s`` is the same decisions' CPU time of this thread (what a loaded machine's
-        scheduling does not inflate)."""
+        scheduling does not inflate). With the option ``prior_portfolio`` (prior ``ascent``) the
+        policy plays the mission under the run's rule and under each variant
+        (:func:`portfolio_rules`) and returns the best episode: budget met first, then the
+        highest sum rate, the earlier rule on ties, and no violation of the physics' evaluate
+        (the episodes are deterministic: the simulator's nominal model is the mission's). The decision time and
+        ``last_cpu_s`` then count every episode played and its scoring; ``last_flown_cpu_s`` is
+        the returned episode's decisions alone (what each slot costs once the rule is chosen),
+        and the plan's ``extra["portfolio"]`` records the rules' outcomes and the one flown.
+        """
         kw = {**self.env_kwargs, **dict(env_kwargs or {})}
+        rules = (self.rule,)
+        if kw.get("prior", "none") == "ascent":
+            rules = portfolio_rules(self.rule, kw.get("prior_portfolio"))
+        if len(rules) == 1:
+            plan, spent, cpu = self._play(scenario, kw, rules[0])
+            self.last_cpu_s = self.last_flown_cpu_s = cpu
+            return plan, spent
+        from coisac_env.physics.constraints import REL_TOL
+
+        t, c = time.perf_counter(), time.thread_time()
+        mi_min = scenario.mi_min_bits if kw.get("mi_min_bits") is None else float(kw["mi_min_bits"])
+        played = []
+        for rule in rules:
+            plan, _, cpu = self._play(scenario, kw, rule)
+            done = plan.extra["episode"]  # the simulator's totals: the physics' numbers, slot by slot
+            rate, mi = float(done["sum_rate"]), float(done["radar_mi"])
+            met = mi >= mi_min * (1 - REL_TOL) and math.isfinite(rate)
+            played.append([plan, cpu, {"rule": rule_options(rule), "sum_rate": rate, "budget_met": bool(met)}])
+        # budget met first, then the highest rate (the earlier rule on ties); the first without a
+        # violation of the physics' evaluate (the shields leave none: one evaluate, as a rule)
+        order = sorted(range(len(rules)), key=lambda i: (not played[i][2]["budget_met"], -played[i][2]["sum_rate"], i))
+        flown = order[0]
+        for i in order:
+            played[i][2]["violations"] = len(played[i][0].evaluate().violations)
+            if played[i][2]["violations"] == 0:
+                flown = i
+                break
+        plan, self.last_flown_cpu_s, _ = played[flown]
+        self.last_cpu_s = time.thread_time() - c
+        plan.extra["portfolio"] = {"flown": flown, "rules": [p[2] for p in played]}
+        return plan, time.perf_counter() - t
+
+    def _play(self, scenario: Scenario, kw: Mapping[str, Any], rule: AscentRule):
+        """One episode with the prior flying ``rule``: (plan, decision wall time s, decision CPU s)."""
         sim = Simulator(scenario, power=kw.get("power", "optimized"), mi_shield=kw.get("mi_shield", True),
                         mi_min_bits=kw.get("mi_min_bits"))  # fmt: skip
         spent = cpu = 0.0
         for _ in range(scenario.num_slots):
             t, c = time.perf_counter(), time.thread_time()
-            vel, delta = self.actions(sim)
+            vel, delta = self.actions(sim, rule)
             spent += time.perf_counter() - t
             cpu += time.thread_time() - c
             sim.step(vel, delta)
-        self.last_cpu_s = cpu
-        return sim.episode_plan(0, scheme=self.name), spent
+        return sim.episode_plan(0, scheme=self.name), spent, cpu
 
 
 def make_set_ppo(env: VecEnv, seed: int | None = None, k_max: int = 4, m_max: int = 4,
@@ -716,6 +822,7 @@ def set_training_env(n_envs: int, scenario: Scenario, env_kwargs: Mapping[str, A
 
     kw = dict(env_kwargs)
     sampler = randomize_sampler(scenario, kw.pop("randomize", False))
+    kw.pop("prior_portfolio", None)  # the trained policy's episodes use it; training flies the run's rule
     unknown = set(kw) - {"mi_shield", "power", "separation_penalty", "mi_penalty", "prior", "prior_rule"}
     if unknown:
         raise InputError(f"--env-opt: {', '.join(sorted(unknown))}: not options of --arch set")

@@ -13,7 +13,9 @@ the run's config.json, nothing unpickled). For every scenario it plays one deter
 the ``greedy`` heuristic (latest-safe MI shield), plans the ``ascent`` heuristic
 (:class:`agents.ascent.AscentPolicy`), and prints sum rate, radar MI and budget, violations,
 decision time per slot (after one untimed warm-up episode) and the shares of the oracle, of
-greedy and of ascent; ``--out FILE`` also writes the rows as JSON (atomically), ``--markdown``
+greedy and of ascent; ``--portfolio``: the model flies the best of its prior's rule portfolio
+(:data:`agents.set_policy.PORTFOLIO`; decision times count every episode played, ``flown_cpu_ms_per_slot``
+the flown one's alone); ``--out FILE`` also writes the rows as JSON (atomically), ``--markdown``
 prints a table for docs/learning.md.
 """
 
@@ -28,8 +30,10 @@ from pathlib import Path
 import numpy as np
 
 
-def heldout_rows(model_path: str | Path, count: int, oracles: str | Path | Sequence[str | Path]) -> list[dict]:
-    """One row per held-out scenario (see the module docstring).
+def heldout_rows(model_path: str | Path, count: int, oracles: str | Path | Sequence[str | Path],
+                 portfolio: bool = False) -> list[dict]:  # fmt: skip
+    """One row per held-out scenario (see the module docstring); ``portfolio``: the model flies
+    :data:`agents.set_policy.PORTFOLIO` (its run's prior must be ``ascent``).
 
     Raises:
         InputError: an unreadable model, or an oracle file missing or for another scenario.
@@ -70,15 +74,20 @@ def heldout_rows(model_path: str | Path, count: int, oracles: str | Path | Seque
         refs.append(best[0])
         sources.append(best[1])
     env = {"mi_shield": True}
+    if portfolio:
+        if policy.env_kwargs.get("prior") != "ascent":
+            raise InputError(f"--portfolio: {str(model_path)!r} was not trained with prior=ascent")
+        env["prior_portfolio"] = True
     # every set episode first: the heuristic's threaded loops would slow the timed decisions down;
     # one untimed episode before them loads the compiled kernels and warms torch up
     run_episode(policy, scenarios[0], 0, env)
     played, cpu = [], []
     for sc in scenarios:
         played.append(run_episode(policy, sc, 0, env))
-        cpu.append(policy.last_cpu_s)
+        cpu.append((policy.last_cpu_s, policy.last_flown_cpu_s))
     rows = []
-    for seed, sc, ref, src, (plan, spent), c in zip(seeds, scenarios, refs, sources, played, cpu, strict=True):
+    for seed, sc, ref, src, (plan, spent), (c, flown) in zip(seeds, scenarios, refs, sources, played, cpu,
+                                                            strict=True):  # fmt: skip
         ev = plan.evaluate()
         greedy = run_episode(GreedyPolicy(), sc, 0, env)[0].evaluate().sum_rate
         ascent = AscentPolicy().plan(sc).evaluate().sum_rate
@@ -87,7 +96,8 @@ def heldout_rows(model_path: str | Path, count: int, oracles: str | Path | Seque
             "sum_rate": ev.sum_rate, "radar_mi": ev.radar_mi,
             "budget_met": ev.radar_mi >= sc.mi_min_bits * (1 - REL_TOL),
             "violations": [v.constraint for v in ev.violations], "decision_ms_per_slot": 1e3 * spent / sc.num_slots,
-            "decision_cpu_ms_per_slot": 1e3 * c / sc.num_slots,
+            "decision_cpu_ms_per_slot": 1e3 * c / sc.num_slots, "flown_cpu_ms_per_slot": 1e3 * flown / sc.num_slots,
+            "portfolio_flown": plan.extra.get("portfolio", {}).get("flown"),
             "oracle": ref, "oracle_dir": src, "oracle_share": ev.sum_rate / ref, "greedy": greedy,
             "greedy_share": ev.sum_rate / greedy, "ascent": ascent,
         })  # fmt: skip
@@ -119,6 +129,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         metavar="DIR",
         help="folders of oracle-<seed>.json plans; the strongest plan of each seed is the reference",
     )
+    p.add_argument(
+        "--portfolio",
+        action="store_true",
+        help="the model flies the best of its prior's rule portfolio (agents.set_policy.PORTFOLIO)",
+    )
     p.add_argument("--out", default=None, metavar="FILE.json")
     p.add_argument("--markdown", action="store_true")
     args = p.parse_args(argv)
@@ -130,7 +145,7 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     torch.set_num_threads(1)
     try:
-        rows = heldout_rows(args.model, args.count, args.oracles)
+        rows = heldout_rows(args.model, args.count, args.oracles, args.portfolio)
     except InputError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
@@ -145,7 +160,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     print(f"share of the oracle: mean {shares.mean():.3f}, min {shares.min():.3f} over {len(rows)} scenarios; "
           f"{sum(r['budget_met'] for r in rows)} budgets met, {sum(len(r['violations']) for r in rows)} violations, "
           f"decision {max(r['decision_ms_per_slot'] for r in rows):.2f} ms/slot at most "
-          f"({max(r['decision_cpu_ms_per_slot'] for r in rows):.2f} ms of CPU); greedy {heur['greedy']:.3f}, "
+          f"({max(r['decision_cpu_ms_per_slot'] for r in rows):.2f} ms of CPU; the flown episode's decisions "
+          f"{max(r['flown_cpu_ms_per_slot'] for r in rows):.2f} ms of CPU); greedy {heur['greedy']:.3f}, "
           f"ascent {heur['ascent']:.3f} of the oracle")  # fmt: skip
     if args.markdown:
         print(markdown(rows))

@@ -713,6 +713,9 @@ def env_options_help() -> str:
     rows.append(("prior_rule=null", "--arch set with prior=ascent: AscentRule fields of the prior's motion rule, "
                  'e.g. {"slack":0,"spare":"end"} (null: agents.set_policy.PRIOR_RULE); recorded in full in the '
                  "run config"))  # fmt: skip
+    rows.append(("prior_portfolio=false", "--arch set with prior=ascent: the trained policy's episodes also fly "
+                 "these variants of the rule (a list of AscentRule fields; true: agents.set_policy.PORTFOLIO) and "
+                 "keep the best episode; training flies the rule alone"))  # fmt: skip
     width = max(len(r[0]) for r in rows)
     return "env options (--env-opt KEY=VALUE, JSON values) and their defaults in a run:\n" + "\n".join(
         f"  {key:<{width}s}  {note}".rstrip() for key, note in rows

@@ -118,12 +118,23 @@ def test_a_prior_runs_rule_is_recorded_and_flown_after_loading(tmp_path):
     out = tmp_path / "prior"
     rule = '{"slack": 0, "spare": "end", "screen": 0, "refine": false}'
     words = [*SMALL, *TINY, *RAND, "--arch", "set", "--env-opt", "prior=ascent", "--env-opt", f"prior_rule={rule}",
+             "--env-opt", 'prior_portfolio=[{"slack": 2}]',
              "--eval-every", "0", "--checkpoint-every", "0", "--timesteps", "0", "--out", str(out)]  # fmt: skip
     assert main(words)["timesteps"] == 0
-    saved = json.loads((out / "config.json").read_text())["env_kwargs"]["prior_rule"]
-    assert saved["slack"] == 0.0 and saved["spare"] == "end" and saved["scales"] == [1.0, 0.5]  # every field
-    assert load_learned("set", out / "model.zip").rule == PLAIN_RULE
+    saved = json.loads((out / "config.json").read_text())["env_kwargs"]
+    rule_saved = saved["prior_rule"]
+    assert (
+        rule_saved["slack"] == 0.0 and rule_saved["spare"] == "end" and rule_saved["scales"] == [1.0, 0.5]
+    )  # every field
+    assert saved["prior_portfolio"] == [{"slack": 2}]
+    policy = load_learned("set", out / "model.zip")
+    assert policy.rule == PLAIN_RULE and policy.env_kwargs["prior_portfolio"] == [{"slack": 2}]
+    plan, _ = policy.run_episode(ScenarioSampler(small(), k=(2, 3), m=(2, 4), mi_range=(3.0, 6.0)).draw_seeded(5))
+    assert [r["rule"]["slack"] for r in plan.extra["portfolio"]["rules"]] == [0.0, 2.0]  # variants of the run's rule
+    assert all(r["rule"]["spare"] == "end" for r in plan.extra["portfolio"]["rules"])
     assert coisac(["train", *words[:-2], "--out", str(tmp_path / "bad"), "--env-opt", 'prior_rule={"slack": -1}']) == 2
+    bad = 'prior_portfolio=[{"screen": -1}]'
+    assert coisac(["train", *words[:-2], "--out", str(tmp_path / "bad2"), "--env-opt", bad]) == 2
 
 
 def test_heldout_scores_against_cached_oracles_of_the_held_out_seeds(run, tmp_path):
@@ -144,8 +155,10 @@ def test_heldout_scores_against_cached_oracles_of_the_held_out_seeds(run, tmp_pa
     for r in rows:
         assert r["oracle"] == pytest.approx(refs[r["seed"]]) and r["greedy"] == pytest.approx(refs[r["seed"]])
         assert r["oracle_share"] == pytest.approx(r["sum_rate"] / refs[r["seed"]])
-        assert r["decision_cpu_ms_per_slot"] > 0
+        assert r["decision_cpu_ms_per_slot"] > 0 and r["portfolio_flown"] is None
     assert markdown(rows).count("\n") == 3
+    with pytest.raises(InputError, match="--portfolio: .* not trained with prior=ascent"):
+        heldout_rows(out / "model.zip", 2, tmp_path, portfolio=True)
     # with a second folder the reference is the stronger plan of each seed
     second = tmp_path / "second"
     second.mkdir()

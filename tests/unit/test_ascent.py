@@ -278,6 +278,80 @@ def test_a_recorded_prior_rule_is_the_one_flown_and_is_checked():
         check_set_env_options({"prior": "ascent", "prior_rule": [1]})
 
 
+def test_a_portfolio_flies_the_best_of_its_rules_episodes():
+    from agents.set_policy import PORTFOLIO, check_prior_portfolio, portfolio_rules
+
+    sc = SAMPLER.draw_seeded(7)
+    net = _zero_residual_net()
+    with torch.no_grad():  # a real residual: the portfolio's episodes are the whole policy's, not the rule's
+        net.head_v.weight.normal_(0, 0.05)
+    variants = [{"slack": 2.0}, {"attraction": 3}, {"directions": 24}]
+    policy = SetPolicy(net, env_kwargs={"mi_shield": True, "prior": "ascent", "prior_portfolio": variants})
+    rules = portfolio_rules(policy.rule, variants)
+    assert rules == (PRIOR_RULE, *(replace(PRIOR_RULE, **v) for v in variants))
+    plan, _ = policy.run_episode(sc)
+    # brute force: one policy per rule, each flying it alone
+    alone = []
+    for rule in rules:
+        one = SetPolicy(net, env_kwargs={"mi_shield": True, "prior": "ascent", "prior_rule": rule})
+        alone.append(one.run_episode(sc)[0])
+    rates = [p.evaluate().sum_rate for p in alone]
+    assert len(set(np.round(rates, 6))) == len(rules)  # the rules fly different missions here
+    best = int(np.argmax(rates))
+    assert all(p.evaluate().feasible for p in alone)
+    np.testing.assert_array_equal(plan.trajectory, alone[best].trajectory)
+    np.testing.assert_array_equal(plan.delta, alone[best].delta)
+    assert plan.evaluate().sum_rate == max(rates)
+    assert plan.extra["portfolio"]["flown"] == best
+    np.testing.assert_allclose([r["sum_rate"] for r in plan.extra["portfolio"]["rules"]], rates, rtol=1e-12)
+    assert 0 < policy.last_flown_cpu_s < policy.last_cpu_s
+    # the option: recorded as the list of variants, checked by entry, field and value
+    assert check_set_env_options({"prior": "ascent", "prior_portfolio": True})["prior_portfolio"] == [
+        {k: list(v) if isinstance(v, tuple) else v for k, v in d.items()} for d in PORTFOLIO
+    ]
+    assert check_set_env_options({"prior": "ascent"})["prior_portfolio"] == []
+    assert check_prior_portfolio(False) == [] and check_prior_portfolio(None) == []
+    assert portfolio_rules(PRIOR_RULE, None) == (PRIOR_RULE,)
+    for bad, match in [([{"slack": -1}], r"prior_portfolio\[0\]\.slack"),
+                       ([{}, {"speed": 1}], r"prior_portfolio\[1\]\.speed"),
+                       ({"slack": 1}, "prior_portfolio: expected"), ([{"slack": 1}] * 17, "at most 16"),
+                       ([3], r"prior_portfolio\[0\]: expected an object")]:  # fmt: skip
+        with pytest.raises(InputError, match=match):
+            check_set_env_options({"prior": "ascent", "prior_portfolio": bad})
+    with pytest.raises(InputError, match="prior_portfolio: only with prior=ascent"):
+        check_set_env_options({"prior_portfolio": True})
+    with pytest.raises(InputError, match=r"prior_portfolio\[0\]\.screen"):
+        SetPolicy(net, env_kwargs={"prior": "ascent", "prior_portfolio": [{"screen": -2}]})
+
+
+def test_a_portfolio_ranks_the_budget_first_and_skips_an_episode_with_a_violation(monkeypatch):
+    sc = SAMPLER.draw_seeded(7)
+    variants = [{"slack": 2.0}, {"attraction": 3.0}]
+    policy = SetPolicy(_zero_residual_net(), env_kwargs={"mi_shield": True, "prior": "ascent",
+                                                         "prior_portfolio": variants})  # fmt: skip
+    real = SetPolicy._play
+    played = []
+
+    def play(self, scenario, kw, rule):
+        plan, spent, cpu = real(self, scenario, kw, rule)
+        played.append(rule)
+        episode = plan.extra["episode"]
+        if len(played) == 1:  # the highest rate, but the budget missed
+            episode.update(sum_rate=episode["sum_rate"] + 100.0, radar_mi=0.0)
+        elif len(played) == 2:  # the next highest, but a jump the shields would never let through
+            episode["sum_rate"] += 50.0
+            plan.trajectory[5] += 3 * scenario.max_step_m
+        return plan, spent, cpu
+
+    monkeypatch.setattr(SetPolicy, "_play", play)
+    plan, _ = policy.run_episode(sc)
+    first, second, third = plan.extra["portfolio"]["rules"]
+    assert not first["budget_met"] and second["budget_met"] and third["budget_met"]
+    assert second["violations"] > 0 and third["violations"] == 0 and "violations" not in first  # evaluated in order
+    assert plan.extra["portfolio"]["flown"] == 2 and len(played) == 3
+    assert not plan.evaluate().violations
+
+
 def test_set_vec_env_adds_the_prior_to_the_actions():
     sc = SAMPLER.draw_seeded(9)
     env = SetVecEnv(1, sc, None, SetLayout(4, 4), mi_shield=False, prior="ascent")
