@@ -98,6 +98,17 @@ def _bound(sc) -> float | None:
     return float(upper_bound(sc).value)
 
 
+def _versions() -> str:
+    """The oracle's environment (:func:`coisac_env.provenance.environment`: the numerics and the
+    solvers) as one line of text."""
+    from coisac_env.provenance import environment
+
+    env = environment()
+    names = ("numpy", "scipy", "numba", "cvxpy", "clarabel", "scs")
+    return ", ".join([f"coisac {env['coisac']}", f"Python {env['python']}",
+                      *(f"{n} {env['packages'][n]}" for n in names)])  # fmt: skip
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--out", default="docs/optimizer-results.md")
@@ -122,6 +133,8 @@ def main(argv: list[str] | None = None) -> int:
         "figures fill that column; `static` has a fixed trajectory: no search). Every feasible plan",
         "was checked by `coisac_env.physics.evaluate`. `bound` is `optimizer.upper_bound` (valid for",
         "every feasible plan of the setting); `gap` is (bound - best) / bound.",
+        "",
+        f"Made with {_versions()}.",
         "",
         f"| setting | R_min | scheme | {heads} | MI | status | bound | gap |",
         "|---|---|---|" + "---|---|" * len(levels) + "---|---|---|---|",

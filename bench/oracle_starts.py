@@ -10,9 +10,10 @@ for the scenarios of :meth:`agents.set_policy.ScenarioSampler.draw_seeded` (as
 plain solve's when ``--compare DIR`` holds it. The flight is of
 :class:`coisac_env.ascent.AscentRule`'s defaults, or with ``--rule plain`` of
 :data:`coisac_env.ascent.PLAIN_RULE`, the settings ``results/set-oracles-ascent`` was made
-with. On the 20 held-out scenarios of docs/learning.md the default rule's start changed the
-one-search oracle by -2.6 % to +10.3 % (15 higher, mean +2.1 %); the plain rule's by -3.1 % to
-+3.0 %.
+with, or with ``--rule portfolio`` one flight per rule of the set policy's portfolio
+(:func:`agents.set_policy.portfolio_rules` of :data:`agents.set_policy.PORTFOLIO`). On the 20
+held-out scenarios of docs/learning.md the default rule's start changed the one-search oracle
+by -2.6 % to +10.3 % (15 higher, mean +2.1 %); the plain rule's by -3.1 % to +3.0 %.
 """
 
 from __future__ import annotations
@@ -30,23 +31,25 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--base", default="paper-1")
     p.add_argument("--out", default="results/set-oracles-ascent", metavar="DIR")
     p.add_argument("--compare", default="results/set-oracles", metavar="DIR", help="plain solves to print beside")
-    p.add_argument("--rule", default="default", choices=("default", "plain"),
-                   help="the extra start's ascent rule: its defaults, or PLAIN_RULE (the earlier ones)")  # fmt: skip
+    p.add_argument("--rule", default="default", choices=("default", "plain", "portfolio"),
+                   help="the extra start's ascent rule: its defaults, PLAIN_RULE (the earlier ones), or one flight "
+                        "per rule of the set policy's portfolio (agents.set_policy.PORTFOLIO)")  # fmt: skip
     args = p.parse_args(argv)
 
     import optimizer
     import optimizer.search as search
-    from agents.set_policy import ScenarioSampler
+    from agents.set_policy import PRIOR_RULE, ScenarioSampler, portfolio_rules
     from bench.set_oracles import parse_seeds
     from coisac_env.ascent import PLAIN_RULE, AscentRule, ascent_trajectory
     from coisac_env.plan import read_plan, write_plan
     from coisac_env.scenario import get_scenario
 
     plain_run = search._run
-    rule = PLAIN_RULE if args.rule == "plain" else AscentRule()
+    rules = {"plain": (PLAIN_RULE,), "default": (AscentRule(),), "portfolio": portfolio_rules(PRIOR_RULE, True)}
+    rules = rules[args.rule]
 
     def with_ascent(s, starts, seed):
-        return plain_run(s, (*starts, ascent_trajectory(s.sc, rule)), seed)
+        return plain_run(s, (*starts, *(ascent_trajectory(s.sc, rule) for rule in rules)), seed)
 
     sampler = ScenarioSampler(get_scenario(args.base))
     folder = Path(args.out)

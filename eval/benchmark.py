@@ -554,7 +554,10 @@ def write_results(out: Path, cfg: BenchmarkConfig, summary: Sequence[Mapping], r
 
     write_text_atomic(out / "summary.csv", csv_text(summary, SUMMARY_FIELDS))
     write_text_atomic(out / "runs.csv", csv_text(runs, RUN_FIELDS))
-    config = {**asdict(cfg), "cases": [c.to_dict() for c in cfg.suite_cases()], "code_version": code_version()}
+    from coisac_env.provenance import environment
+
+    config = {**asdict(cfg), "cases": [c.to_dict() for c in cfg.suite_cases()], "code_version": code_version(),
+              "environment": environment()}  # fmt: skip
     write_json_atomic(out / "benchmark.json", {"config": config, "summary": list(summary), "runs": list(runs)})
     write_text_atomic(out / "benchmark.md", format_table(summary) + "\n")
     _figure(out / "benchmark.png", summary)

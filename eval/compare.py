@@ -195,14 +195,23 @@ def write_results(
     summary: Sequence[Mapping[str, Any]],
     config: Mapping[str, Any] | None = None,
 ) -> dict[str, Path]:
-    """``summary.csv``, ``episodes.csv`` and ``results.json`` (config, summary, episodes), atomically."""
+    """``summary.csv``, ``episodes.csv`` and ``results.json`` (config with the package versions,
+    summary, episodes), atomically."""
+    from coisac_env.provenance import environment
+
     out = Path(out)
     paths = {
         "summary_csv": write_text_atomic(out / "summary.csv", csv_text(summary, SUMMARY_FIELDS)),
         "episodes_csv": write_text_atomic(out / "episodes.csv", csv_text(rows, EPISODE_FIELDS)),
         "json": write_json_atomic(
             out / "results.json",
-            _json_safe({"config": dict(config or {}), "summary": list(summary), "episodes": list(rows)}),
+            _json_safe(
+                {
+                    "config": {**dict(config or {}), "environment": environment()},
+                    "summary": list(summary),
+                    "episodes": list(rows),
+                }
+            ),  # fmt: skip
         ),
     }
     return paths

@@ -95,7 +95,9 @@ def cmd_optimize(args: argparse.Namespace) -> int:
         bound_line = (f"  upper bound {bound.value:.2f} ({bound.time_s:.1f} s; `coisac bound` gives the tighter "
                       f"one): certified within {100 * gap:.1f} % of the optimum")  # fmt: skip
     if args.out:
-        write_json_atomic(args.out, res.plan_dict, force=args.force)
+        from coisac_env.provenance import environment
+
+        write_json_atomic(args.out, {**res.plan_dict, "environment": environment()}, force=args.force)
     m = res.plan.metrics
     times = ", ".join(f"{k} {v:.2f}s" for k, v in res.block_times().items())
     print(

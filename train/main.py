@@ -55,6 +55,7 @@ from agents.bc import NOISY_REPLAYS as BC_REPLAYS
 from agents.model_file import ALGOS
 from coisac_env.errors import InputError
 from coisac_env.plan import Plan, read_plan, write_json_atomic, write_plan, write_text_atomic
+from coisac_env.provenance import environment
 from coisac_env.scenario import Scenario, parse_pairs
 from train.defaults import TRAIN_ENV_DEFAULTS
 
@@ -483,7 +484,7 @@ def _latest_checkpoint(out: Path) -> Path | None:
 
 #: The files a run writes: a new (not resumed) run in the same folder starts without them.
 RUN_FILES = ("progress.csv", "best.json", "best_model.zip", "best_plan.json", "eval_plan.json", "model.zip",
-             "state.json", "learning_curve.png", "bc.json", "lagrangian.csv")  # fmt: skip
+             "state.json", "learning_curve.png", "bc.json", "lagrangian.csv", "environment.json")  # fmt: skip
 
 
 def _clear_run(out: Path) -> None:
@@ -576,6 +577,7 @@ def train(cfg: TrainConfig, resume: bool = False, trust_model: bool = False) -> 
     if not resume:
         _clear_run(out)
     write_json_atomic(out / "config.json", asdict(cfg))
+    write_json_atomic(out / "environment.json", environment())  # a resumed run: the one it resumed in
 
     env = make_training_env(cfg, scenario)
     tb = out / "tb"

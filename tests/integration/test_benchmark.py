@@ -79,6 +79,8 @@ def test_tiny_benchmark_numbers_come_from_the_plans(tiny_suite, tmp_path, monkey
     summary, runs = B.run_benchmark(cfg, out, progress=False)
     for name in ("summary.csv", "runs.csv", "benchmark.json", "benchmark.md", "benchmark.png"):
         assert (out / name).is_file()
+    env = json.loads((out / "benchmark.json").read_text())["config"]["environment"]
+    assert env["packages"]["numpy"] == np.__version__ and env["packages"]["clarabel"]
     # every run row is its saved plan's evaluation, its share the ratio to the oracle's saved plan
     for row in runs:
         ev = read_plan(out / row["plan"]).evaluate()

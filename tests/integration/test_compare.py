@@ -38,6 +38,7 @@ def test_files_written(compared):
         assert (out / name).is_file(), name
     data = json.loads((out / "results.json").read_text())
     assert [r["policy"] for r in data["summary"]] == ["greedy", "straight"]
+    assert data["config"]["environment"]["packages"]["numpy"] == np.__version__
     assert len(data["episodes"]) == 2 * 2 * 2
     with open(out / "summary.csv") as fh:
         assert [r["policy"] for r in csv.DictReader(fh)] == ["greedy", "straight"]

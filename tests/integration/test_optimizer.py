@@ -192,6 +192,9 @@ def test_cli_optimize(tmp_path, capsys):
     assert plan.scenario.p_comm_max_w == 12.0 and plan.scenario.p_sense_max_w == 12.0
     assert plan.evaluate().feasible
     assert json.loads(out.read_text())["metrics"]["feasible"] is True
+    import cvxpy
+
+    assert json.loads(out.read_text())["environment"]["packages"]["cvxpy"] == cvxpy.__version__  # what made it
     assert "sum rate" in capsys.readouterr().out
     assert main([*args, "--mi-min", "1e6", "--quiet", "--out", str(tmp_path / "no.json")]) == 3
     assert not (tmp_path / "no.json").exists()

@@ -37,6 +37,10 @@ def test_run_folder(run):
     out, result = run
     for name in ("config.json", "model.zip", "progress.csv", "learning_curve.png", "eval_plan.json", "state.json"):
         assert (out / name).is_file(), name
+    import torch
+
+    env = json.loads((out / "environment.json").read_text())  # what the run was made with
+    assert env["packages"]["torch"] == torch.__version__ and env["python"].startswith("3.")
     assert sorted(p.name for p in (out / "checkpoints").iterdir()) == ["model_128.zip", "model_256.zip"]
     cfg = json.loads((out / "config.json").read_text())
     assert cfg["algo"] == "ppo" and cfg["timesteps"] == 256 and cfg["seed"] == 3
