@@ -71,6 +71,11 @@ BC_SUFFIX = "+bc"
 #: scenarios like the others (docs/learning.md, top section).
 SET_POLICY = "set"
 SET_ENV: dict[str, Any] = {"randomize": {"k": [2, 3, 4], "m": [2, 3, 4]}, "prior": "ascent", "mi_shield": True}
+#: The same training as ``set``; its model flies the rule portfolio in validation and test
+#: episodes (``prior_portfolio=true``: the best of its prior's rule and seven variants per mission,
+#: :data:`agents.set_policy.PORTFOLIO`).
+SET_PORTFOLIO_POLICY = "set+portfolio"
+SET_POLICIES = (SET_POLICY, SET_PORTFOLIO_POLICY)
 
 SUMMARY_FIELDS = (
     "case", "policy", "seeds", "scenarios", "sum_rate", "sum_rate_ci95", "oracle_share", "oracle_share_ci95",
@@ -191,7 +196,8 @@ class BenchmarkConfig:
         cases: case names to keep (empty: all of the suite).
         policies: learned algorithms (``coisac train --algo`` names), trained per case and seed;
             ``ALGO+bc``: pretrained on the case's oracle plan first (:data:`BC_SUFFIX`); ``set``:
-            the transferable set policy over the ascent prior (:data:`SET_POLICY`).
+            the transferable set policy over the ascent prior (:data:`SET_POLICY`);
+            ``set+portfolio``: the same, flying its rule portfolio (:data:`SET_PORTFOLIO_POLICY`).
         seeds: training seeds ``0 .. seeds - 1`` (>= 5 for the issue's confidence intervals).
         timesteps: env steps per training run.
         max_minutes: wall-time cap per training run (0: none).
@@ -221,10 +227,10 @@ class BenchmarkConfig:
 
         check_counts(self, (("seeds", 1), ("timesteps", 1), ("n_envs", 1)))
         check_minutes(self.max_minutes)
-        bad = [p for p in self.policies if p.removesuffix(BC_SUFFIX) not in ALGOS and p != SET_POLICY]
+        bad = [p for p in self.policies if p.removesuffix(BC_SUFFIX) not in ALGOS and p not in SET_POLICIES]
         if bad or len(set(self.policies)) != len(self.policies):
             raise InputError(f"--policies: expected distinct names among {', '.join(ALGOS)} (each also as NAME+bc) "
-                             f"and {SET_POLICY}, got {list(self.policies)}")  # fmt: skip
+                             f"and {', '.join(SET_POLICIES)}, got {list(self.policies)}")  # fmt: skip
         if self.search not in ("none", "fast", "full"):
             raise InputError(f"--search: expected none, fast or full, got {self.search!r}")
         known = [c.name for c in SUITES[self.suite]()]
@@ -303,7 +309,7 @@ def _train_task(case: Case, task: Mapping[str, Any], out: Path) -> dict[str, Any
     from train.main import TrainConfig, train
 
     label, seed = task["algo"], int(task["seed"])
-    algo = "ppo" if label == SET_POLICY else label.removesuffix(BC_SUFFIX)
+    algo = "ppo" if label in SET_POLICIES else label.removesuffix(BC_SUFFIX)
     run_dir = out / "runs" / case.name / f"{label}-s{seed}"
     pretrain = []
     if label.endswith(BC_SUFFIX):  # the oracle's plan of the training scenario (cached by the reference task)
@@ -313,13 +319,16 @@ def _train_task(case: Case, task: Mapping[str, Any], out: Path) -> dict[str, Any
         oracle.plan(case.base())
         pretrain = [str(oracle.cache_path(case.base()))]
     # the set policy draws its own missions (K, M, layouts, budgets): the case's training options are the mlp's
-    env_kwargs = {**task["env_kwargs"], **SET_ENV} if label == SET_POLICY else {**task["env_kwargs"], **case.train_env}
+    is_set = label in SET_POLICIES
+    env_kwargs = {**task["env_kwargs"], **SET_ENV} if is_set else {**task["env_kwargs"], **case.train_env}
+    if label == SET_PORTFOLIO_POLICY:  # recorded in the run: its model's episodes fly the portfolio
+        env_kwargs["prior_portfolio"] = True
     cfg = TrainConfig(
         scenario=case.base().to_dict(), scenario_name=case.scenario, algo=algo, timesteps=int(task["timesteps"]),
         seed=seed, out=str(run_dir), n_envs=int(task["n_envs"]),
         eval_every=max(int(task["timesteps"]) // 10, 1), checkpoint_every=0,
         hyperparameters=dict(task["hyperparameters"]), env_kwargs=env_kwargs,
-        max_minutes=float(task["max_minutes"]), pretrain=pretrain, arch="set" if label == SET_POLICY else "mlp",
+        max_minutes=float(task["max_minutes"]), pretrain=pretrain, arch="set" if is_set else "mlp",
     )  # fmt: skip
     t0 = time.perf_counter()
     train(cfg)

@@ -52,7 +52,8 @@ def register(sub: argparse._SubParsersAction) -> None:
         default="ppo,mappo",
         metavar="ALGO,...",
         help="learned algorithms to train (coisac train --algo names, each also as NAME+bc; set: the "
-        "transferable set policy over the ascent prior)",
+        "transferable set policy over the ascent prior; set+portfolio: the same, flying the best of its rule "
+        "portfolio per mission)",
     )
     p.add_argument("--seeds", type=int, default=5, help="training seeds per case and policy")
     p.add_argument("--timesteps", type=int, default=150_000, help="env steps per training run")

@@ -6,6 +6,7 @@ from __future__ import annotations
 import csv
 import json
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -170,10 +171,22 @@ def test_bc_policy_is_pretrained_on_the_cases_oracle_plan(tiny_suite, tmp_path):
 
 
 def test_the_set_policy_trains_on_random_missions_and_is_tested_on_every_case(tiny_suite, tmp_path):
-    cfg = B.BenchmarkConfig(suite=tiny_suite, policies=("set",), seeds=1, timesteps=128, n_envs=2, search="none")
+    cfg = B.BenchmarkConfig(suite=tiny_suite, policies=("set", "set+portfolio"), seeds=1, timesteps=128, n_envs=2,
+                            search="none")  # fmt: skip
     out = tmp_path / "bench"
     summary, runs = B.run_benchmark(cfg, out, progress=False)
     rows = [r for r in runs if r["policy"] == "set"]
+    # set+portfolio: the same training, its model's episodes fly the best of its rule portfolio
+    both = {(r["case"], r["scenario"]): r for r in runs if r["policy"] == "set+portfolio"}
+    assert set(both) == {(r["case"], r["scenario"]) for r in rows}
+    for r in rows:
+        other = both[(r["case"], r["scenario"])]
+        plan = read_plan(out / f"plans/{r['case']}/{r['scenario']}/set+portfolio-s0.json")
+        assert len(plan.extra["portfolio"]["rules"]) == 8 and other["budget_met"]
+        if Path(other["model"]).name == Path(r["model"]).name:  # the same checkpoint chosen: never below
+            assert other["sum_rate"] >= r["sum_rate"] * (1 - 1e-12)
+        saved = json.loads((out / "runs" / r["case"] / "set+portfolio-s0" / "config.json").read_text())
+        assert len(saved["env_kwargs"]["prior_portfolio"]) == 7
     assert {r["case"] for r in rows} == {"tiny", "tiny-rand"} and len(rows) == 3  # 1 + 2 test layouts
     for case in ("tiny", "tiny-rand"):
         saved = json.loads((out / "runs" / case / "set-s0" / "config.json").read_text())
