@@ -11,6 +11,9 @@ thread per slot (mean and max over the scenarios):
   (:data:`agents.set_policy.PRIOR_RULE`), one decision per slot;
 * ``set+prior``: one episode of the set policy with ``prior=ascent`` (latest-safe MI shield),
   the network's forward pass, the prior and the action assembly (``SetPolicy.last_cpu_s``);
+* ``portfolio``: the same policy with ``prior_portfolio=true``, every rule's episode and its
+  scoring, per slot of the mission (what it spends at the mission's start; a tree without the
+  option reports none);
   ``--model``: a trained model (read by the safe loader), else an untrained residual network
   (the same arithmetic per decision).
 
@@ -59,6 +62,7 @@ def measure(model: str | None, count: int) -> dict[int, dict[str, list[float]]]:
     from coisac_env.scenario import get_scenario
 
     rule = getattr(agents.set_policy, "PRIOR_RULE", AscentRule())  # (an older tree: the default)
+    portfolio = hasattr(agents.set_policy, "PORTFOLIO")  # (an older tree: none)
 
     torch.set_num_threads(1)
     if model is None:
@@ -74,13 +78,18 @@ def measure(model: str | None, count: int) -> dict[int, dict[str, list[float]]]:
         scenarios = [sampler.draw_seeded(100 + s) for s in range(count)]
         if not out:
             policy.run_episode(scenarios[0])  # untimed: kernels loaded, torch warmed up
-        rows = out.setdefault(k, {"rule": [], "set+prior": []})
+        rows = out.setdefault(k, {"rule": [], "set+prior": [], "portfolio": []})
         for sc in scenarios:
             t = time.thread_time()
             ascent_trajectory(sc, rule)
             rows["rule"].append(1e3 * (time.thread_time() - t) / (sc.num_slots - 1))
             policy.run_episode(sc)
             rows["set+prior"].append(1e3 * policy.last_cpu_s / sc.num_slots)
+            if portfolio and policy.env_kwargs.get("prior") == "ascent":
+                policy.run_episode(sc, 0, {"prior_portfolio": True})
+                rows["portfolio"].append(1e3 * policy.last_cpu_s / sc.num_slots)
+        if not rows["portfolio"]:
+            del rows["portfolio"]
     return out
 
 

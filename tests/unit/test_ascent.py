@@ -439,6 +439,8 @@ def test_decision_time_bench_prints_every_k_and_rejects_bad_input(tmp_path, caps
     got = json.loads(capsys.readouterr().out)
     assert len(got.pop("cartpole_step_ms")) == 2 and sorted(got) == ["2", "3", "4"]
     assert all(len(v) == 1 and 0 < v[0] < 1e3 for parts in got.values() for v in parts.values())
+    assert all(sorted(parts) == ["portfolio", "rule", "set+prior"] for parts in got.values())
+    assert all(parts["portfolio"][0] > parts["set+prior"][0] for parts in got.values())  # eight episodes, not one
     assert main(["--scenarios", "0"]) == 2
     (tmp_path / "model.zip").write_bytes(b"not a zip")
     assert main(["--model", str(tmp_path / "model.zip"), "--scenarios", "1"]) == 2
