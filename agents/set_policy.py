@@ -716,6 +716,9 @@ class SetPolicy:
         rules = (self.rule,)
         if kw.get("prior", "none") == "ascent":
             rules = portfolio_rules(self.rule, kw.get("prior_portfolio"))
+        elif kw.get("prior_portfolio") not in (None, False, []):
+            raise InputError(f"prior_portfolio: only with prior=ascent, got {kw['prior_portfolio']!r} with "
+                             f"prior={kw.get('prior', 'none')}")  # fmt: skip
         if len(rules) == 1:
             plan, spent, cpu = self._play(scenario, kw, rules[0])
             self.last_cpu_s = self.last_flown_cpu_s = cpu

@@ -322,6 +322,8 @@ def test_a_portfolio_flies_the_best_of_its_rules_episodes():
         check_set_env_options({"prior_portfolio": True})
     with pytest.raises(InputError, match=r"prior_portfolio\[0\]\.screen"):
         SetPolicy(net, env_kwargs={"prior": "ascent", "prior_portfolio": [{"screen": -2}]})
+    with pytest.raises(InputError, match="prior_portfolio: only with prior=ascent"):  # not silently ignored
+        SetPolicy(net, env_kwargs={"mi_shield": True}).run_episode(sc, 0, {"prior_portfolio": True})
 
 
 def test_a_portfolio_ranks_the_budget_first_and_skips_an_episode_with_a_violation(monkeypatch):
