@@ -734,9 +734,14 @@ class SetPolicy:
             rate, mi = float(done["sum_rate"]), float(done["radar_mi"])
             met = mi >= mi_min * (1 - REL_TOL) and math.isfinite(rate)
             played.append([plan, cpu, {"rule": rule_options(rule), "sum_rate": rate, "budget_met": bool(met)}])
+
         # budget met first, then the highest rate (the earlier rule on ties); the first without a
         # violation of the physics' evaluate (the shields leave none: one evaluate, as a rule)
-        order = sorted(range(len(rules)), key=lambda i: (not played[i][2]["budget_met"], -played[i][2]["sum_rate"], i))
+        def rank(i: int) -> tuple:  # a NaN rate ranks last (it also fails the budget test)
+            rate = played[i][2]["sum_rate"]
+            return (not played[i][2]["budget_met"], -rate if math.isfinite(rate) else math.inf, i)
+
+        order = sorted(range(len(rules)), key=rank)
         flown = order[0]
         for i in order:
             played[i][2]["violations"] = len(played[i][0].evaluate().violations)

@@ -328,7 +328,7 @@ def test_a_portfolio_flies_the_best_of_its_rules_episodes():
 
 def test_a_portfolio_ranks_the_budget_first_and_skips_an_episode_with_a_violation(monkeypatch):
     sc = SAMPLER.draw_seeded(7)
-    variants = [{"slack": 2.0}, {"attraction": 3.0}]
+    variants = [{"slack": 2.0}, {"attraction": 3.0}, {"directions": 24}]
     policy = SetPolicy(_zero_residual_net(), env_kwargs={"mi_shield": True, "prior": "ascent",
                                                          "prior_portfolio": variants})  # fmt: skip
     real = SetPolicy._play
@@ -343,14 +343,16 @@ def test_a_portfolio_ranks_the_budget_first_and_skips_an_episode_with_a_violatio
         elif len(played) == 2:  # the next highest, but a jump the shields would never let through
             episode["sum_rate"] += 50.0
             plan.trajectory[5] += 3 * scenario.max_step_m
+        elif len(played) == 4:  # a NaN rate: never flown
+            episode["sum_rate"] = float("nan")
         return plan, spent, cpu
 
     monkeypatch.setattr(SetPolicy, "_play", play)
     plan, _ = policy.run_episode(sc)
-    first, second, third = plan.extra["portfolio"]["rules"]
-    assert not first["budget_met"] and second["budget_met"] and third["budget_met"]
+    first, second, third, fourth = plan.extra["portfolio"]["rules"]
+    assert not first["budget_met"] and second["budget_met"] and third["budget_met"] and not fourth["budget_met"]
     assert second["violations"] > 0 and third["violations"] == 0 and "violations" not in first  # evaluated in order
-    assert plan.extra["portfolio"]["flown"] == 2 and len(played) == 3
+    assert plan.extra["portfolio"]["flown"] == 2 and len(played) == 4
     assert not plan.evaluate().violations
 
 
