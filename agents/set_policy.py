@@ -125,7 +125,7 @@ PRIOR_RULE = AscentRule()
 #: 105.5 %. Of 27 variants tried (attraction 2-8, slack 0-2, 12 or 24 headings, a third step length,
 #: one or three passes, 2-6 ascent steps, screens 0-16, no refine, a spare UAV aiming at its end,
 #: the delta pacing's constants), these came first.
-PORTFOLIO = ({"screen": 0}, {"directions": 24}, {"slack": 1.5}, {"scales": [1.0, 0.5, 0.25]}, {"slack": 2.0},
+PORTFOLIO = ({"screen": 0}, {"directions": 24}, {"slack": 1.5}, {"scales": (1.0, 0.5, 0.25)}, {"slack": 2.0},
              {"attraction": 3.0}, {"screen": 16})  # fmt: skip
 
 
@@ -180,6 +180,11 @@ def check_prior_rule(value: Any) -> AscentRule:
     return _rule_with(AscentRule(), _rule_fields(value, "prior_rule"), "prior_rule")
 
 
+def _portfolio_off(value: Any) -> bool:
+    """``prior_portfolio`` asks for no variant: None, false or an empty list (not 0: ``0 == False``)."""
+    return value is None or value is False or (isinstance(value, list) and not value)
+
+
 def check_prior_portfolio(value: Any, rule: AscentRule = PRIOR_RULE) -> list[dict[str, Any]]:
     """The run option ``prior_portfolio`` as a list of rule variants (JSON objects of
     :class:`~coisac_env.ascent.AscentRule` fields that differ from the run's ``rule``): None or
@@ -188,7 +193,7 @@ def check_prior_portfolio(value: Any, rule: AscentRule = PRIOR_RULE) -> list[dic
     Raises:
         InputError: naming the entry, the field and the value.
     """
-    if value is None or value is False:
+    if _portfolio_off(value):
         return []
     if value is True:
         value = [dict(v) for v in PORTFOLIO]
@@ -204,9 +209,12 @@ def check_prior_portfolio(value: Any, rule: AscentRule = PRIOR_RULE) -> list[dic
 
 
 def portfolio_rules(rule: AscentRule, portfolio: Any) -> tuple[AscentRule, ...]:
-    """``rule`` and its variants of the run option ``prior_portfolio`` (:func:`check_prior_portfolio`)."""
+    """``rule`` and its variants of the run option ``prior_portfolio`` (:func:`check_prior_portfolio`),
+    each rule once (a variant equal to the run's rule or to an earlier variant would only play the
+    same episode again)."""
     variants = check_prior_portfolio(portfolio, rule)
-    return (rule, *(_rule_with(rule, _rule_fields(v, "prior_portfolio"), "prior_portfolio") for v in variants))
+    rules = [rule, *(_rule_with(rule, _rule_fields(v, "prior_portfolio"), "prior_portfolio") for v in variants)]
+    return tuple(dict.fromkeys(rules))
 
 
 def rule_options(rule: AscentRule) -> dict[str, Any]:
@@ -520,7 +528,7 @@ def check_set_env_options(options: Mapping[str, Any]) -> dict[str, Any]:
     rule = opts.pop("prior_rule", None)
     portfolio = opts.pop("prior_portfolio", None)
     for key, value in (("prior_rule", rule), ("prior_portfolio", portfolio)):
-        if prior == "none" and value not in (None, False, []):
+        if prior == "none" and value is not None and not (key == "prior_portfolio" and _portfolio_off(value)):
             raise InputError(f"{key}: only with prior=ascent, got {value!r} with prior=none")
     check_env_options({k: v for k, v in opts.items()})
     opts["prior"] = prior
@@ -710,13 +718,22 @@ class SetPolicy:
         (the episodes are deterministic: the simulator's nominal model is the mission's). The decision time and
         ``last_cpu_s`` then count every episode played and its scoring; ``last_flown_cpu_s`` is
         the returned episode's decisions alone (what each slot costs once the rule is chosen),
-        and the plan's ``extra["portfolio"]`` records the rules' outcomes and the one flown.
+        and the plan's ``extra["portfolio"]`` records the rules' outcomes, the one flown and
+        whether it is ``clean`` (false: every episode had a violation, the best-ranked is flown).
+
+        ``env_kwargs`` may set ``prior_rule`` and ``prior_portfolio`` for this episode, not
+        ``prior``: the network is a residual over the prior it was trained with.
         """
-        kw = {**self.env_kwargs, **dict(env_kwargs or {})}
-        rules = (self.rule,)
+        call = dict(env_kwargs or {})
+        kw = {**self.env_kwargs, **call}
+        if kw.get("prior", "none") != self.env_kwargs.get("prior", "none"):
+            raise InputError(f"prior: the policy's is {self.env_kwargs.get('prior', 'none')!r} (its network is a "
+                             f"residual over it), got {kw.get('prior')!r}")  # fmt: skip
+        rule = check_prior_rule(call["prior_rule"]) if call.get("prior_rule") is not None else self.rule
+        rules = (rule,)
         if kw.get("prior", "none") == "ascent":
-            rules = portfolio_rules(self.rule, kw.get("prior_portfolio"))
-        elif kw.get("prior_portfolio") not in (None, False, []):
+            rules = portfolio_rules(rule, kw.get("prior_portfolio"))
+        elif not _portfolio_off(kw.get("prior_portfolio")):
             raise InputError(f"prior_portfolio: only with prior=ascent, got {kw['prior_portfolio']!r} with "
                              f"prior={kw.get('prior', 'none')}")  # fmt: skip
         if len(rules) == 1:
@@ -742,15 +759,15 @@ class SetPolicy:
             return (not played[i][2]["budget_met"], -rate if math.isfinite(rate) else math.inf, i)
 
         order = sorted(range(len(rules)), key=rank)
-        flown = order[0]
+        flown, clean = order[0], False
         for i in order:
             played[i][2]["violations"] = len(played[i][0].evaluate().violations)
             if played[i][2]["violations"] == 0:
-                flown = i
+                flown, clean = i, True
                 break
         plan, self.last_flown_cpu_s, _ = played[flown]
         self.last_cpu_s = time.thread_time() - c
-        plan.extra["portfolio"] = {"flown": flown, "rules": [p[2] for p in played]}
+        plan.extra["portfolio"] = {"flown": flown, "clean": clean, "rules": [p[2] for p in played]}
         return plan, time.perf_counter() - t
 
     def _play(self, scenario: Scenario, kw: Mapping[str, Any], rule: AscentRule):
@@ -861,13 +878,20 @@ class CompiledSetNet:
             heads = [p.detach().cpu().double().numpy() for p in (net.head_v.weight, net.head_v.bias,
                                                                  net.head_d.weight, net.head_d.bias)]  # fmt: skip
         self.d_unit = float(net.d_unit)
-        self.hidden = int(net.head_v.weight.shape[1])
+        self.hidden = h = int(net.head_v.weight.shape[1])
         self.params = flat_weights(mlps, heads)
+        want = sum(h * i + h + h * h + h for i in (len(UAV_FEATURES), 3, 3, 5 * h + len(GLOBAL_FEATURES)))
+        if self.params.size != want + 3 * h + 3:  # set_actor reads exactly these, in this order
+            raise ValueError(f"CompiledSetNet: {self.params.size} weights, expected {want + 3 * h + 3} for H = {h}")
 
     def __call__(self, uav: np.ndarray, bs: np.ndarray, glob: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(velocity means (E, K, 2), delta action (E,)) from :func:`set_features`' arrays
         uav (E, K, 6), bs (E, M, 2), glob (E, 4) (every UAV and BS valid)."""
         uav, bs, glob = (np.ascontiguousarray(a, dtype=np.float64) for a in (uav, bs, glob))
+        widths = (uav.shape[-1], bs.shape[-1], glob.shape[-1])
+        if widths != (len(UAV_FEATURES) + 2, 2, len(GLOBAL_FEATURES)):  # + 2: the absolute position
+            raise ValueError(f"CompiledSetNet: feature widths {widths}, expected "
+                             f"{(len(UAV_FEATURES) + 2, 2, len(GLOBAL_FEATURES))} (set_features)")  # fmt: skip
         vel, delta = np.empty((*uav.shape[:2], 2)), np.empty(uav.shape[0])
         set_actor(uav, bs, glob, self.d_unit, self.params, self.hidden, vel, delta)
         return vel, delta

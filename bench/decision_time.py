@@ -83,7 +83,7 @@ def measure(model: str | None, count: int) -> dict[int, dict[str, list[float]]]:
             t = time.thread_time()
             ascent_trajectory(sc, rule)
             rows["rule"].append(1e3 * (time.thread_time() - t) / (sc.num_slots - 1))
-            policy.run_episode(sc)
+            policy.run_episode(sc, 0, {"prior_portfolio": False} if portfolio else None)  # its rule alone
             rows["set+prior"].append(1e3 * policy.last_cpu_s / sc.num_slots)
             if portfolio and policy.env_kwargs.get("prior") == "ascent":
                 policy.run_episode(sc, 0, {"prior_portfolio": True})

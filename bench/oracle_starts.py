@@ -29,7 +29,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("seeds", nargs="+", help="A:B ranges or single seeds")
     p.add_argument("--base", default="paper-1")
-    p.add_argument("--out", default="results/set-oracles-ascent", metavar="DIR")
+    p.add_argument("--out", default=None, metavar="DIR",
+                   help="default by --rule: results/set-oracles-prior (default), results/set-oracles-ascent (plain), "
+                        "results/set-oracles-portfolio (portfolio); seeds already there are skipped")  # fmt: skip
     p.add_argument("--compare", default="results/set-oracles", metavar="DIR", help="plain solves to print beside")
     p.add_argument("--rule", default="default", choices=("default", "plain", "portfolio"),
                    help="the extra start's ascent rule: its defaults, PLAIN_RULE (the earlier ones), or one flight "
@@ -52,7 +54,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         return plain_run(s, (*starts, *(ascent_trajectory(s.sc, rule) for rule in rules)), seed)
 
     sampler = ScenarioSampler(get_scenario(args.base))
-    folder = Path(args.out)
+    # one folder per rule by default: a folder's existing plans are taken as solved, so the rules must not share one
+    default_out = {"default": "results/set-oracles-prior", "plain": "results/set-oracles-ascent",
+                   "portfolio": "results/set-oracles-portfolio"}  # fmt: skip
+    folder = Path(args.out or default_out[args.rule])
     folder.mkdir(parents=True, exist_ok=True)
     search._run = with_ascent
     start_sets, optimizer.SEARCH_START_SETS = optimizer.SEARCH_START_SETS, ("own",)  # one search: the experiment

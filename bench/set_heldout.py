@@ -14,8 +14,9 @@ the ``greedy`` heuristic (latest-safe MI shield), plans the ``ascent`` heuristic
 (:class:`agents.ascent.AscentPolicy`), and prints sum rate, radar MI and budget, violations,
 decision time per slot (after one untimed warm-up episode) and the shares of the oracle, of
 greedy and of ascent; ``--portfolio``: the model flies the best of its prior's rule portfolio
-(:data:`agents.set_policy.PORTFOLIO`; decision times count every episode played, ``flown_cpu_ms_per_slot``
-the flown one's alone); ``--out FILE`` also writes the rows as JSON (atomically), ``--markdown``
+(:data:`agents.set_policy.PORTFOLIO`, whatever its run recorded; without it, its rule alone;
+decision times count every episode played, ``flown_cpu_ms_per_slot`` the flown one's alone);
+``--out FILE`` also writes the rows as JSON (atomically), ``--markdown``
 prints a table for docs/learning.md.
 """
 
@@ -78,6 +79,8 @@ def heldout_rows(model_path: str | Path, count: int, oracles: str | Path | Seque
         if policy.env_kwargs.get("prior") != "ascent":
             raise InputError(f"--portfolio: {str(model_path)!r} was not trained with prior=ascent")
         env["prior_portfolio"] = True
+    elif policy.env_kwargs.get("prior") == "ascent":
+        env["prior_portfolio"] = False  # the run's rule alone, also for a run that recorded a portfolio
     # every set episode first: the heuristic's threaded loops would slow the timed decisions down;
     # one untimed episode before them loads the compiled kernels and warms torch up
     run_episode(policy, scenarios[0], 0, env)

@@ -71,9 +71,10 @@ BC_SUFFIX = "+bc"
 #: scenarios like the others (docs/learning.md, top section).
 SET_POLICY = "set"
 SET_ENV: dict[str, Any] = {"randomize": {"k": [2, 3, 4], "m": [2, 3, 4]}, "prior": "ascent", "mi_shield": True}
-#: The same training as ``set``; its model flies the rule portfolio in validation and test
-#: episodes (``prior_portfolio=true``: the best of its prior's rule and seven variants per mission,
-#: :data:`agents.set_policy.PORTFOLIO`).
+#: The same training as ``set``; its model flies the rule portfolio in its run's evaluations and
+#: in validation and test episodes (``prior_portfolio=true``: the best of its prior's rule and seven
+#: variants per mission, :data:`agents.set_policy.PORTFOLIO`). With both in one benchmark the
+#: training runs twice (the same steps; the checkpoints chosen may differ).
 SET_PORTFOLIO_POLICY = "set+portfolio"
 SET_POLICIES = (SET_POLICY, SET_PORTFOLIO_POLICY)
 

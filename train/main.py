@@ -308,7 +308,8 @@ def make_policy(cfg: TrainConfig, model: Any, scenario: Scenario):
         if cfg.arch == "set":
             from agents.set_policy import SetPolicy
 
-            policy = SetPolicy(model.policy.mlp_extractor.net, name="set")
+            # the run's options at construction: its prior's recorded rule (and portfolio) are flown
+            policy = SetPolicy(model.policy.mlp_extractor.net, name="set", env_kwargs=kw)
     elif cfg.algo == "ippo":
         from agents.ippo import SharedPolicy
 
@@ -484,7 +485,8 @@ def _latest_checkpoint(out: Path) -> Path | None:
 
 #: The files a run writes: a new (not resumed) run in the same folder starts without them.
 RUN_FILES = ("progress.csv", "best.json", "best_model.zip", "best_plan.json", "eval_plan.json", "model.zip",
-             "state.json", "learning_curve.png", "bc.json", "lagrangian.csv", "environment.json")  # fmt: skip
+             "state.json", "learning_curve.png", "bc.json", "lagrangian.csv", "environment.json",
+             "environment-resumed.json")  # fmt: skip
 
 
 def _clear_run(out: Path) -> None:
@@ -577,7 +579,8 @@ def train(cfg: TrainConfig, resume: bool = False, trust_model: bool = False) -> 
     if not resume:
         _clear_run(out)
     write_json_atomic(out / "config.json", asdict(cfg))
-    write_json_atomic(out / "environment.json", environment())  # a resumed run: the one it resumed in
+    # what the run was made with; a resumed run keeps its first and records the latest resumption's beside it
+    write_json_atomic(out / ("environment-resumed.json" if resume else "environment.json"), environment())
 
     env = make_training_env(cfg, scenario)
     tb = out / "tb"
@@ -715,9 +718,10 @@ def env_options_help() -> str:
     rows.append(("prior_rule=null", "--arch set with prior=ascent: AscentRule fields of the prior's motion rule, "
                  'e.g. {"slack":0,"spare":"end"} (null: agents.set_policy.PRIOR_RULE); recorded in full in the '
                  "run config"))  # fmt: skip
-    rows.append(("prior_portfolio=false", "--arch set with prior=ascent: the trained policy's episodes also fly "
-                 "these variants of the rule (a list of AscentRule fields; true: agents.set_policy.PORTFOLIO) and "
-                 "keep the best episode; training flies the rule alone"))  # fmt: skip
+    rows.append(("prior_portfolio=false", "--arch set with prior=ascent: the trained policy's episodes (its "
+                 "evaluations in the run too) also fly these variants of the rule (a list of AscentRule fields; "
+                 "true: agents.set_policy.PORTFOLIO) and keep the best episode; training steps fly the rule "
+                 "alone; recorded as the list of variants ([]: none)"))  # fmt: skip
     width = max(len(r[0]) for r in rows)
     return "env options (--env-opt KEY=VALUE, JSON values) and their defaults in a run:\n" + "\n".join(
         f"  {key:<{width}s}  {note}".rstrip() for key, note in rows

@@ -6,7 +6,6 @@ from __future__ import annotations
 import csv
 import json
 import math
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -176,15 +175,24 @@ def test_the_set_policy_trains_on_random_missions_and_is_tested_on_every_case(ti
     out = tmp_path / "bench"
     summary, runs = B.run_benchmark(cfg, out, progress=False)
     rows = [r for r in runs if r["policy"] == "set"]
-    # set+portfolio: the same training, its model's episodes fly the best of its rule portfolio
+    # set+portfolio: the same training, its model's episodes fly the best of its rule portfolio (its
+    # in-training evaluations too, so the checkpoint chosen may differ from set's)
+    from agents.registry import load_learned
+
     both = {(r["case"], r["scenario"]): r for r in runs if r["policy"] == "set+portfolio"}
     assert set(both) == {(r["case"], r["scenario"]) for r in rows}
     for r in rows:
         other = both[(r["case"], r["scenario"])]
         plan = read_plan(out / f"plans/{r['case']}/{r['scenario']}/set+portfolio-s0.json")
         assert len(plan.extra["portfolio"]["rules"]) == 8 and other["budget_met"]
-        if Path(other["model"]).name == Path(r["model"]).name:  # the same checkpoint chosen: never below
-            assert other["sum_rate"] >= r["sum_rate"] * (1 - 1e-12)
+        # the same training (the final weights equal); the portfolio never flies below the rule alone
+        final = [
+            load_learned("set", out / "runs" / r["case"] / f"{p}-s0" / "model.zip") for p in ("set", "set+portfolio")
+        ]
+        np.testing.assert_array_equal(final[0].forward.params, final[1].forward.params)
+        sc = read_plan(out / f"plans/{r['case']}/{r['scenario']}/set-s0.json").scenario
+        rates = [final[1].run_episode(sc, 0, {"prior_portfolio": pf})[0].evaluate().sum_rate for pf in (False, True)]
+        assert rates[1] >= rates[0] * (1 - 1e-12)
         saved = json.loads((out / "runs" / r["case"] / "set+portfolio-s0" / "config.json").read_text())
         assert len(saved["env_kwargs"]["prior_portfolio"]) == 7
     assert {r["case"] for r in rows} == {"tiny", "tiny-rand"} and len(rows) == 3  # 1 + 2 test layouts

@@ -356,6 +356,81 @@ def test_a_portfolio_ranks_the_budget_first_and_skips_an_episode_with_a_violatio
     assert not plan.evaluate().violations
 
 
+def test_a_portfolio_breaks_ties_to_the_earlier_rule_and_says_when_no_episode_is_clean(monkeypatch):
+    sc = SAMPLER.draw_seeded(7)
+    variants = [{"slack": 2.0}, {"attraction": 3.0}]
+    policy = SetPolicy(
+        _zero_residual_net(), env_kwargs={"mi_shield": True, "prior": "ascent", "prior_portfolio": variants}
+    )
+    real = SetPolicy._play
+
+    def same_totals(self, scenario, kw, rule):  # every rule the same rate: the run's rule wins the tie
+        plan, spent, cpu = real(self, scenario, kw, rule)
+        plan.extra["episode"]["sum_rate"] = 1000.0
+        return plan, spent, cpu
+
+    monkeypatch.setattr(SetPolicy, "_play", same_totals)
+    plan, _ = policy.run_episode(sc)
+    assert plan.extra["portfolio"]["flown"] == 0 and plan.extra["portfolio"]["clean"]
+
+    def all_jump(self, scenario, kw, rule):  # every episode with a violation: the best-ranked, marked
+        plan, spent, cpu = real(self, scenario, kw, rule)
+        plan.trajectory[5] += 3 * scenario.max_step_m
+        plan.extra["episode"]["sum_rate"] = {0.0: 1.0, 2.0: 3.0}.get(rule.slack, 2.0)
+        return plan, spent, cpu
+
+    monkeypatch.setattr(SetPolicy, "_play", all_jump)
+    plan, _ = policy.run_episode(sc)
+    assert plan.extra["portfolio"]["flown"] == 1 and not plan.extra["portfolio"]["clean"]
+    assert all(r["violations"] > 0 for r in plan.extra["portfolio"]["rules"])
+
+
+def test_a_portfolio_per_call_and_its_checks():
+    from agents.set_policy import portfolio_rules
+
+    sc = SAMPLER.draw_seeded(7)
+    net = _zero_residual_net()
+    policy = SetPolicy(net, env_kwargs={"mi_shield": True, "prior": "ascent"})
+    # per call: another rule and a portfolio of variants of it (a variant equal to it is played once)
+    plan, _ = policy.run_episode(
+        sc, 0, {"prior_rule": {"slack": 0.0}, "prior_portfolio": [{"slack": 0.0}, {"slack": 2.0}]}
+    )
+    assert [r["rule"]["slack"] for r in plan.extra["portfolio"]["rules"]] == [0.0, 2.0]
+    alone, _ = policy.run_episode(sc, 0, {"prior_rule": {"slack": 0.0}})
+    np.testing.assert_allclose(alone.trajectory, ascent_trajectory(sc, replace(PRIOR_RULE, slack=0.0)), atol=1e-9)
+    assert portfolio_rules(PRIOR_RULE, [{}, {"screen": 12}, {"slack": 2.0}, {"slack": 2}]) == (
+        PRIOR_RULE,
+        replace(PRIOR_RULE, slack=2.0),
+    )
+    with pytest.raises(InputError, match="prior: the policy's is 'ascent'"):  # the network is a residual over it
+        policy.run_episode(sc, 0, {"prior": "none"})
+    # with prior=none only "off" passes (0 is not false)
+    for off in (None, False, []):
+        check_set_env_options({"prior_portfolio": off})
+    for bad in ({"prior_portfolio": 0}, {"prior_portfolio": [{}]}, {"prior_rule": False}, {"prior_rule": []}):
+        with pytest.raises(InputError, match="only with prior=ascent"):
+            check_set_env_options(bad)
+    with pytest.raises(InputError, match="prior_portfolio: expected"):
+        check_set_env_options({"prior": "ascent", "prior_portfolio": 1})
+
+
+def test_training_evaluations_fly_the_runs_recorded_rule():
+    from train.main import TrainConfig, make_policy
+
+    opts = check_set_env_options({"prior": "ascent", "prior_rule": {"slack": 0.0, "spare": "end"},
+                                  "prior_portfolio": True})  # fmt: skip
+    cfg = TrainConfig(scenario=BASE.to_dict(), algo="ppo", arch="set", env_kwargs=opts)
+
+    class Model:  # what make_policy reads of an SB3 model
+        class policy:
+            class mlp_extractor:
+                net = _zero_residual_net()
+
+    policy = make_policy(cfg, Model(), BASE)
+    assert policy.rule == replace(PRIOR_RULE, slack=0.0, spare="end")
+    assert len(policy.env_kwargs["prior_portfolio"]) == 7
+
+
 def test_set_vec_env_adds_the_prior_to_the_actions():
     sc = SAMPLER.draw_seeded(9)
     env = SetVecEnv(1, sc, None, SetLayout(4, 4), mi_shield=False, prior="ascent")
