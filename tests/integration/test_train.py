@@ -67,10 +67,14 @@ def test_progress_rows_are_the_evaluator_on_the_model(run):
 
 def test_resume_continues_to_the_new_total(run, capsys):
     out, _ = run
+    first = (out / "environment.json").read_text()
+    (out / "environment.json").write_text(first.replace('"python"', '"python_first"'))  # marks the first run's
     assert coisac(["train", *SMALL, *TINY, "--timesteps", "384", "--eval-every", "0", "--checkpoint-every", "0",
                    "--env-opt", "mi_shield=true", "--seed", "3", "--out", str(out), "--resume"]) == 0  # fmt: skip
     assert json.loads((out / "state.json").read_text())["timesteps"] == 384
     assert "trained 384 steps" in capsys.readouterr().out
+    assert "python_first" in (out / "environment.json").read_text()  # the first run's environment kept
+    assert json.loads((out / "environment-resumed.json").read_text())["packages"]["numpy"]
 
 
 def test_resume_refuses_another_config(run, capsys):
