@@ -12,10 +12,12 @@ from __future__ import annotations
 
 import os
 import platform
+import subprocess
 from importlib import metadata
+from pathlib import Path
 from typing import Any
 
-__all__ = ["PACKAGES", "environment"]
+__all__ = ["PACKAGES", "environment", "source_commit"]
 
 #: The packages whose versions can move a figure: the numerics and the compiler of the kernels,
 #: the solvers of the oracle, the learners and the env APIs.
@@ -23,8 +25,27 @@ PACKAGES = ("numpy", "scipy", "numba", "llvmlite", "cvxpy", "clarabel", "scs", "
             "gymnasium", "pettingzoo")  # fmt: skip
 
 
+def source_commit() -> dict[str, Any] | None:
+    """{"commit": sha, "dirty": bool} of the git checkout this code runs from, or None (an installed
+    copy, or no git on the machine). Runs ``git`` with a 5 s timeout, in the package's folder only."""
+    root = Path(__file__).resolve().parents[1]
+    if not (root / ".git").exists():
+        return None
+    try:
+
+        def git(*args: str) -> str:
+            done = subprocess.run(["git", "-C", str(root), *args], capture_output=True, text=True, timeout=5,
+                                  check=True)  # fmt: skip
+            return done.stdout.strip()
+
+        return {"commit": git("rev-parse", "HEAD"), "dirty": bool(git("status", "--porcelain", "--untracked-files=no"))}
+    except (OSError, subprocess.SubprocessError):
+        return None
+
+
 def environment() -> dict[str, Any]:
-    """{"coisac", "python", "platform", "cpus", "packages": {name: version or None if absent}} (JSON)."""
+    """{"coisac", "source" (:func:`source_commit`), "python", "platform", "cpus",
+    "packages": {name: version or None if absent}} (JSON)."""
     from coisac_env._version import __version__
 
     packages: dict[str, str | None] = {}
@@ -33,5 +54,5 @@ def environment() -> dict[str, Any]:
             packages[name] = metadata.version(name)
         except metadata.PackageNotFoundError:
             packages[name] = None
-    return {"coisac": __version__, "python": platform.python_version(), "platform": platform.platform(),
-            "cpus": os.cpu_count(), "packages": packages}  # fmt: skip
+    return {"coisac": __version__, "source": source_commit(), "python": platform.python_version(),
+            "platform": platform.platform(), "cpus": os.cpu_count(), "packages": packages}  # fmt: skip

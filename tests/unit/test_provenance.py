@@ -4,6 +4,9 @@ from __future__ import annotations
 
 import json
 import platform
+import shutil
+import subprocess
+from pathlib import Path
 
 import cvxpy
 import numpy as np
@@ -25,3 +28,15 @@ def test_environment_names_the_installed_versions():
 def test_an_absent_package_is_none(monkeypatch):
     monkeypatch.setattr(P, "PACKAGES", ("numpy", "no-such-package-coisac"))
     assert P.environment()["packages"] == {"numpy": np.__version__, "no-such-package-coisac": None}
+
+
+def test_the_source_commit_is_the_checkouts_or_none(monkeypatch):
+    root = Path(P.__file__).resolve().parents[1]
+    got = P.source_commit()
+    if shutil.which("git") is None or not (root / ".git").exists():
+        assert got is None  # no git, or an installed copy: nothing to record, no error
+    else:
+        head = subprocess.run(["git", "-C", str(root), "rev-parse", "HEAD"], capture_output=True, text=True).stdout
+        assert got["commit"] == head.strip() and isinstance(got["dirty"], bool)
+    monkeypatch.setenv("PATH", "")  # git cannot be found: None, not an exception
+    assert P.source_commit() is None
