@@ -185,14 +185,9 @@ def _portfolio_off(value: Any) -> bool:
     return value is None or value is False or (isinstance(value, list) and not value)
 
 
-def check_prior_portfolio(value: Any, rule: AscentRule = PRIOR_RULE) -> list[dict[str, Any]]:
-    """The run option ``prior_portfolio`` as a list of rule variants (JSON objects of
-    :class:`~coisac_env.ascent.AscentRule` fields that differ from the run's ``rule``): None or
-    false, none (the run's rule alone); true, :data:`PORTFOLIO`; or such a list (at most 16).
-
-    Raises:
-        InputError: naming the entry, the field and the value.
-    """
+def _portfolio(value: Any, rule: AscentRule) -> list[tuple[dict[str, Any], AscentRule]]:
+    """Each variant of the run option ``prior_portfolio`` as (its JSON object, ``rule`` with it):
+    checked by entry, field and value (:func:`check_prior_portfolio`)."""
     if _portfolio_off(value):
         return []
     if value is True:
@@ -203,18 +198,27 @@ def check_prior_portfolio(value: Any, rule: AscentRule = PRIOR_RULE) -> list[dic
     out = []
     for i, variant in enumerate(value):
         where = f"prior_portfolio[{i}]"
-        _rule_with(rule, _rule_fields(variant, where), where)  # checked against the run's rule
-        out.append({k: list(v) if isinstance(v, tuple) else v for k, v in variant.items()})
+        varied = _rule_with(rule, _rule_fields(variant, where), where)  # checked against the run's rule
+        out.append(({k: list(v) if isinstance(v, tuple) else v for k, v in variant.items()}, varied))
     return out
+
+
+def check_prior_portfolio(value: Any, rule: AscentRule = PRIOR_RULE) -> list[dict[str, Any]]:
+    """The run option ``prior_portfolio`` as a list of rule variants (JSON objects of
+    :class:`~coisac_env.ascent.AscentRule` fields that differ from the run's ``rule``): None or
+    false, none (the run's rule alone); true, :data:`PORTFOLIO`; or such a list (at most 16).
+
+    Raises:
+        InputError: naming the entry, the field and the value.
+    """
+    return [fields for fields, _ in _portfolio(value, rule)]
 
 
 def portfolio_rules(rule: AscentRule, portfolio: Any) -> tuple[AscentRule, ...]:
     """``rule`` and its variants of the run option ``prior_portfolio`` (:func:`check_prior_portfolio`),
     each rule once (a variant equal to the run's rule or to an earlier variant would only play the
     same episode again)."""
-    variants = check_prior_portfolio(portfolio, rule)
-    rules = [rule, *(_rule_with(rule, _rule_fields(v, "prior_portfolio"), "prior_portfolio") for v in variants)]
-    return tuple(dict.fromkeys(rules))
+    return tuple(dict.fromkeys([rule, *(varied for _, varied in _portfolio(portfolio, rule))]))
 
 
 def rule_options(rule: AscentRule) -> dict[str, Any]:
@@ -533,8 +537,9 @@ def check_set_env_options(options: Mapping[str, Any]) -> dict[str, Any]:
     check_env_options({k: v for k, v in opts.items()})
     opts["prior"] = prior
     if prior == "ascent":  # recorded in full, so that a saved model keeps the rule it was trained under
-        opts["prior_rule"] = rule_options(check_prior_rule(rule))
-        opts["prior_portfolio"] = check_prior_portfolio(portfolio, check_prior_rule(rule))
+        rule = check_prior_rule(rule)
+        opts["prior_rule"] = rule_options(rule)
+        opts["prior_portfolio"] = check_prior_portfolio(portfolio, rule)
     if rnd is False or rnd is None:
         return {**opts, "randomize": False}
     if rnd is True:
