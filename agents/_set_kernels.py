@@ -33,6 +33,13 @@ def flat_weights(mlps, heads) -> np.ndarray:
     return np.ascontiguousarray(np.concatenate(parts))
 
 
+def actor_weight_count(hidden: int, n_self: int, n_glob: int) -> int:
+    """How many weights :func:`set_actor` reads: the four MLPs' (inputs ``n_self``, 3, 3 and
+    5 H + ``n_glob``) and the two heads'."""
+    h = hidden
+    return sum(h * i + h + h * h + h for i in (n_self, 3, 3, 5 * h + n_glob)) + 3 * h + 3
+
+
 @njit(cache=True, fastmath=_FASTMATH, inline="always")
 def _tanh(s):
     """tanh(s) from expm1 (exact to rounding for small |s|, 1 beyond |s| = 20; NaN stays NaN)."""

@@ -48,7 +48,7 @@ from stable_baselines3.common.policies import ActorCriticPolicy
 from stable_baselines3.common.vec_env import VecEnv
 from torch import nn
 
-from agents._set_kernels import flat_weights, set_actor
+from agents._set_kernels import actor_weight_count, flat_weights, set_actor
 from coisac_env.ascent import AscentRule
 from coisac_env.errors import InputError
 from coisac_env.scenario import Scenario
@@ -885,9 +885,9 @@ class CompiledSetNet:
         self.d_unit = float(net.d_unit)
         self.hidden = h = int(net.head_v.weight.shape[1])
         self.params = flat_weights(mlps, heads)
-        want = sum(h * i + h + h * h + h for i in (len(UAV_FEATURES), 3, 3, 5 * h + len(GLOBAL_FEATURES)))
-        if self.params.size != want + 3 * h + 3:  # set_actor reads exactly these, in this order
-            raise ValueError(f"CompiledSetNet: {self.params.size} weights, expected {want + 3 * h + 3} for H = {h}")
+        want = actor_weight_count(h, len(UAV_FEATURES), len(GLOBAL_FEATURES))
+        if self.params.size != want:  # set_actor reads exactly these, in this order
+            raise ValueError(f"CompiledSetNet: {self.params.size} weights, expected {want} for H = {h}")
 
     def __call__(self, uav: np.ndarray, bs: np.ndarray, glob: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(velocity means (E, K, 2), delta action (E,)) from :func:`set_features`' arrays
