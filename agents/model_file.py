@@ -358,8 +358,8 @@ def _set_env_kwargs(cfg: dict[str, Any], where: str) -> dict[str, Any]:
 
 def _set_decision_kwargs(env_kwargs: dict[str, Any]) -> dict[str, Any]:
     """The env options a set policy's episodes keep from its run (the shield, the allocator, the prior,
-    its rule and portfolio)."""
-    keep = ("mi_shield", "power", "prior", "prior_rule", "prior_portfolio")
+    its rule, portfolio and fallback)."""
+    keep = ("mi_shield", "power", "prior", "prior_rule", "prior_portfolio", "prior_fallback")
     return {k: v for k, v in env_kwargs.items() if k in keep}
 
 

@@ -80,6 +80,7 @@ __all__ = [
     "PRIORS",
     "check_prior",
     "check_prior_rule",
+    "check_prior_fallback",
     "check_prior_portfolio",
     "portfolio_rules",
     "PORTFOLIO",
@@ -212,6 +213,19 @@ def check_prior_portfolio(value: Any, rule: AscentRule = PRIOR_RULE) -> list[dic
         InputError: naming the entry, the field and the value.
     """
     return [fields for fields, _ in _portfolio(value, rule)]
+
+
+def check_prior_fallback(value: Any) -> bool:
+    """The run option ``prior_fallback`` (None: false): with it, a set policy's episodes also fly
+    each of their rules with the prior alone (the residual off) and keep the best episode
+    (:meth:`SetPolicy.run_episode`).
+
+    Raises:
+        InputError: not true, false or null.
+    """
+    if value is None or isinstance(value, bool):
+        return bool(value)
+    raise InputError(f"prior_fallback: expected true or false, got {value!r}")
 
 
 def portfolio_rules(rule: AscentRule, portfolio: Any) -> tuple[AscentRule, ...]:
@@ -517,9 +531,10 @@ def check_set_env_options(options: Mapping[str, Any]) -> dict[str, Any]:
     (lists of sizes), optional ``mi`` ([low, high] bits) and ``crossing`` (bool); ``prior``
     (:data:`PRIORS`, default ``"none"``); with ``prior="ascent"``, ``prior_rule`` (an object of
     :class:`~coisac_env.ascent.AscentRule` fields, :func:`check_prior_rule`; returned in full,
-    default :data:`PRIOR_RULE`) and ``prior_portfolio`` (:func:`check_prior_portfolio`, returned as
-    the list of variants; the episodes of a loaded model use it, training flies the rule alone); ``mi_shield``
-    (as the envs take it), ``power``. Returns the normalized options.
+    default :data:`PRIOR_RULE`), ``prior_portfolio`` (:func:`check_prior_portfolio`, returned as
+    the list of variants) and ``prior_fallback`` (:func:`check_prior_fallback`, returned as a bool;
+    the episodes of a loaded model use both, training flies the rule alone under the residual);
+    ``mi_shield`` (as the envs take it), ``power``. Returns the normalized options.
 
     Raises:
         InputError: naming the option and the value.
@@ -531,7 +546,8 @@ def check_set_env_options(options: Mapping[str, Any]) -> dict[str, Any]:
     prior = check_prior(opts.pop("prior", "none"))
     rule = opts.pop("prior_rule", None)
     portfolio = opts.pop("prior_portfolio", None)
-    for key, value in (("prior_rule", rule), ("prior_portfolio", portfolio)):
+    fallback = check_prior_fallback(opts.pop("prior_fallback", None))
+    for key, value in (("prior_rule", rule), ("prior_portfolio", portfolio), ("prior_fallback", fallback or None)):
         if prior == "none" and value is not None and not (key == "prior_portfolio" and _portfolio_off(value)):
             raise InputError(f"{key}: only with prior=ascent, got {value!r} with prior=none")
     check_env_options({k: v for k, v in opts.items()})
@@ -540,6 +556,7 @@ def check_set_env_options(options: Mapping[str, Any]) -> dict[str, Any]:
         rule = check_prior_rule(rule)
         opts["prior_rule"] = rule_options(rule)
         opts["prior_portfolio"] = check_prior_portfolio(portfolio, rule)
+        opts["prior_fallback"] = fallback
     if rnd is False or rnd is None:
         return {**opts, "randomize": False}
     if rnd is True:
@@ -685,8 +702,8 @@ class SetPolicy:
         net: the network (e.g. ``model.policy.mlp_extractor.net`` of a trained PPO).
         name: label in tables and plan files.
         env_kwargs: simulator options for its episodes (``mi_shield``, ``power``) and the
-            run's ``prior`` (:data:`PRIORS`), ``prior_rule`` and ``prior_portfolio``
-            (:func:`check_set_env_options`).
+            run's ``prior`` (:data:`PRIORS`), ``prior_rule``, ``prior_portfolio`` and
+            ``prior_fallback`` (:func:`check_set_env_options`).
     """
 
     def __init__(self, net: SetNet, name: str = "set", env_kwargs: Mapping[str, Any] | None = None) -> None:
@@ -697,14 +714,21 @@ class SetPolicy:
         # a run's recorded rule; runs saved before it was recorded fly PRIOR_RULE
         self.rule = check_prior_rule(self.env_kwargs.get("prior_rule"))
         portfolio_rules(self.rule, self.env_kwargs.get("prior_portfolio"))  # checked now, not at the first episode
+        check_prior_fallback(self.env_kwargs.get("prior_fallback"))
 
-    def actions(self, sim: Simulator, rule: AscentRule | None = None) -> tuple[np.ndarray, np.ndarray]:
+    def actions(
+        self, sim: Simulator, rule: AscentRule | None = None, residual: bool = True
+    ) -> tuple[np.ndarray, np.ndarray]:
         """Deterministic velocities (E, K, 2) m/s and delta (E,) for every environment of ``sim``
         (the compiled forward pass :class:`CompiledSetNet` of the weights given at construction;
-        the prior flies ``rule``, default the run's)."""
-        vel, delta = self.forward(*set_features(sim))
+        the prior flies ``rule``, default the run's; ``residual=False``: the prior alone, the
+        network not asked)."""
         k = sim.scenario.num_uavs
         base = prior_actions(sim, self.env_kwargs.get("prior", "none"), k, self.rule if rule is None else rule)
+        if residual or base is None:
+            vel, delta = self.forward(*set_features(sim))
+        else:
+            vel, delta = np.zeros((sim.n_envs, k, 2)), np.zeros(sim.n_envs)
         if base is not None:
             vel = vel + base[:, : 2 * k].reshape(vel.shape)
             delta = delta + base[:, -1]
@@ -726,8 +750,13 @@ class SetPolicy:
         and the plan's ``extra["portfolio"]`` records the rules' outcomes, the one flown and
         whether it is ``clean`` (false: every episode had a violation, the best-ranked is flown).
 
-        ``env_kwargs`` may set ``prior_rule`` and ``prior_portfolio`` for this episode, not
-        ``prior``: the network is a residual over the prior it was trained with.
+        With the option ``prior_fallback`` each rule is also played with the prior alone (the
+        residual off), after all the residual's episodes (so a tie goes to the residual): the
+        policy never returns an episode its own simulator scores below its prior's. A network
+        whose outputs are all zero (an untrained residual) plays nothing twice.
+
+        ``env_kwargs`` may set ``prior_rule``, ``prior_portfolio`` and ``prior_fallback`` for this
+        episode, not ``prior``: the network is a residual over the prior it was trained with.
         """
         call = dict(env_kwargs or {})
         kw = {**self.env_kwargs, **call}
@@ -741,7 +770,14 @@ class SetPolicy:
         elif not _portfolio_off(kw.get("prior_portfolio")):
             raise InputError(f"prior_portfolio: only with prior=ascent, got {kw['prior_portfolio']!r} with "
                              f"prior={kw.get('prior', 'none')}")  # fmt: skip
-        if len(rules) == 1:
+        arms = [(r, True) for r in rules]
+        if check_prior_fallback(kw.get("prior_fallback")):
+            if kw.get("prior", "none") != "ascent":
+                prior = kw.get("prior", "none")
+                raise InputError(f"prior_fallback: only with prior=ascent, got true with prior={prior}")
+            if not self.forward.silent:  # else the prior alone is what the residual's episodes fly
+                arms += [(r, False) for r in rules]
+        if len(arms) == 1:
             plan, spent, cpu = self._play(scenario, kw, rules[0])
             self.last_cpu_s = self.last_flown_cpu_s = cpu
             return plan, spent
@@ -750,12 +786,13 @@ class SetPolicy:
         t, c = time.perf_counter(), time.thread_time()
         mi_min = scenario.mi_min_bits if kw.get("mi_min_bits") is None else float(kw["mi_min_bits"])
         played = []
-        for rule in rules:
-            plan, _, cpu = self._play(scenario, kw, rule)
+        for rule, residual in arms:
+            plan, _, cpu = self._play(scenario, kw, rule, residual)
             done = plan.extra["episode"]  # the simulator's totals: the physics' numbers, slot by slot
             rate, mi = float(done["sum_rate"]), float(done["radar_mi"])
             met = mi >= mi_min * (1 - REL_TOL) and math.isfinite(rate)
-            played.append([plan, cpu, {"rule": rule_options(rule), "sum_rate": rate, "budget_met": bool(met)}])
+            outcome = {"rule": rule_options(rule), "residual": residual, "sum_rate": rate, "budget_met": bool(met)}
+            played.append([plan, cpu, outcome])
 
         # budget met first, then the highest rate (the earlier rule on ties); the first without a
         # violation of the physics' evaluate (the shields leave none: one evaluate, as a rule)
@@ -763,7 +800,7 @@ class SetPolicy:
             rate = played[i][2]["sum_rate"]
             return (not played[i][2]["budget_met"], -rate if math.isfinite(rate) else math.inf, i)
 
-        order = sorted(range(len(rules)), key=rank)
+        order = sorted(range(len(played)), key=rank)
         flown, clean = order[0], False
         for i in order:
             played[i][2]["violations"] = len(played[i][0].evaluate().violations)
@@ -775,14 +812,15 @@ class SetPolicy:
         plan.extra["portfolio"] = {"flown": flown, "clean": clean, "rules": [p[2] for p in played]}
         return plan, time.perf_counter() - t
 
-    def _play(self, scenario: Scenario, kw: Mapping[str, Any], rule: AscentRule):
-        """One episode with the prior flying ``rule``: (plan, decision wall time s, decision CPU s)."""
+    def _play(self, scenario: Scenario, kw: Mapping[str, Any], rule: AscentRule, residual: bool = True):
+        """One episode with the prior flying ``rule`` (``residual=False``: the prior alone):
+        (plan, decision wall time s, decision CPU s)."""
         sim = Simulator(scenario, power=kw.get("power", "optimized"), mi_shield=kw.get("mi_shield", True),
                         mi_min_bits=kw.get("mi_min_bits"))  # fmt: skip
         spent = cpu = 0.0
         for _ in range(scenario.num_slots):
             t, c = time.perf_counter(), time.thread_time()
-            vel, delta = self.actions(sim, rule)
+            vel, delta = self.actions(sim, rule, residual)
             spent += time.perf_counter() - t
             cpu += time.thread_time() - c
             sim.step(vel, delta)
@@ -852,7 +890,8 @@ def set_training_env(n_envs: int, scenario: Scenario, env_kwargs: Mapping[str, A
 
     kw = dict(env_kwargs)
     sampler = randomize_sampler(scenario, kw.pop("randomize", False))
-    kw.pop("prior_portfolio", None)  # the trained policy's episodes use it; training flies the run's rule
+    for key in ("prior_portfolio", "prior_fallback"):  # the trained policy's episodes use them; training
+        kw.pop(key, None)  # flies the run's rule under the residual
     unknown = set(kw) - {"mi_shield", "power", "separation_penalty", "mi_penalty", "prior", "prior_rule"}
     if unknown:
         raise InputError(f"--env-opt: {', '.join(sorted(unknown))}: not options of --arch set")
@@ -885,6 +924,8 @@ class CompiledSetNet:
         self.d_unit = float(net.d_unit)
         self.hidden = h = int(net.head_v.weight.shape[1])
         self.params = flat_weights(mlps, heads)
+        #: every output is exactly zero (an untrained residual: both heads start at zero)
+        self.silent = not any(np.any(a) for a in heads)
         want = actor_weight_count(h, len(UAV_FEATURES), len(GLOBAL_FEATURES))
         if self.params.size != want:  # set_actor reads exactly these, in this order
             raise ValueError(f"CompiledSetNet: {self.params.size} weights, expected {want} for H = {h}")

@@ -16,8 +16,9 @@ decision time per slot (after one untimed warm-up episode) and the shares of the
 greedy and of ascent; ``--portfolio``: the model flies the best of its prior's rule portfolio
 (:data:`agents.set_policy.PORTFOLIO`, whatever its run recorded; without it, its rule alone;
 decision times count every episode played, ``flown_cpu_ms_per_slot`` the flown one's alone);
-``--out FILE`` also writes the rows as JSON (atomically), ``--markdown``
-prints a table for docs/learning.md.
+``--fallback``: each rule is also played with the prior alone and the better kept (the option
+``prior_fallback``; without it, off whatever the run recorded); ``--out FILE`` also writes the
+rows as JSON (atomically), ``--markdown`` prints a table for docs/learning.md.
 """
 
 from __future__ import annotations
@@ -32,9 +33,10 @@ import numpy as np
 
 
 def heldout_rows(model_path: str | Path, count: int, oracles: str | Path | Sequence[str | Path],
-                 portfolio: bool = False) -> list[dict]:  # fmt: skip
+                 portfolio: bool = False, fallback: bool = False) -> list[dict]:  # fmt: skip
     """One row per held-out scenario (see the module docstring); ``portfolio``: the model flies
-    :data:`agents.set_policy.PORTFOLIO` (its run's prior must be ``ascent``).
+    :data:`agents.set_policy.PORTFOLIO`; ``fallback``: and each rule with the prior alone (the run's
+    prior must be ``ascent`` for either).
 
     Raises:
         InputError: an unreadable model, or an oracle file missing or for another scenario.
@@ -81,6 +83,10 @@ def heldout_rows(model_path: str | Path, count: int, oracles: str | Path | Seque
         env["prior_portfolio"] = True
     elif policy.env_kwargs.get("prior") == "ascent":
         env["prior_portfolio"] = False  # the run's rule alone, also for a run that recorded a portfolio
+    if fallback and policy.env_kwargs.get("prior") != "ascent":
+        raise InputError(f"--fallback: {str(model_path)!r} was not trained with prior=ascent")
+    if policy.env_kwargs.get("prior") == "ascent":
+        env["prior_fallback"] = fallback  # also off for a run that recorded it
     # every set episode first: the heuristic's threaded loops would slow the timed decisions down;
     # one untimed episode before them loads the compiled kernels and warms torch up
     run_episode(policy, scenarios[0], 0, env)
@@ -101,10 +107,17 @@ def heldout_rows(model_path: str | Path, count: int, oracles: str | Path | Seque
             "violations": [v.constraint for v in ev.violations], "decision_ms_per_slot": 1e3 * spent / sc.num_slots,
             "decision_cpu_ms_per_slot": 1e3 * c / sc.num_slots, "flown_cpu_ms_per_slot": 1e3 * flown / sc.num_slots,
             "portfolio_flown": plan.extra.get("portfolio", {}).get("flown"),
+            "residual_flown": _residual_flown(plan),
             "oracle": ref, "oracle_dir": src, "oracle_share": ev.sum_rate / ref, "greedy": greedy,
             "greedy_share": ev.sum_rate / greedy, "ascent": ascent,
         })  # fmt: skip
     return rows
+
+
+def _residual_flown(plan) -> bool:
+    """Whether the flown episode had the network on (false: the prior alone, ``--fallback``)."""
+    arms = plan.extra.get("portfolio")
+    return True if arms is None else bool(arms["rules"][arms["flown"]]["residual"])
 
 
 def markdown(rows: Sequence[dict]) -> str:
@@ -137,6 +150,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         action="store_true",
         help="the model flies the best of its prior's rule portfolio (agents.set_policy.PORTFOLIO)",
     )
+    p.add_argument(
+        "--fallback",
+        action="store_true",
+        help="each rule is also played with the prior alone, the better episode kept (prior_fallback)",
+    )
     p.add_argument("--out", default=None, metavar="FILE.json")
     p.add_argument("--markdown", action="store_true")
     args = p.parse_args(argv)
@@ -148,7 +166,7 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     torch.set_num_threads(1)
     try:
-        rows = heldout_rows(args.model, args.count, args.oracles, args.portfolio)
+        rows = heldout_rows(args.model, args.count, args.oracles, args.portfolio, args.fallback)
     except InputError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2

@@ -722,6 +722,9 @@ def env_options_help() -> str:
                  "evaluations in the run too) also fly these variants of the rule (a list of AscentRule fields; "
                  "true: agents.set_policy.PORTFOLIO) and keep the best episode; training steps fly the rule "
                  "alone; recorded as the list of variants ([]: none)"))  # fmt: skip
+    rows.append(("prior_fallback=false", "--arch set with prior=ascent: the trained policy's episodes also fly "
+                 "each of their rules with the prior alone (the residual off) and keep the best episode, so they "
+                 "never score below the prior on the policy's own simulator"))  # fmt: skip
     width = max(len(r[0]) for r in rows)
     return "env options (--env-opt KEY=VALUE, JSON values) and their defaults in a run:\n" + "\n".join(
         f"  {key:<{width}s}  {note}".rstrip() for key, note in rows

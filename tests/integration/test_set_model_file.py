@@ -118,7 +118,7 @@ def test_a_prior_runs_rule_is_recorded_and_flown_after_loading(tmp_path):
     out = tmp_path / "prior"
     rule = '{"slack": 0, "spare": "end", "screen": 0, "refine": false}'
     words = [*SMALL, *TINY, *RAND, "--arch", "set", "--env-opt", "prior=ascent", "--env-opt", f"prior_rule={rule}",
-             "--env-opt", 'prior_portfolio=[{"slack": 2}]',
+             "--env-opt", 'prior_portfolio=[{"slack": 2}]', "--env-opt", "prior_fallback=true",
              "--eval-every", "0", "--checkpoint-every", "0", "--timesteps", "0", "--out", str(out)]  # fmt: skip
     assert main(words)["timesteps"] == 0
     saved = json.loads((out / "config.json").read_text())["env_kwargs"]
@@ -126,15 +126,19 @@ def test_a_prior_runs_rule_is_recorded_and_flown_after_loading(tmp_path):
     assert (
         rule_saved["slack"] == 0.0 and rule_saved["spare"] == "end" and rule_saved["scales"] == [1.0, 0.5]
     )  # every field
-    assert saved["prior_portfolio"] == [{"slack": 2}]
+    assert saved["prior_portfolio"] == [{"slack": 2}] and saved["prior_fallback"] is True
     policy = load_learned("set", out / "model.zip")
     assert policy.rule == PLAIN_RULE and policy.env_kwargs["prior_portfolio"] == [{"slack": 2}]
+    assert policy.env_kwargs["prior_fallback"] is True
     plan, _ = policy.run_episode(ScenarioSampler(small(), k=(2, 3), m=(2, 4), mi_range=(3.0, 6.0)).draw_seeded(5))
-    assert [r["rule"]["slack"] for r in plan.extra["portfolio"]["rules"]] == [0.0, 2.0]  # variants of the run's rule
+    # variants of the run's rule; the untrained residual is all zero: no prior-alone episode besides
+    assert [r["rule"]["slack"] for r in plan.extra["portfolio"]["rules"]] == [0.0, 2.0]
+    assert all(r["residual"] for r in plan.extra["portfolio"]["rules"])
     assert all(r["rule"]["spare"] == "end" for r in plan.extra["portfolio"]["rules"])
     assert coisac(["train", *words[:-2], "--out", str(tmp_path / "bad"), "--env-opt", 'prior_rule={"slack": -1}']) == 2
     bad = 'prior_portfolio=[{"screen": -1}]'
     assert coisac(["train", *words[:-2], "--out", str(tmp_path / "bad2"), "--env-opt", bad]) == 2
+    assert coisac(["train", *words[:-2], "--out", str(tmp_path / "bad3"), "--env-opt", "prior_fallback=1"]) == 2
 
 
 def test_heldout_scores_against_cached_oracles_of_the_held_out_seeds(run, tmp_path):
@@ -155,10 +159,12 @@ def test_heldout_scores_against_cached_oracles_of_the_held_out_seeds(run, tmp_pa
     for r in rows:
         assert r["oracle"] == pytest.approx(refs[r["seed"]]) and r["greedy"] == pytest.approx(refs[r["seed"]])
         assert r["oracle_share"] == pytest.approx(r["sum_rate"] / refs[r["seed"]])
-        assert r["decision_cpu_ms_per_slot"] > 0 and r["portfolio_flown"] is None
+        assert r["decision_cpu_ms_per_slot"] > 0 and r["portfolio_flown"] is None and r["residual_flown"]
     assert markdown(rows).count("\n") == 3
     with pytest.raises(InputError, match="--portfolio: .* not trained with prior=ascent"):
         heldout_rows(out / "model.zip", 2, tmp_path, portfolio=True)
+    with pytest.raises(InputError, match="--fallback: .* not trained with prior=ascent"):
+        heldout_rows(out / "model.zip", 2, tmp_path, fallback=True)
     # with a second folder the reference is the stronger plan of each seed
     second = tmp_path / "second"
     second.mkdir()

@@ -334,8 +334,8 @@ def test_a_portfolio_ranks_the_budget_first_and_skips_an_episode_with_a_violatio
     real = SetPolicy._play
     played = []
 
-    def play(self, scenario, kw, rule):
-        plan, spent, cpu = real(self, scenario, kw, rule)
+    def play(self, scenario, kw, rule, residual=True):
+        plan, spent, cpu = real(self, scenario, kw, rule, residual)
         played.append(rule)
         episode = plan.extra["episode"]
         if len(played) == 1:  # the highest rate, but the budget missed
@@ -364,8 +364,8 @@ def test_a_portfolio_breaks_ties_to_the_earlier_rule_and_says_when_no_episode_is
     )
     real = SetPolicy._play
 
-    def same_totals(self, scenario, kw, rule):  # every rule the same rate: the run's rule wins the tie
-        plan, spent, cpu = real(self, scenario, kw, rule)
+    def same_totals(self, scenario, kw, rule, residual=True):  # every rule the same rate: the run's rule wins
+        plan, spent, cpu = real(self, scenario, kw, rule, residual)
         plan.extra["episode"]["sum_rate"] = 1000.0
         return plan, spent, cpu
 
@@ -373,8 +373,8 @@ def test_a_portfolio_breaks_ties_to_the_earlier_rule_and_says_when_no_episode_is
     plan, _ = policy.run_episode(sc)
     assert plan.extra["portfolio"]["flown"] == 0 and plan.extra["portfolio"]["clean"]
 
-    def all_jump(self, scenario, kw, rule):  # every episode with a violation: the best-ranked, marked
-        plan, spent, cpu = real(self, scenario, kw, rule)
+    def all_jump(self, scenario, kw, rule, residual=True):  # every episode with a violation: the best-ranked
+        plan, spent, cpu = real(self, scenario, kw, rule, residual)
         plan.trajectory[5] += 3 * scenario.max_step_m
         plan.extra["episode"]["sum_rate"] = {0.0: 1.0, 2.0: 3.0}.get(rule.slack, 2.0)
         return plan, spent, cpu
@@ -412,6 +412,57 @@ def test_a_portfolio_per_call_and_its_checks():
             check_set_env_options(bad)
     with pytest.raises(InputError, match="prior_portfolio: expected"):
         check_set_env_options({"prior": "ascent", "prior_portfolio": 1})
+
+
+def test_a_fallback_also_flies_each_rule_with_the_prior_alone_and_keeps_the_best():
+    from agents.set_policy import check_prior_fallback
+
+    sc = SAMPLER.draw_seeded(7)
+    net = SetNet(residual=True)
+    with torch.no_grad():  # a real residual, on both heads
+        net.head_v.weight.normal_(0, 0.05)
+        net.head_d.bias.fill_(0.3)
+    variants = [{"slack": 2.0}]
+    policy = SetPolicy(net, env_kwargs={"mi_shield": True, "prior": "ascent", "prior_portfolio": variants,
+                                        "prior_fallback": True})  # fmt: skip
+    plan, _ = policy.run_episode(sc)
+    # brute force: the residual under each rule, then the prior alone (an all-zero residual) under each
+    rules = (PRIOR_RULE, replace(PRIOR_RULE, slack=2.0))
+    alone = [SetPolicy(n, env_kwargs={"mi_shield": True, "prior": "ascent", "prior_rule": rule}).run_episode(sc)[0]
+             for n in (net, SetNet(residual=True)) for rule in rules]  # fmt: skip
+    rates = [p.evaluate().sum_rate for p in alone]
+    assert len(set(np.round(rates, 6))) == 4  # four different missions
+    np.testing.assert_allclose(alone[2].trajectory, ascent_trajectory(sc, PRIOR_RULE), atol=1e-9)  # the prior itself
+    best = int(np.argmax(rates))
+    record = plan.extra["portfolio"]
+    assert record["flown"] == best and [r["residual"] for r in record["rules"]] == [True, True, False, False]
+    np.testing.assert_allclose([r["sum_rate"] for r in record["rules"]], rates, rtol=1e-12)
+    np.testing.assert_array_equal(plan.trajectory, alone[best].trajectory)
+    np.testing.assert_array_equal(plan.delta, alone[best].delta)
+    assert plan.evaluate().sum_rate >= max(rates[2:])  # never below the prior's episodes
+    # one rule: two episodes; an all-zero network: nothing played twice
+    one, _ = policy.run_episode(sc, 0, {"prior_portfolio": False})
+    assert [r["residual"] for r in one.extra["portfolio"]["rules"]] == [True, False]
+    assert one.evaluate().sum_rate == max(rates[0], rates[2])
+    silent = SetPolicy(SetNet(residual=True), env_kwargs={"mi_shield": True, "prior": "ascent", "prior_fallback": True})
+    assert silent.forward.silent and not policy.forward.silent
+    quiet, _ = silent.run_episode(sc)
+    assert "portfolio" not in quiet.extra
+    np.testing.assert_array_equal(quiet.trajectory, alone[2].trajectory)
+    # the option: a bool, only with prior=ascent
+    assert check_set_env_options({"prior": "ascent", "prior_fallback": True})["prior_fallback"] is True
+    assert check_set_env_options({"prior": "ascent"})["prior_fallback"] is False
+    assert check_prior_fallback(None) is False and "prior_fallback" not in check_set_env_options({})
+    check_set_env_options({"prior_fallback": False})
+    for bad in ("true", 1, [True]):
+        with pytest.raises(InputError, match="prior_fallback: expected true or false, got"):
+            check_set_env_options({"prior": "ascent", "prior_fallback": bad})
+    with pytest.raises(InputError, match="prior_fallback: only with prior=ascent"):
+        check_set_env_options({"prior_fallback": True})
+    with pytest.raises(InputError, match="prior_fallback: only with prior=ascent"):  # not silently ignored
+        SetPolicy(net, env_kwargs={"mi_shield": True}).run_episode(sc, 0, {"prior_fallback": True})
+    with pytest.raises(InputError, match="prior_fallback: expected"):
+        SetPolicy(net, env_kwargs={"prior": "ascent", "prior_fallback": "yes"})
 
 
 def test_training_evaluations_fly_the_runs_recorded_rule():
