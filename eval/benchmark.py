@@ -1,15 +1,18 @@
 """``coisac benchmark``: a fixed suite of scenarios x policies x seeds, with confidence intervals.
 
 The suite (:data:`SUITES`) is a list of :class:`Case`: a scenario (preset + overrides) and, for
-the random-layout case, the seeds of its held-out test layouts and of distinct validation
-layouts. Every case is run by two kinds of *task*:
+a random case, the seeds of its held-out test scenarios and of distinct validation scenarios:
+layouts of the scenario with the BSs moved, or (``draw="missions"``, the ``transfer`` suite)
+the set policy's random missions of any K and M. Every case is run by two kinds of *task*:
 
 * ``reference``: the strong oracle (:class:`agents.aosca.AOSCAPolicy`, the global search +
   AO-SCA, level ``search``), the quick upper bound (:func:`eval.main.quick_bound`) and the
   heuristics (``greedy``, ``ascent``, ``straight``) on each test scenario. They are deterministic: one run.
 * ``train``: one learned policy (``ppo``, ``mappo``, ... any ``coisac train --algo``) trained with
   one seed (:func:`train.main.train`, run folder ``DIR/runs/<case>/<algo>-s<seed>``), one model
-  selected, then rolled out on each test scenario.
+  selected, then rolled out on each test scenario. The set policies (:data:`SET_EPISODES`) share
+  one training per seed (``DIR/runs/<case>/set-s<seed>``): they differ only in how the trained
+  model's episodes are played, and each selects its model with its own episodes.
 
 Model selection never looks at the test scenarios. On a fixed-scenario case the policy is
 deterministic and the scenario is the one it trained on, so the model is the one training's own
@@ -71,12 +74,21 @@ BC_SUFFIX = "+bc"
 #: scenarios like the others (docs/learning.md, top section).
 SET_POLICY = "set"
 SET_ENV: dict[str, Any] = {"randomize": {"k": [2, 3, 4], "m": [2, 3, 4]}, "prior": "ascent", "mi_shield": True}
-#: The same training as ``set``; its model flies the rule portfolio in its run's evaluations and
-#: in validation and test episodes (``prior_portfolio=true``: the best of its prior's rule and seven
-#: variants per mission, :data:`agents.set_policy.PORTFOLIO`). With both in one benchmark the
-#: training runs twice (the same steps; the checkpoints chosen may differ).
+#: The same training as ``set``; its model flies the rule portfolio in validation and test
+#: episodes (``prior_portfolio=true``: the best of its prior's rule and seven variants per
+#: mission, :data:`agents.set_policy.PORTFOLIO`).
 SET_PORTFOLIO_POLICY = "set+portfolio"
-SET_POLICIES = (SET_POLICY, SET_PORTFOLIO_POLICY)
+#: The same, and each rule also with the prior alone (``prior_fallback=true``): the best of 16.
+SET_FALLBACK_POLICY = "set+fallback"
+#: set policy -> the options of its model's episodes (one training serves them all).
+SET_EPISODES: dict[str, dict[str, Any]] = {
+    SET_POLICY: {},
+    SET_PORTFOLIO_POLICY: {"prior_portfolio": True},
+    SET_FALLBACK_POLICY: {"prior_portfolio": True, "prior_fallback": True},
+}
+SET_POLICIES = tuple(SET_EPISODES)
+#: what a case's random scenarios are (:attr:`Case.draw`)
+DRAWS = ("layouts", "missions")
 
 SUMMARY_FIELDS = (
     "case", "policy", "seeds", "scenarios", "sum_rate", "sum_rate_ci95", "oracle_share", "oracle_share_ci95",
@@ -97,12 +109,17 @@ class Case:
         name: the case's label (a plain file name: it names folders).
         scenario: a preset name.
         overrides: scenario fields set on top of the preset (``mi_min_bits``, ...).
-        test_layouts: seeds of held-out random layouts (:func:`eval.scenarios.random_scenario`
-            around the scenario, BSs moved too); empty: the scenario itself is the test.
-        validation_layouts: seeds of the layouts used for model selection (disjoint from
+        test_layouts: seeds of held-out random scenarios (see ``draw``); empty: the scenario itself
+            is the test.
+        validation_layouts: seeds of the scenarios used for model selection (disjoint from
             ``test_layouts``).
         spread_m: the layouts' jitter of starts, ends and BSs, metres.
         train_env: env options of training (``randomize`` for the random-layout case).
+        draw: ``"layouts"``: :func:`eval.scenarios.random_scenario` around the scenario, BSs moved
+            too; ``"missions"``: :meth:`agents.set_policy.ScenarioSampler.draw_seeded` around it
+            (K and M in {2, 3, 4}, BS layouts, lanes, budgets in ``mission_mi_bits``: what
+            ``bench.set_oracles`` and ``bench.set_heldout`` draw), which only the set policies can fly.
+        mission_mi_bits: (low, high) of the missions' MI budgets, bits.
     """
 
     name: str
@@ -112,11 +129,20 @@ class Case:
     validation_layouts: tuple[int, ...] = ()
     spread_m: float = 50.0
     train_env: Mapping[str, Any] = field(default_factory=dict)
+    draw: str = "layouts"
+    mission_mi_bits: tuple[float, float] = (40.0, 120.0)
 
     def __post_init__(self) -> None:
         from agents.registry import check_label
 
         check_label(self.name, "case")
+        if self.draw not in DRAWS:
+            raise InputError(f"case {self.name}: draw: expected one of {', '.join(DRAWS)}, got {self.draw!r}")
+        lo, hi = self.mission_mi_bits
+        if not (0 <= lo <= hi < math.inf):
+            raise InputError(
+                f"case {self.name}: mission_mi_bits: expected 0 <= low <= high, got {self.mission_mi_bits!r}"
+            )
         clash = set(self.test_layouts) & set(self.validation_layouts)
         if clash:
             raise InputError(f"case {self.name}: validation layouts {sorted(clash)} are also test layouts")
@@ -127,9 +153,14 @@ class Case:
         return get_scenario(self.scenario, **dict(self.overrides))
 
     def _layouts(self, seeds: Sequence[int]) -> dict[str, Scenario]:
+        base = self.base()
+        if self.draw == "missions":
+            from agents.set_policy import ScenarioSampler
+
+            sampler = ScenarioSampler(base, mi_range=tuple(self.mission_mi_bits))
+            return {f"mission-{s}": sampler.draw_seeded(s) for s in seeds}
         from eval.scenarios import random_scenario
 
-        base = self.base()
         return {f"layout-{s}": random_scenario(base, s, spread_m=self.spread_m, bs=True) for s in seeds}
 
     def test_scenarios(self) -> dict[str, Scenario]:
@@ -144,6 +175,7 @@ class Case:
         d = asdict(self)
         d.update(overrides=dict(self.overrides), train_env=dict(self.train_env))
         d.update(test_layouts=list(self.test_layouts), validation_layouts=list(self.validation_layouts))
+        d.update(mission_mi_bits=list(self.mission_mi_bits))
         return d
 
     @classmethod
@@ -151,6 +183,8 @@ class Case:
         d = dict(data)
         d["test_layouts"] = tuple(d.get("test_layouts", ()))
         d["validation_layouts"] = tuple(d.get("validation_layouts", ()))
+        if "mission_mi_bits" in d:
+            d["mission_mi_bits"] = tuple(d["mission_mi_bits"])
         return cls(**d)
 
 
@@ -180,9 +214,21 @@ def _paper_suite() -> tuple[Case, ...]:
     return tuple(cases)
 
 
+def _transfer_suite() -> tuple[Case, ...]:
+    """The set policy's held-out missions (issue 14's target: >= 90 % of the oracle on each): the
+    20 of ``bench.set_heldout`` (seeds HELDOUT_SEED0 .. + 19), selection on 5 others above them."""
+    from agents.set_policy import HELDOUT_SEED0
+
+    return (
+        Case("heldout-missions", "paper-1", test_layouts=tuple(range(HELDOUT_SEED0, HELDOUT_SEED0 + 20)),
+             validation_layouts=tuple(range(HELDOUT_SEED0 + 100, HELDOUT_SEED0 + 105)), draw="missions"),
+    )  # fmt: skip
+
+
 #: suite name -> its cases (built on first use, so the presets are those of this build).
 SUITES: dict[str, Callable[[], tuple[Case, ...]]] = {
     "paper": _paper_suite,
+    "transfer": _transfer_suite,
     "quick": lambda: (Case("paper-1-r60", "paper-1", {"mi_min_bits": 60.0}),),
     "tight": lambda: (TIGHT,),
 }
@@ -198,7 +244,9 @@ class BenchmarkConfig:
         policies: learned algorithms (``coisac train --algo`` names), trained per case and seed;
             ``ALGO+bc``: pretrained on the case's oracle plan first (:data:`BC_SUFFIX`); ``set``:
             the transferable set policy over the ascent prior (:data:`SET_POLICY`);
-            ``set+portfolio``: the same, flying its rule portfolio (:data:`SET_PORTFOLIO_POLICY`).
+            ``set+portfolio``: the same, flying its rule portfolio (:data:`SET_PORTFOLIO_POLICY`);
+            ``set+fallback``: and each rule with the prior alone too (:data:`SET_FALLBACK_POLICY`).
+            Only set policies fly a ``draw="missions"`` case.
         seeds: training seeds ``0 .. seeds - 1`` (>= 5 for the issue's confidence intervals).
         timesteps: env steps per training run.
         max_minutes: wall-time cap per training run (0: none).
@@ -238,6 +286,11 @@ class BenchmarkConfig:
         unknown = [c for c in self.cases if c not in known]
         if unknown:
             raise InputError(f"--cases: {unknown} not in suite {self.suite} ({', '.join(known)})")
+        fixed = [p for p in self.policies if p not in SET_POLICIES]
+        varied = [c.name for c in self.suite_cases() if c.draw == "missions"]
+        if fixed and varied:
+            raise InputError(f"--policies: {', '.join(fixed)} cannot fly case {varied[0]} (its K and M vary): "
+                             f"only {', '.join(SET_POLICIES)}")  # fmt: skip
 
     def suite_cases(self) -> tuple[Case, ...]:
         cases = SUITES[self.suite]()
@@ -306,24 +359,26 @@ def _score(policy: Any, scenarios: Mapping[str, Scenario]) -> tuple[float, float
 
 
 def _train_task(case: Case, task: Mapping[str, Any], out: Path) -> dict[str, Any]:
+    """Train one learned policy (or, with ``labels``, the set policies' one shared training) with
+    one seed, select each label's model and test it; ``selection`` records each label's scores."""
     from agents.registry import load_learned
     from train.main import TrainConfig, train
 
-    label, seed = task["algo"], int(task["seed"])
-    algo = "ppo" if label in SET_POLICIES else label.removesuffix(BC_SUFFIX)
-    run_dir = out / "runs" / case.name / f"{label}-s{seed}"
+    seed = int(task["seed"])
+    # the set policies share one run: the same training, their model's episodes played differently
+    is_set = "labels" in task
+    labels = list(task["labels"]) if is_set else [task["algo"]]
+    algo = "ppo" if is_set else task["algo"].removesuffix(BC_SUFFIX)
+    run_dir = out / "runs" / case.name / f"{SET_POLICY if is_set else task['algo']}-s{seed}"
     pretrain = []
-    if label.endswith(BC_SUFFIX):  # the oracle's plan of the training scenario (cached by the reference task)
+    if task["algo"].endswith(BC_SUFFIX):  # the oracle's plan of the training scenario (cached by the reference task)
         from agents.aosca import AOSCAPolicy
 
         oracle = AOSCAPolicy(name="aosca", options={"search": task["search"]}, cache_dir=out / "cache" / "aosca")
         oracle.plan(case.base())
         pretrain = [str(oracle.cache_path(case.base()))]
     # the set policy draws its own missions (K, M, layouts, budgets): the case's training options are the mlp's
-    is_set = label in SET_POLICIES
     env_kwargs = {**task["env_kwargs"], **SET_ENV} if is_set else {**task["env_kwargs"], **case.train_env}
-    if label == SET_PORTFOLIO_POLICY:  # recorded in the run: its model's episodes fly the portfolio
-        env_kwargs["prior_portfolio"] = True
     cfg = TrainConfig(
         scenario=case.base().to_dict(), scenario_name=case.scenario, algo=algo, timesteps=int(task["timesteps"]),
         seed=seed, out=str(run_dir), n_envs=int(task["n_envs"]),
@@ -338,18 +393,27 @@ def _train_task(case: Case, task: Mapping[str, Any], out: Path) -> dict[str, Any
     if not candidates:
         raise RuntimeError(f"training wrote no model in {run_dir}")
     validation = case.validation_scenarios()
-    chosen, scores = candidates[0], {}
-    if validation and len(candidates) > 1:
-        for path in candidates:
-            scores[path.name] = _score(load_learned(label, path), validation)
-        chosen = max(candidates, key=lambda p: scores[p.name])
-    policy = load_learned(label, chosen)
-    rows, plans = [], {}
-    for name, sc in case.test_scenarios().items():
-        row, plan = _episode(policy, name, sc)
-        rows.append({"policy": label, "seed": seed, "train_wall_s": wall, "model": str(chosen.relative_to(out)), **row})
-        plans[f"{case.name}/{name}/{label}-s{seed}"] = plan.to_dict()
-    return {"rows": rows, "plans": plans, "selection": {k: list(v) for k, v in scores.items()}}
+    rows, plans, selection = [], {}, {}
+    for label in labels:
+
+        def load(path: Path, label: str = label) -> Any:
+            policy = load_learned(label, path)
+            policy.env_kwargs.update(SET_EPISODES.get(label, {}))  # how this label plays the model's episodes
+            return policy
+
+        chosen, scores = candidates[0], {}
+        if validation and len(candidates) > 1:
+            for path in candidates:
+                scores[path.name] = _score(load(path), validation)
+            chosen = max(candidates, key=lambda p: scores[p.name])
+        selection[label] = {k: list(v) for k, v in scores.items()}
+        policy = load(chosen)
+        for name, sc in case.test_scenarios().items():
+            row, plan = _episode(policy, name, sc)
+            rows.append({"policy": label, "seed": seed, "train_wall_s": wall, "model": str(chosen.relative_to(out)),
+                         **row})  # fmt: skip
+            plans[f"{case.name}/{name}/{label}-s{seed}"] = plan.to_dict()
+    return {"rows": rows, "plans": plans, "selection": selection}
 
 
 def run_task(task: Mapping[str, Any], out: str) -> dict[str, Any]:
@@ -367,17 +431,25 @@ def run_task(task: Mapping[str, Any], out: str) -> dict[str, Any]:
 
 
 def make_tasks(cfg: BenchmarkConfig) -> list[dict[str, Any]]:
-    """The reference task of every case, then its training tasks (policy x seed)."""
+    """The reference task of every case, then its training tasks (policy x seed; the set policies
+    one task per seed, ``labels`` naming them)."""
     tasks: list[dict[str, Any]] = []
     for case in cfg.suite_cases():
         tasks.append({"kind": "reference", "case": case.to_dict(), "search": cfg.search})
+    runs: list[tuple[str, dict[str, Any]]] = []
+    set_labels = [p for p in cfg.policies if p in SET_POLICIES]
+    for p in cfg.policies:
+        if p not in SET_POLICIES:
+            runs.append((p, {}))
+        elif p == set_labels[0]:  # one training for all the set policies, at the place of the first
+            runs.append((SET_POLICY, {"labels": set_labels}))
     for case in cfg.suite_cases():
-        for algo in cfg.policies:
+        for algo, extra in runs:
             for seed in range(cfg.seeds):
                 tasks.append({
                     "kind": "train", "case": case.to_dict(), "algo": algo, "seed": seed, "timesteps": cfg.timesteps,
                     "max_minutes": cfg.max_minutes, "n_envs": cfg.n_envs, "env_kwargs": dict(cfg.env_kwargs),
-                    "hyperparameters": dict(cfg.hyperparameters), "search": cfg.search,
+                    "hyperparameters": dict(cfg.hyperparameters), "search": cfg.search, **extra,
                 })  # fmt: skip
     return tasks
 

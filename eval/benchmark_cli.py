@@ -45,15 +45,17 @@ def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("benchmark", help="the fixed suite x learned policies x seeds, with 95 %% confidence intervals")
     p.add_argument("--out", required=True, metavar="DIR", help="results folder (reruns resume from its cache)")
     p.add_argument("--suite", default="paper",
-                   help="paper (the issue's suite), quick (paper-1 R60 only) or tight (paper-2 R150 only)")  # fmt: skip
+                   help="paper (the issue's suite), quick (paper-1 R60 only), tight (paper-2 R150 only) or "
+                   "transfer (20 held-out random missions of K, M in {2, 3, 4}: set policies only)")  # fmt: skip
     p.add_argument("--cases", default="", metavar="A,B", help="keep only these cases of the suite (default: all)")
     p.add_argument(
         "--policies",
         default="ppo,mappo",
         metavar="ALGO,...",
         help="learned algorithms to train (coisac train --algo names, each also as NAME+bc; set: the "
-        "transferable set policy over the ascent prior; set+portfolio: the same, flying the best of its rule "
-        "portfolio per mission)",
+        "transferable set policy over the ascent prior; set+portfolio: the same model, flying the best of its "
+        "rule portfolio per mission; set+fallback: and each rule with the prior alone too; the set policies "
+        "share one training per seed)",
     )
     p.add_argument("--seeds", type=int, default=5, help="training seeds per case and policy")
     p.add_argument("--timesteps", type=int, default=150_000, help="env steps per training run")

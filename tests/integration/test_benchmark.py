@@ -169,39 +169,55 @@ def test_bc_policy_is_pretrained_on_the_cases_oracle_plan(tiny_suite, tmp_path):
         B.BenchmarkConfig(policies=("ppo+xx",))
 
 
-def test_the_set_policy_trains_on_random_missions_and_is_tested_on_every_case(tiny_suite, tmp_path):
-    cfg = B.BenchmarkConfig(suite=tiny_suite, policies=("set", "set+portfolio"), seeds=1, timesteps=128, n_envs=2,
-                            search="none")  # fmt: skip
+def test_the_set_policy_trains_on_random_missions_and_is_tested_on_every_case(tiny_suite, tmp_path, monkeypatch):
+    cases = B.SUITES[tiny_suite]()  # and a case of random missions, which only set policies fly
+    monkeypatch.setitem(B.SUITES, tiny_suite, lambda: (*cases, B.Case("tiny-missions", "paper-1", TINY,
+                        test_layouts=(1_000_000,), validation_layouts=(1_000_100,), draw="missions",
+                        mission_mi_bits=(2.0, 4.0))))  # fmt: skip
+    labels = ("set", "set+portfolio", "set+fallback")
+    cfg = B.BenchmarkConfig(suite=tiny_suite, policies=labels, seeds=1, timesteps=128, n_envs=2, search="none")
+    assert [t.get("labels") for t in B.make_tasks(cfg) if t["kind"] == "train"] == [list(labels)] * 3
     out = tmp_path / "bench"
     summary, runs = B.run_benchmark(cfg, out, progress=False)
     rows = [r for r in runs if r["policy"] == "set"]
-    # set+portfolio: the same training, its model's episodes fly the best of its rule portfolio (its
-    # in-training evaluations too, so the checkpoint chosen may differ from set's)
+    assert {r["case"] for r in rows} == {"tiny", "tiny-rand", "tiny-missions"} and len(rows) == 4  # 1 + 2 + 1
+    # one training per case and seed serves the three; each label plays the model's episodes its own way
     from agents.registry import load_learned
 
-    both = {(r["case"], r["scenario"]): r for r in runs if r["policy"] == "set+portfolio"}
-    assert set(both) == {(r["case"], r["scenario"]) for r in rows}
+    assert sorted(p.name for p in (out / "runs" / "tiny").iterdir()) == ["set-s0"]
+    by = {(r["case"], r["scenario"], r["policy"]): r for r in runs if r["policy"] in labels}
+    assert set(by) == {(r["case"], r["scenario"], p) for r in rows for p in labels}
     for r in rows:
-        other = both[(r["case"], r["scenario"])]
-        plan = read_plan(out / f"plans/{r['case']}/{r['scenario']}/set+portfolio-s0.json")
-        assert len(plan.extra["portfolio"]["rules"]) == 8 and other["budget_met"]
-        # the same training (the final weights equal); the portfolio never flies below the rule alone
-        final = [
-            load_learned("set", out / "runs" / r["case"] / f"{p}-s0" / "model.zip") for p in ("set", "set+portfolio")
-        ]
-        np.testing.assert_array_equal(final[0].forward.params, final[1].forward.params)
         sc = read_plan(out / f"plans/{r['case']}/{r['scenario']}/set-s0.json").scenario
-        rates = [final[1].run_episode(sc, 0, {"prior_portfolio": pf})[0].evaluate().sum_rate for pf in (False, True)]
-        assert rates[1] >= rates[0] * (1 - 1e-12)
-        saved = json.loads((out / "runs" / r["case"] / "set+portfolio-s0" / "config.json").read_text())
-        assert len(saved["env_kwargs"]["prior_portfolio"]) == 7
-    assert {r["case"] for r in rows} == {"tiny", "tiny-rand"} and len(rows) == 3  # 1 + 2 test layouts
-    for case in ("tiny", "tiny-rand"):
+        arms = []
+        for label in labels:
+            plan = read_plan(out / f"plans/{r['case']}/{r['scenario']}/{label}-s0.json")
+            assert plan.scenario == sc and by[r["case"], r["scenario"], label]["budget_met"]
+            arms.append(len(plan.extra.get("portfolio", {}).get("rules", [])))
+            assert by[r["case"], r["scenario"], label]["sum_rate"] == pytest.approx(plan.evaluate().sum_rate, rel=1e-12)
+        # the prior alone under each rule too, unless the model chosen is the untrained (all-zero) residual
+        chosen = load_learned("set", out / by[r["case"], r["scenario"], "set+fallback"]["model"])
+        assert arms == [0, 8, 8 if chosen.forward.silent else 16]
+        # on the same weights: the portfolio never below the rule alone, the fallback never below the portfolio
+        model = load_learned("set", out / by[r["case"], r["scenario"], "set"]["model"])
+        rates = [model.run_episode(sc, 0, B.SET_EPISODES[label])[0].evaluate().sum_rate for label in labels]
+        assert rates[2] >= rates[1] * (1 - 1e-12) and rates[1] >= rates[0] * (1 - 1e-12)
+    for case in ("tiny", "tiny-rand", "tiny-missions"):
         saved = json.loads((out / "runs" / case / "set-s0" / "config.json").read_text())
         assert saved["arch"] == "set" and saved["env_kwargs"]["prior"] == "ascent"
-        assert saved["env_kwargs"]["randomize"]["k"] == [2, 3, 4]
-    for r in rows:  # the numbers are the saved episode plans'
-        ev = read_plan(out / f"plans/{r['case']}/{r['scenario']}/set-s0.json").evaluate()
-        assert r["sum_rate"] == pytest.approx(ev.sum_rate, rel=1e-12) and r["budget_met"]
+        assert saved["env_kwargs"]["randomize"]["k"] == [2, 3, 4] and saved["env_kwargs"]["prior_portfolio"] == []
+    # the missions are the set sampler's: those of bench.set_heldout and bench.set_oracles
+    from agents.set_policy import ScenarioSampler
+
+    mission = B.SUITES[tiny_suite]()[2].test_scenarios()["mission-1000000"]
+    assert mission == ScenarioSampler(B.SUITES[tiny_suite]()[2].base(), mi_range=(2.0, 4.0)).draw_seeded(1_000_000)
+    transfer = B.SUITES["transfer"]()[0]
+    assert transfer.draw == "missions" and len(transfer.test_layouts) == 20 and transfer.test_layouts[0] == 1_000_000
+    with pytest.raises(InputError, match="ppo cannot fly case heldout-missions"):
+        B.BenchmarkConfig(suite="transfer", policies=("set", "ppo"))
+    with pytest.raises(InputError, match="draw: expected one of layouts, missions"):
+        B.Case("x", "paper-1", draw="lanes")
+    with pytest.raises(InputError, match="mission_mi_bits: expected"):
+        B.Case("x", "paper-1", mission_mi_bits=(5.0, 1.0))
     with pytest.raises(InputError, match="set"):
         B.BenchmarkConfig(policies=("set+bc",))
