@@ -781,7 +781,7 @@ class SetPolicy:
             plan, spent, cpu = self._play(scenario, kw, rules[0])
             self.last_cpu_s = self.last_flown_cpu_s = cpu
             return plan, spent
-        from coisac_env.physics.constraints import REL_TOL
+        from coisac_env.physics.constraints import budget_met
 
         t, c = time.perf_counter(), time.thread_time()
         mi_min = scenario.mi_min_bits if kw.get("mi_min_bits") is None else float(kw["mi_min_bits"])
@@ -790,7 +790,7 @@ class SetPolicy:
             plan, _, cpu = self._play(scenario, kw, rule, residual)
             done = plan.extra["episode"]  # the simulator's totals: the physics' numbers, slot by slot
             rate, mi = float(done["sum_rate"]), float(done["radar_mi"])
-            met = mi >= mi_min * (1 - REL_TOL) and math.isfinite(rate)
+            met = budget_met(mi, mi_min) and math.isfinite(rate)
             outcome = {"rule": rule_options(rule), "residual": residual, "sum_rate": rate, "budget_met": bool(met)}
             played.append([plan, cpu, outcome])
 

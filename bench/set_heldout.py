@@ -48,7 +48,7 @@ def heldout_rows(model_path: str | Path, count: int, oracles: str | Path | Seque
     from agents.rollout import run_episode
     from agents.set_policy import HELDOUT_SEED0, ScenarioSampler, randomize_sampler
     from coisac_env.errors import InputError
-    from coisac_env.physics.constraints import REL_TOL
+    from coisac_env.physics.constraints import budget_met
     from coisac_env.plan import read_plan
 
     policy = load_learned("set", model_path)
@@ -103,7 +103,7 @@ def heldout_rows(model_path: str | Path, count: int, oracles: str | Path | Seque
         rows.append({
             "seed": seed, "K": sc.num_uavs, "M": sc.num_bs, "mi_min_bits": sc.mi_min_bits,
             "sum_rate": ev.sum_rate, "radar_mi": ev.radar_mi,
-            "budget_met": ev.radar_mi >= sc.mi_min_bits * (1 - REL_TOL),
+            "budget_met": budget_met(ev.radar_mi, sc.mi_min_bits),
             "violations": [v.constraint for v in ev.violations], "decision_ms_per_slot": 1e3 * spent / sc.num_slots,
             "decision_cpu_ms_per_slot": 1e3 * c / sc.num_slots, "flown_cpu_ms_per_slot": 1e3 * flown / sc.num_slots,
             "portfolio_flown": plan.extra.get("portfolio", {}).get("flown"),

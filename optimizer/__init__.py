@@ -184,7 +184,7 @@ def _solve_for_budget(scenario, cfg, search, ao, tr, progress, init_plan, search
 
     from coisac_env.physics.channels import tgpp_uma_av
     from coisac_env.physics.channels.expected import expected_radar_mi, has_mean_factors
-    from coisac_env.physics.constraints import REL_TOL
+    from coisac_env.physics.constraints import REL_TOL, budget_met
     from coisac_env.physics.stochastic import evaluate_draws
 
     t0 = time.perf_counter()
@@ -229,7 +229,7 @@ def _solve_for_budget(scenario, cfg, search, ao, tr, progress, init_plan, search
         met = last.get("budget_met_probability", 0.0) >= confidence
     else:
         reached = last["expected_radar_mi"] if expected else last["radar_mi"]  # the MI the target is for
-        met = reached is not None and reached >= target * (1 - REL_TOL)
+        met = reached is not None and budget_met(reached, target)
     record = {"plan_model": "average" if average else "nominal", "channel": asdict(scenario.channel),
               "budget_margin": margin, "mi_target_bits": target, "expected_mi": expected,
               "mi_confidence": confidence, "chance_draws": CHANCE_DRAWS if chance else None,

@@ -23,6 +23,7 @@ from coisac_env.physics.constraints import (
     POS_TOL_M,
     REL_TOL,
     Violation,
+    budget_met,
     check_constraints,
 )
 from coisac_env.physics.geometry import (
@@ -87,6 +88,7 @@ __all__ = [
     "axis_phases",
     "beam_gains",
     "best_server_mask",
+    "budget_met",
     "channel_gains",
     "check_constraints",
     "codebook_angles",

@@ -18,7 +18,7 @@ import numpy as np
 
 from coisac_env.scenario import Scenario
 
-__all__ = ["CONSTRAINTS", "NON_FINITE", "Violation", "check_constraints", "REL_TOL", "POS_TOL_M"]
+__all__ = ["CONSTRAINTS", "NON_FINITE", "Violation", "budget_met", "check_constraints", "REL_TOL", "POS_TOL_M"]
 
 REL_TOL = 1e-6
 POS_TOL_M = 1e-6
@@ -54,6 +54,16 @@ class Violation:
         out = asdict(self)
         out["amount"] = out["amount"] if math.isfinite(out["amount"]) else None
         return out
+
+
+def budget_met(mi_bits, mi_min_bits: float):
+    """Whether radar MI ``mi_bits`` (a number or an array, bits) meets the budget ``mi_min_bits``
+    within the checks' relative ``REL_TOL``: the one budget test of the physics, the optimizer,
+    the policies and the evaluators. An infinite or NaN MI does not meet it (bool, or a bool array
+    of ``mi_bits``' shape)."""
+    mi = np.asarray(mi_bits, dtype=float)
+    met = np.isfinite(mi) & (mi >= mi_min_bits * (1 - REL_TOL))
+    return bool(met) if met.ndim == 0 else met
 
 
 def check_constraints(
@@ -118,7 +128,7 @@ def check_constraints(
         amount = -delta[n] if delta[n] < 0 else delta[n] - 1.0
         out.append(Violation("delta", int(n), None, None, float(amount)))
     # radar MI budget (an infinite or NaN MI is no proof the budget is met)
-    if not (math.isfinite(mi_bits) and mi_bits >= scenario.mi_min_bits * (1 - REL_TOL)):
+    if not budget_met(mi_bits, scenario.mi_min_bits):
         out.append(Violation("radar_mi", None, None, None, float(scenario.mi_min_bits - mi_bits)))
     # rates that are not numbers
     if rate_per_uav is not None:

@@ -17,7 +17,7 @@ import numpy as np
 
 from coisac_env.physics.channels import ChannelDraw, draw_channel
 from coisac_env.physics.comm import channel_gains, comm_sinr, uav_rates
-from coisac_env.physics.constraints import REL_TOL
+from coisac_env.physics.constraints import budget_met
 from coisac_env.physics.geometry import SlotGeometry, slot_geometry
 from coisac_env.physics.metrics import flat_beams
 from coisac_env.physics.sensing import sensing_coefficients, sensing_sinr, slot_mi
@@ -61,8 +61,9 @@ class StochasticEvaluation:
 
     @property
     def budget_met_probability(self) -> float:
-        """Share of draws whose MI meets the budget (within the checks' relative ``REL_TOL``)."""
-        return float(np.mean(self.radar_mi >= self.mi_min_bits * (1 - REL_TOL)))
+        """Share of draws whose MI meets the budget (:func:`~coisac_env.physics.constraints.budget_met`:
+        within the checks' relative tolerance; an infinite or NaN draw does not)."""
+        return float(np.mean(budget_met(self.radar_mi, self.mi_min_bits)))
 
     def to_dict(self) -> dict:
         rate, rate_ci = mean_interval(self.sum_rate)

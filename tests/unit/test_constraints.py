@@ -226,3 +226,23 @@ def test_an_extreme_finite_delta_gives_null_figures_and_violations(sc, arrays):
     assert doc["rate_per_slot"][1:] == pytest.approx(ev.rate_per_slot[1:].tolist())  # the other slots stay
     kinds = {(v["constraint"], v["slot"]) for v in json.loads(text)["violations"]}
     assert {("delta", 0), ("sensing_energy", 0), (NON_FINITE, 0)} <= kinds
+
+
+def test_budget_met_is_the_checks_budget_test_for_numbers_and_arrays(sc, arrays):
+    from coisac_env.physics import REL_TOL, budget_met
+    from coisac_env.physics.stochastic import StochasticEvaluation
+
+    edge = 100.0 * (1 - REL_TOL)  # the tolerance's edge: met; just below it: not
+    mis = [100.0, edge, edge * (1 - 1e-12), 250.0, 0.0, math.nan, math.inf]
+    want = [True, True, False, True, False, False, False]
+    assert [budget_met(m, 100.0) for m in mis] == want
+    assert all(type(budget_met(m, 100.0)) is bool for m in mis)
+    np.testing.assert_array_equal(budget_met(np.array(mis).reshape(7, 1), 100.0), np.array(want).reshape(7, 1))
+    # check_constraints reports radar_mi exactly where budget_met says no (sc's budget, 1 bit)
+    traj, delta, comm, sense = arrays
+    for m in (1.0, 1.0 - 0.5e-6, 1.0 - 2e-6, math.nan, math.inf):
+        got = check_constraints(sc, traj, delta, comm, sense.reshape(5, 3, 4), m)
+        assert any(v.constraint == "radar_mi" for v in got) == (not budget_met(m, sc.mi_min_bits))
+    # the draws' budget share counts the same test (an infinite draw does not meet it)
+    draws = StochasticEvaluation({}, 0, np.ones(4), np.array([1.0, 0.999, math.inf, math.nan]), 1.0)
+    assert draws.budget_met_probability == 0.25
