@@ -267,18 +267,18 @@ def _solve_with_search(scenario, cfg, level, ao, tr, progress, init_plan, search
     pool = _search_pool()
     if pool is None:
         base = run_ao(scenario, cfg, AOOptions(**ao, trajectory=tr), progress, init_plan=init_plan)
-        seeds, stages = _search_levels(scenario, cfg, level, extra, search_log, channel)
+        seeds, names, stages = _search_levels(scenario, cfg, level, extra, search_log, channel)
     else:  # the search in a forked process while AO-SCA runs here: one core each
         with pool:
             # by name: the forked child has the registry, and a scheme's own rule need not pickle
             job = pool.submit(_search_levels, scenario, cfg.name, level, extra, None, channel)
             base = run_ao(scenario, cfg, AOOptions(**ao, trajectory=tr), progress, init_plan=init_plan)
-            seeds, stages = job.result()
+            seeds, names, stages = job.result()
         for rec in stages if search_log else ():
             search_log(rec)
     valid = [a for a in seeds if a is not None]
     record = {"level": level, "sum_rate": max((a.sum_rate for a in valid), default=None), "stages": stages,
-              "searches": [None if a is None else a.sum_rate for a in seeds],
+              "searches": [None if a is None else a.sum_rate for a in seeds], "search_names": names,
               "time_s": sum(st["time_s"] for st in stages), "ao_time_s": base.time_s,
               "ao_sum_rate": None if base.plan is None else base.evaluation.sum_rate}  # fmt: skip
     res = base
@@ -294,7 +294,7 @@ def _solve_with_search(scenario, cfg, level, ao, tr, progress, init_plan, search
         polish = run_ao(scenario, cfg, AOOptions(**{**ao, "init": ()}, trajectory=tr), progress, init_plan=plan)
         record["polished"].append(None if polish.plan is None else polish.evaluation.sum_rate)
         if polish.plan is not None and polish.evaluation.sum_rate > best_rate:
-            record["won"] = len(record["polished"]) - 1  # the index into ``searches``
+            record["won"] = len(record["polished"]) - 1  # the index into ``searches`` and ``search_names``
             rename = {"init_plan": "search"}
             for st in polish.starts:
                 st["name"] = rename.get(st["name"], st["name"])
@@ -326,7 +326,8 @@ def _search_levels(scenario, cfg, level, extra, search_log, channel=None):
     """The search of one level for scheme ``cfg``, a config or a registered name: ``fast`` from
     each of :data:`SEARCH_START_SETS` (``extra`` in both); ``full``: those, then the ``full``
     stages from the better of them. Returns (the allocations found, one per search, None where
-    nothing met the budget; stage records, each with its ``level`` and ``start`` set).
+    nothing met the budget; each search's name, its start set or ``"full"``; stage records, each
+    with its ``level`` and ``start`` set).
     ``channel``: plan on its average model
     (:func:`~coisac_env.physics.channels.expected.planning_channel`); None: the paper's."""
     import dataclasses
@@ -356,7 +357,7 @@ def _search_levels(scenario, cfg, level, extra, search_log, channel=None):
             res = run_search(scenario, cfg, opts, log=search_log, starts=(), seed=best)
             stages += [{**st, "level": "full", "start": "best"} for st in res.stages]
             found.append(res.allocation or best)
-    return found, stages
+    return found, [*SEARCH_START_SETS, "full"][: len(found)], stages
 
 
 def _search_pool():

@@ -128,9 +128,10 @@ def cmd_optimize(args: argparse.Namespace) -> int:
         def _returned(r):
             if r.start != "search":
                 return "AO-SCA alone"
-            sets = [st.get("start") for st in r.search["stages"] if st.get("stage") == "starts"]
-            won = r.search.get("won")
-            which = f" ({sets[won]} starts)" if won is not None and won < len(sets) else ""
+            won, names = r.search.get("won"), r.search.get("search_names", [])
+            which = ""
+            if won is not None and won < len(names):
+                which = " (the full stages)" if names[won] == "full" else f" ({names[won]} starts)"
             return "AO-SCA from the search plan" + which
 
         stages = ", ".join(

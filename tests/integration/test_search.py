@@ -144,6 +144,7 @@ def test_fast_searches_from_both_start_sets_and_keeps_the_best(small):
 
     res = solve(small, "proposed", search="fast", max_iter=1)
     assert {st["start"] for st in res.search["stages"]} == {"own", "ascent"}
+    assert res.search["search_names"] == ["own", "ascent"]
     own, with_ascent = res.search["searches"]
     # each is the search run directly from its start set
     assert own == search(small, SCHEMES["proposed"]).allocation.sum_rate
@@ -205,6 +206,9 @@ def test_cli_optimize_search_and_certified_gap(tmp_path, capsys):
     assert main(base) == 0
     text = capsys.readouterr().out
     assert "search fast" in text and "certified within" in text
+    returned = text.split("returned: ")[1].splitlines()[0]  # AO-SCA's own plan, or which search's won
+    assert returned in ("AO-SCA alone", "AO-SCA from the search plan (own starts)",
+                        "AO-SCA from the search plan (ascent starts)"), returned  # fmt: skip
     info = json.loads(out.read_text())["optimizer"]
     assert info["search"] == "fast" and 0 <= info["certified_gap"] < 1
     assert info["upper_bound"] >= json.loads(out.read_text())["metrics"]["sum_rate"]
