@@ -41,6 +41,23 @@ def backup_path(sx, sy, ex, ey, step, moves, out):
 
 
 @njit(cache=True)
+def first_guesses(pos, tgt, end, step, reach, straight, nxt):
+    """The rule's first guesses (see :func:`coisac_env.ascent.ascent_next`), into straight and nxt
+    (K, 2): each UAV's step of at most ``step`` to its end point, and to its target unless that
+    would leave the end point farther than ``reach`` (then the step to the end point)."""
+    lim = reach * (1 + 1e-12)
+    lim = lim * lim
+    for k in range(pos.shape[0]):
+        for goal, out in ((end, straight), (tgt, nxt)):
+            gx, gy = goal[k, 0] - pos[k, 0], goal[k, 1] - pos[k, 1]
+            f = min(math.sqrt(gx * gx + gy * gy), step) / max(math.sqrt(gx * gx + gy * gy), 1e-300)
+            out[k, 0], out[k, 1] = pos[k, 0] + gx * f, pos[k, 1] + gy * f
+        gx, gy = nxt[k, 0] - end[k, 0], nxt[k, 1] - end[k, 1]
+        if gx * gx + gy * gy > lim:
+            nxt[k, 0], nxt[k, 1] = straight[k, 0], straight[k, 1]
+
+
+@njit(cache=True)
 def _admissible(i, cand, keep_last, end, reach, backups, alt, step, inside, closest, path):
     """Which of UAV i's positions ``cand`` (C, 2) keep its end reachable (``keep_last``: the last
     in any case), into ``inside`` (C,); for those, the closest squared 3-D distance to the others'

@@ -44,7 +44,7 @@ from typing import Any
 
 import numpy as np
 
-from coisac_env._ascent_kernels import ascent_sweeps
+from coisac_env._ascent_kernels import ascent_sweeps, first_guesses
 from coisac_env.allocation import optimize_comm_power
 from coisac_env.physics.comm import channel_gains
 from coisac_env.scenario import Scenario
@@ -150,19 +150,26 @@ class AscentRule:
 PLAIN_RULE = AscentRule(slack=0.0, refine=False, screen=0, spare="end")
 
 
-def _toward(q: np.ndarray, target: np.ndarray, step: float) -> np.ndarray:
-    """(K, 2): each row of ``q`` moved at most ``step`` toward its ``target`` row."""
-    gap = target - q
-    dist = np.sqrt(np.einsum("kx,kx->k", gap, gap))
-    return q + gap * (np.minimum(dist, step) / np.maximum(dist, 1e-300))[:, None]
-
-
 @lru_cache(maxsize=64)
 def _moves(rule: AscentRule, step: float) -> np.ndarray:
     """:meth:`AscentRule.moves` of ``step``, read-only (cached: asked at every decision)."""
     out = np.ascontiguousarray(rule.moves(step))
     out.setflags(write=False)
     return out
+
+
+@lru_cache(maxsize=64)
+def _sweep_inputs(sc: Scenario) -> tuple[Any, ...]:
+    """The scenario's fixed inputs of the compiled sweeps, read-only: altitudes (K,), BS positions
+    (1, M, 2), end points (K, 2), the channel's ``geo`` tuple, P^c_max, the UAV noise (W) and the
+    step (cached: asked at every decision)."""
+    arrays = [np.array(sc.altitudes, dtype=float), np.array(sc.bs_xy, dtype=float)[None],
+              np.array(sc.end_xy, dtype=float)]  # fmt: skip
+    for a in arrays:
+        a.setflags(write=False)
+    arr = sc.array
+    geo = (float(sc.beta0), int(arr.nx), int(arr.ny), float(np.pi * arr.spacing_wavelengths), 1.0 / arr.num_elements)
+    return (*arrays, geo, float(sc.p_comm_max_w), float(sc.noise_uav_w), sc.max_step_m * (1 - _MARGIN))
 
 
 @lru_cache(maxsize=64)
@@ -189,28 +196,21 @@ def ascent_next(sc: Scenario, pos: np.ndarray, slot: int, rule: AscentRule = Asc
         return pos
     if slot == n_slots - 2:
         return np.array(sc.end_xy, dtype=float)
-    step = sc.max_step_m * (1 - _MARGIN)
+    alt, bs, end, geo, p_max, noise, step = _sweep_inputs(sc)
     left = n_slots - 2 - slot  # moves after this one
     reach = left * step  # what they can still cover
     tgt = _targets(sc, rule.spare)
-    end = sc.end_xy
-    straight = _toward(pos, end, step)  # the step to the end point: always keeps it reachable
-    nxt = _toward(pos, tgt, step)  # greedy's move toward the target, where it keeps the end reachable
-    gap = nxt - end
-    far = np.einsum("kx,kx->k", gap, gap) > (reach * (1 + 1e-12)) ** 2
-    nxt[far] = straight[far]
+    # the step to the end point (always keeps it reachable), and greedy's move toward the target
+    # where that keeps the end reachable (else the step to the end point)
+    straight, nxt = np.empty_like(pos), np.empty_like(pos)
+    first_guesses(pos, tgt, end, step, reach, straight, nxt)
     ahead = min(left, int(rule.lookahead))
-    p_max, noise = sc.p_comm_max_w, sc.noise_uav_w
     eta0 = optimize_comm_power(channel_gains(nxt[None, None], sc)[:, 0], p_max, noise)[0][0]  # (M, K)
-    arr = sc.array
-    geo = (float(sc.beta0), int(arr.nx), int(arr.ny), float(np.pi * arr.spacing_wavelengths), 1.0 / arr.num_elements)
     ascent_sweeps(
-        pos, nxt, straight, np.asarray(tgt), np.asarray(end, dtype=float), _moves(rule, step),
-        np.asarray(sc.altitudes, dtype=float), np.asarray(sc.bs_xy, dtype=float)[None], np.ascontiguousarray(eta0),
+        pos, nxt, straight, tgt, end, _moves(rule, step), alt, bs, np.ascontiguousarray(eta0),
         step, reach, ahead, sc.d_min_m**2 * (1 + _MARGIN), float(rule.attraction), float(rule.slack),
         int(rule.passes),
-        int(rule.iterations), int(rule.screen), bool(rule.refine), int(rule.directions), geo, float(p_max),
-        float(noise),
+        int(rule.iterations), int(rule.screen), bool(rule.refine), int(rule.directions), geo, p_max, noise,
     )  # fmt: skip
     return nxt
 
