@@ -10,9 +10,12 @@ the set policy's random missions of any K and M. Every case is run by two kinds 
   heuristics (``greedy``, ``ascent``, ``straight``) on each test scenario. They are deterministic: one run.
 * ``train``: one learned policy (``ppo``, ``mappo``, ... any ``coisac train --algo``) trained with
   one seed (:func:`train.main.train`, run folder ``DIR/runs/<case>/<algo>-s<seed>``), one model
-  selected, then rolled out on each test scenario. The set policies (:data:`SET_EPISODES`) share
-  one training per seed (``DIR/runs/<case>/set-s<seed>``): they differ only in how the trained
-  model's episodes are played, and each selects its model with its own episodes.
+  selected, then rolled out on each test scenario. The set policies asked for (:data:`SET_EPISODES`)
+  share one training per seed (``DIR/runs/<case>/<their names joined by _>-s<seed>``, e.g.
+  ``set_set+fallback-s0``): they differ only in how the trained model's episodes are played, and
+  each selects its model with its own episodes (on a fixed-scenario case: on the case's scenario,
+  as the training's own evaluations do for the rule alone). The training time is the shared
+  run's, in each of their rows.
 
 Model selection never looks at the test scenarios. On a fixed-scenario case the policy is
 deterministic and the scenario is the one it trained on, so the model is the one training's own
@@ -30,7 +33,8 @@ budget, the mean count of other violations, the decision time per slot and the t
 
 Tasks are cached by content (``DIR/tasks/<key>.json``, key = sha256 of the task and of the
 code, see :func:`code_version`), written atomically, so a killed benchmark resumes where it
-stopped and a rerun with more seeds only trains the new ones.
+stopped and a rerun with more seeds only trains the new ones (another set of set policies is
+another shared training, in its own folder).
 """
 
 from __future__ import annotations
@@ -80,10 +84,11 @@ SET_ENV: dict[str, Any] = {"randomize": {"k": [2, 3, 4], "m": [2, 3, 4]}, "prior
 SET_PORTFOLIO_POLICY = "set+portfolio"
 #: The same, and each rule also with the prior alone (``prior_fallback=true``): the best of 16.
 SET_FALLBACK_POLICY = "set+fallback"
-#: set policy -> the options of its model's episodes (one training serves them all).
+#: set policy -> the options of its model's episodes (one training serves them all; each
+#: option set either way, whatever ``--env-opt`` gave the run).
 SET_EPISODES: dict[str, dict[str, Any]] = {
-    SET_POLICY: {},
-    SET_PORTFOLIO_POLICY: {"prior_portfolio": True},
+    SET_POLICY: {"prior_portfolio": False, "prior_fallback": False},
+    SET_PORTFOLIO_POLICY: {"prior_portfolio": True, "prior_fallback": False},
     SET_FALLBACK_POLICY: {"prior_portfolio": True, "prior_fallback": True},
 }
 SET_POLICIES = tuple(SET_EPISODES)
@@ -369,7 +374,7 @@ def _train_task(case: Case, task: Mapping[str, Any], out: Path) -> dict[str, Any
     is_set = "labels" in task
     labels = list(task["labels"]) if is_set else [task["algo"]]
     algo = "ppo" if is_set else task["algo"].removesuffix(BC_SUFFIX)
-    run_dir = out / "runs" / case.name / f"{SET_POLICY if is_set else task['algo']}-s{seed}"
+    run_dir = out / "runs" / case.name / f"{'_'.join(labels) if is_set else task['algo']}-s{seed}"
     pretrain = []
     if task["algo"].endswith(BC_SUFFIX):  # the oracle's plan of the training scenario (cached by the reference task)
         from agents.aosca import AOSCAPolicy
@@ -402,9 +407,12 @@ def _train_task(case: Case, task: Mapping[str, Any], out: Path) -> dict[str, Any
             return policy
 
         chosen, scores = candidates[0], {}
-        if validation and len(candidates) > 1:
+        # a fixed case: the training's own evaluation chose best_model.zip flying the rule alone; a set
+        # policy that plays its episodes otherwise chooses on the case's scenario its own way
+        judge = validation or ({case.name: case.base()} if is_set and label != SET_POLICY else {})
+        if judge and len(candidates) > 1:
             for path in candidates:
-                scores[path.name] = _score(load(path), validation)
+                scores[path.name] = _score(load(path), judge)
             chosen = max(candidates, key=lambda p: scores[p.name])
         selection[label] = {k: list(v) for k, v in scores.items()}
         policy = load(chosen)
@@ -437,11 +445,11 @@ def make_tasks(cfg: BenchmarkConfig) -> list[dict[str, Any]]:
     for case in cfg.suite_cases():
         tasks.append({"kind": "reference", "case": case.to_dict(), "search": cfg.search})
     runs: list[tuple[str, dict[str, Any]]] = []
-    set_labels = [p for p in cfg.policies if p in SET_POLICIES]
+    set_labels = [p for p in SET_POLICIES if p in cfg.policies]  # one order: the same task whatever --policies says
     for p in cfg.policies:
         if p not in SET_POLICIES:
             runs.append((p, {}))
-        elif p == set_labels[0]:  # one training for all the set policies, at the place of the first
+        elif p == next(q for q in cfg.policies if q in SET_POLICIES):  # one training for them, at the first's place
             runs.append((SET_POLICY, {"labels": set_labels}))
     for case in cfg.suite_cases():
         for algo, extra in runs:
@@ -452,6 +460,11 @@ def make_tasks(cfg: BenchmarkConfig) -> list[dict[str, Any]]:
                     "hyperparameters": dict(cfg.hyperparameters), "search": cfg.search, **extra,
                 })  # fmt: skip
     return tasks
+
+
+def _task_name(task: Mapping[str, Any]) -> str:
+    """What a task runs, for messages: ``reference``, the algorithm, or the set policies it trains for."""
+    return ",".join(task["labels"]) if "labels" in task else task.get("algo", "reference")
 
 
 def _worker(data: Mapping[str, Any], key: str, code: str) -> dict[str, Any]:
@@ -503,7 +516,7 @@ def run_benchmark(
             i = index[key]
             bar.update(1)
             if "error" in record:
-                errors.append(f"{tasks[i]['case']['name']} {tasks[i].get('algo', 'reference')} "
+                errors.append(f"{tasks[i]['case']['name']} {_task_name(tasks[i])} "
                               f"seed {tasks[i].get('seed', '-')}: {record['error']}")  # fmt: skip
                 continue
             for name, plan in record.pop("plans").items():
@@ -511,7 +524,7 @@ def run_benchmark(
             write_json_atomic(out / "tasks" / f"{keys[i]}.json", record)
             records[i] = record
             t = tasks[i]
-            bar.set_postfix_str(f"{t['case']['name']} {t.get('algo', 'reference')}", refresh=False)
+            bar.set_postfix_str(f"{t['case']['name']} {_task_name(t)}", refresh=False)
     finally:
         bar.close()
     summary, runs = aggregate([records[i] for i in sorted(records)])

@@ -57,7 +57,8 @@ def register(sub: argparse._SubParsersAction) -> None:
         "rule portfolio per mission; set+fallback: and each rule with the prior alone too; the set policies "
         "share one training per seed)",
     )
-    p.add_argument("--seeds", type=int, default=5, help="training seeds per case and policy")
+    p.add_argument("--seeds", type=int, default=5,
+                   help="training seeds per case and policy (the set policies share one run per seed)")  # fmt: skip
     p.add_argument("--timesteps", type=int, default=150_000, help="env steps per training run")
     p.add_argument("--max-minutes", type=float, default=0.0, help="wall-time cap per training run (0: none)")
     p.add_argument("--n-envs", type=int, default=8, help="parallel envs per training run")

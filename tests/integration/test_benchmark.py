@@ -177,14 +177,32 @@ def test_the_set_policy_trains_on_random_missions_and_is_tested_on_every_case(ti
     labels = ("set", "set+portfolio", "set+fallback")
     cfg = B.BenchmarkConfig(suite=tiny_suite, policies=labels, seeds=1, timesteps=128, n_envs=2, search="none")
     assert [t.get("labels") for t in B.make_tasks(cfg) if t["kind"] == "train"] == [list(labels)] * 3
+    again = B.BenchmarkConfig(**{**cfg.__dict__, "policies": ("set+fallback", "set", "set+portfolio")})
+    assert B.make_tasks(again) == B.make_tasks(cfg)  # one task whatever the order of --policies
     out = tmp_path / "bench"
+    scored = []  # each selection's policy options and scenarios
+    real_score = B._score
+
+    def score(policy, scenarios):
+        kw = policy.env_kwargs
+        scored.append((policy.name, bool(kw["prior_portfolio"]), kw["prior_fallback"], sorted(scenarios)))
+        return real_score(policy, scenarios)
+
+    monkeypatch.setattr(B, "_score", score)
     summary, runs = B.run_benchmark(cfg, out, progress=False)
     rows = [r for r in runs if r["policy"] == "set"]
     assert {r["case"] for r in rows} == {"tiny", "tiny-rand", "tiny-missions"} and len(rows) == 4  # 1 + 2 + 1
+    # each label selects with its own episodes: on the validation scenarios, or on a fixed case's own
+    # scenario where it plays otherwise than the training's evaluations (set: best_model.zip as kept)
+    own = {"set": (False, False), "set+portfolio": (True, False), "set+fallback": (True, True)}
+    assert all(own[name] == (pf, fb) for name, pf, fb, _ in scored)
+    for case, where in (("tiny", ["tiny"]), ("tiny-rand", ["layout-200"]), ("tiny-missions", ["mission-1000100"])):
+        want = [n for n in labels if case != "tiny" or n != "set"]
+        assert sorted(n for n, *_, s in scored if s == where) == sorted(want * 2)  # both candidates each
     # one training per case and seed serves the three; each label plays the model's episodes its own way
     from agents.registry import load_learned
 
-    assert sorted(p.name for p in (out / "runs" / "tiny").iterdir()) == ["set-s0"]
+    assert sorted(p.name for p in (out / "runs" / "tiny").iterdir()) == ["set_set+portfolio_set+fallback-s0"]
     by = {(r["case"], r["scenario"], r["policy"]): r for r in runs if r["policy"] in labels}
     assert set(by) == {(r["case"], r["scenario"], p) for r in rows for p in labels}
     for r in rows:
@@ -203,7 +221,7 @@ def test_the_set_policy_trains_on_random_missions_and_is_tested_on_every_case(ti
         rates = [model.run_episode(sc, 0, B.SET_EPISODES[label])[0].evaluate().sum_rate for label in labels]
         assert rates[2] >= rates[1] * (1 - 1e-12) and rates[1] >= rates[0] * (1 - 1e-12)
     for case in ("tiny", "tiny-rand", "tiny-missions"):
-        saved = json.loads((out / "runs" / case / "set-s0" / "config.json").read_text())
+        saved = json.loads((out / "runs" / case / "set_set+portfolio_set+fallback-s0" / "config.json").read_text())
         assert saved["arch"] == "set" and saved["env_kwargs"]["prior"] == "ascent"
         assert saved["env_kwargs"]["randomize"]["k"] == [2, 3, 4] and saved["env_kwargs"]["prior_portfolio"] == []
     # the missions are the set sampler's: those of bench.set_heldout and bench.set_oracles
