@@ -308,7 +308,9 @@ def make_policy(cfg: TrainConfig, model: Any, scenario: Scenario):
         if cfg.arch == "set":
             from agents.set_policy import SetPolicy
 
-            # the run's options at construction: its prior's recorded rule (and portfolio) are flown
+            # the run's options at construction: its prior's recorded rule (and portfolio) are flown;
+            # not the fallback, which would floor the run's evaluations at the prior's episodes
+            kw.pop("prior_fallback", None)
             policy = SetPolicy(model.policy.mlp_extractor.net, name="set", env_kwargs=kw)
     elif cfg.algo == "ippo":
         from agents.ippo import SharedPolicy
@@ -522,6 +524,13 @@ def _check_resume(cfg: TrainConfig, out: Path) -> Path:
     # the run's own cloning decides the fine-tuning hyperparameters: the continuation need not repeat --pretrain
     cfg.set_hyperparameters(pretrained=starts_trained(saved.get("pretrain"), saved.get("env_kwargs")))
     absent = {"lagrangian": {}, "arch": "mlp"}  # runs saved before these options existed
+    if saved.get("arch") == "set" and isinstance(saved.get("env_kwargs"), dict):
+        from agents.set_policy import check_set_env_options
+
+        try:  # normalized as cfg's are: a run saved before an option existed has its default
+            saved["env_kwargs"] = check_set_env_options(saved["env_kwargs"])
+        except InputError as exc:
+            raise InputError(f"--resume: the run's config.json: {exc}") from None
     for key in ("scenario", "algo", "hyperparameters", "env_kwargs", "n_envs", "lagrangian", "arch"):
         if saved.get(key, absent.get(key)) != asdict(cfg)[key]:
             raise InputError(f"--resume: {key} differs from the run's config.json; use another --out")
@@ -723,8 +732,9 @@ def env_options_help() -> str:
                  "true: agents.set_policy.PORTFOLIO) and keep the best episode; training steps fly the rule "
                  "alone; recorded as the list of variants ([]: none)"))  # fmt: skip
     rows.append(("prior_fallback=false", "--arch set with prior=ascent: the trained policy's episodes also fly "
-                 "each of their rules with the prior alone (the residual off) and keep the best episode, so they "
-                 "never score below the prior on the policy's own simulator"))  # fmt: skip
+                 "each of their rules with the prior alone (the residual off) and keep the best episode (they "
+                 "never rank below the prior's on the policy's own simulator); not the run's evaluations, which "
+                 "would be floored at the prior"))  # fmt: skip
     width = max(len(r[0]) for r in rows)
     return "env options (--env-opt KEY=VALUE, JSON values) and their defaults in a run:\n" + "\n".join(
         f"  {key:<{width}s}  {note}".rstrip() for key, note in rows

@@ -79,6 +79,22 @@ def test_resume_continues_a_set_run(run):
     assert main([*words, "--timesteps", "256", "--resume"])["timesteps"] == 256
 
 
+def test_a_prior_run_saved_before_prior_fallback_existed_still_resumes(tmp_path):
+    from train.main import main
+
+    out = tmp_path / "old"
+    words = [*SMALL, *TINY, *RAND, "--arch", "set", "--env-opt", "prior=ascent", "--eval-every", "0",
+             "--checkpoint-every", "128", "--out", str(out)]  # fmt: skip
+    assert main([*words, "--timesteps", "128"])["timesteps"] == 128
+    cfg = json.loads((out / "config.json").read_text())
+    assert cfg["env_kwargs"].pop("prior_fallback") is False  # as a run of the fifth session recorded it
+    (out / "config.json").write_text(json.dumps(cfg))
+    assert main([*words, "--timesteps", "256", "--resume"])["timesteps"] == 256
+    cfg["env_kwargs"]["prior_fallback"] = "yes"  # a bad value in the saved config: named, no traceback
+    (out / "config.json").write_text(json.dumps(cfg))
+    assert coisac(["train", *words, "--timesteps", "384", "--resume"]) == 2
+
+
 def test_compare_runs_a_set_model_and_refuses_tampered_weights(run, tmp_path, capsys):
     folder, out, _, _ = run
     code = coisac(["compare", *SMALL, "--policies", f"set={out / 'model.zip'},greedy", "--episodes", "1",
