@@ -714,7 +714,9 @@ class SetPolicy:
         # a run's recorded rule; runs saved before it was recorded fly PRIOR_RULE
         self.rule = check_prior_rule(self.env_kwargs.get("prior_rule"))
         portfolio_rules(self.rule, self.env_kwargs.get("prior_portfolio"))  # checked now, not at the first episode
-        check_prior_fallback(self.env_kwargs.get("prior_fallback"))
+        if check_prior_fallback(self.env_kwargs.get("prior_fallback")) and self.env_kwargs.get("prior") != "ascent":
+            raise InputError(f"prior_fallback: only with prior=ascent, got true with "
+                             f"prior={self.env_kwargs.get('prior', 'none')}")  # fmt: skip
 
     def actions(
         self, sim: Simulator, rule: AscentRule | None = None, residual: bool = True
@@ -752,8 +754,9 @@ class SetPolicy:
 
         With the option ``prior_fallback`` each rule is also played with the prior alone (the
         residual off), after all the residual's episodes (so a tie goes to the residual): the
-        policy never returns an episode its own simulator scores below its prior's. A network
-        whose outputs are all zero (an untrained residual) plays nothing twice.
+        policy never returns an episode that ranks below its prior's on its own simulator. A
+        network whose outputs are all zero (an untrained residual) plays nothing twice. Each
+        outcome records its ``rule_index`` (into the run's rule and its variants) and ``residual``.
 
         ``env_kwargs`` may set ``prior_rule``, ``prior_portfolio`` and ``prior_fallback`` for this
         episode, not ``prior``: the network is a residual over the prior it was trained with.
@@ -786,12 +789,13 @@ class SetPolicy:
         t, c = time.perf_counter(), time.thread_time()
         mi_min = scenario.mi_min_bits if kw.get("mi_min_bits") is None else float(kw["mi_min_bits"])
         played = []
-        for rule, residual in arms:
+        for i, (rule, residual) in enumerate(arms):
             plan, _, cpu = self._play(scenario, kw, rule, residual)
             done = plan.extra["episode"]  # the simulator's totals: the physics' numbers, slot by slot
             rate, mi = float(done["sum_rate"]), float(done["radar_mi"])
             met = budget_met(mi, mi_min) and math.isfinite(rate)
-            outcome = {"rule": rule_options(rule), "residual": residual, "sum_rate": rate, "budget_met": bool(met)}
+            outcome = {"rule": rule_options(rule), "rule_index": i % len(rules), "residual": residual,
+                       "sum_rate": rate, "budget_met": bool(met)}  # fmt: skip
             played.append([plan, cpu, outcome])
 
         # budget met first, then the highest rate (the earlier rule on ties); the first without a

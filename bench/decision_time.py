@@ -63,6 +63,7 @@ def measure(model: str | None, count: int) -> dict[int, dict[str, list[float]]]:
 
     rule = getattr(agents.set_policy, "PRIOR_RULE", AscentRule())  # (an older tree: the default)
     portfolio = hasattr(agents.set_policy, "PORTFOLIO")  # (an older tree: none)
+    fallback = hasattr(agents.set_policy, "check_prior_fallback")  # (off: a run may have recorded it)
 
     torch.set_num_threads(1)
     if model is None:
@@ -83,10 +84,11 @@ def measure(model: str | None, count: int) -> dict[int, dict[str, list[float]]]:
             t = time.thread_time()
             ascent_trajectory(sc, rule)
             rows["rule"].append(1e3 * (time.thread_time() - t) / (sc.num_slots - 1))
-            policy.run_episode(sc, 0, {"prior_portfolio": False} if portfolio else None)  # its rule alone
+            alone = {"prior_portfolio": False, "prior_fallback": False} if fallback else {"prior_portfolio": False}
+            policy.run_episode(sc, 0, alone if portfolio else None)  # its rule alone
             rows["set+prior"].append(1e3 * policy.last_cpu_s / sc.num_slots)
             if portfolio and policy.env_kwargs.get("prior") == "ascent":
-                policy.run_episode(sc, 0, {"prior_portfolio": True})
+                policy.run_episode(sc, 0, {"prior_portfolio": True, **({"prior_fallback": False} if fallback else {})})
                 rows["portfolio"].append(1e3 * policy.last_cpu_s / sc.num_slots)
         if not rows["portfolio"]:
             del rows["portfolio"]

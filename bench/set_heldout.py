@@ -106,18 +106,20 @@ def heldout_rows(model_path: str | Path, count: int, oracles: str | Path | Seque
             "budget_met": budget_met(ev.radar_mi, sc.mi_min_bits),
             "violations": [v.constraint for v in ev.violations], "decision_ms_per_slot": 1e3 * spent / sc.num_slots,
             "decision_cpu_ms_per_slot": 1e3 * c / sc.num_slots, "flown_cpu_ms_per_slot": 1e3 * flown / sc.num_slots,
-            "portfolio_flown": plan.extra.get("portfolio", {}).get("flown"),
-            "residual_flown": _residual_flown(plan),
+            "portfolio_flown": _flown(plan, "rule_index"), "residual_flown": _flown(plan, "residual"),
             "oracle": ref, "oracle_dir": src, "oracle_share": ev.sum_rate / ref, "greedy": greedy,
             "greedy_share": ev.sum_rate / greedy, "ascent": ascent,
         })  # fmt: skip
     return rows
 
 
-def _residual_flown(plan) -> bool:
-    """Whether the flown episode had the network on (false: the prior alone, ``--fallback``)."""
+def _flown(plan, key: str):
+    """Of the flown episode: ``rule_index``, its rule's index in the portfolio (None: no
+    portfolio), or ``residual``, whether the network was on (false: the prior alone, ``--fallback``)."""
     arms = plan.extra.get("portfolio")
-    return True if arms is None else bool(arms["rules"][arms["flown"]]["residual"])
+    if arms is None:
+        return None if key == "rule_index" else True
+    return arms["rules"][arms["flown"]][key]
 
 
 def markdown(rows: Sequence[dict]) -> str:

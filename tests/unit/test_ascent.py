@@ -465,11 +465,64 @@ def test_a_fallback_also_flies_each_rule_with_the_prior_alone_and_keeps_the_best
         SetPolicy(net, env_kwargs={"prior": "ascent", "prior_fallback": "yes"})
 
 
+def test_a_fallback_tie_goes_to_the_residual_and_each_outcome_names_its_rule(monkeypatch):
+    sc = SAMPLER.draw_seeded(7)
+    net = SetNet(residual=True)
+    with torch.no_grad():
+        net.head_v.weight.normal_(0, 0.05)
+    policy = SetPolicy(net, env_kwargs={"mi_shield": True, "prior": "ascent", "prior_portfolio": [{"slack": 2.0}],
+                                        "prior_fallback": True})  # fmt: skip
+    real = SetPolicy._play
+    rates = iter([900.0, 1000.0, 1000.0, 1000.0])  # rule 1 with the residual ties the prior alone under both rules
+
+    def play(self, scenario, kw, rule, residual=True):
+        plan, spent, cpu = real(self, scenario, kw, rule, residual)
+        plan.extra["episode"]["sum_rate"] = next(rates)
+        return plan, spent, cpu
+
+    monkeypatch.setattr(SetPolicy, "_play", play)
+    plan, _ = policy.run_episode(sc)
+    record = plan.extra["portfolio"]
+    assert record["flown"] == 1 and record["rules"][1]["residual"]
+    assert [r["rule_index"] for r in record["rules"]] == [0, 1, 0, 1]
+    assert [r["rule"]["slack"] for r in record["rules"]] == [1.0, 2.0, 1.0, 2.0]
+    with pytest.raises(InputError, match="prior_fallback: only with prior=ascent"):  # at construction
+        SetPolicy(net, env_kwargs={"mi_shield": True, "prior_fallback": True})
+
+
+def test_first_guesses_are_the_numpy_formula_bit_for_bit():
+    from coisac_env._ascent_kernels import first_guesses
+
+    rng = np.random.default_rng(3)
+    for trial in range(300):
+        k = int(rng.integers(1, 6))
+        scale = 10.0 ** rng.uniform(-2, 3)
+        pos, tgt, end = (rng.normal(0, scale, (k, 2)) for _ in range(3))
+        if trial % 10 == 0:
+            tgt[0] = pos[0]  # already there
+        step = float(rng.uniform(0.1, 2) * scale)
+        reach = float(rng.uniform(0, 3) * scale)
+        straight, nxt = np.empty((k, 2)), np.empty((k, 2))
+        first_guesses(pos, tgt, end, step, reach, straight, nxt)
+
+        def toward(q, target, step=step):
+            gap = target - q
+            dist = np.sqrt(np.einsum("kx,kx->k", gap, gap))
+            return q + gap * (np.minimum(dist, step) / np.maximum(dist, 1e-300))[:, None]
+
+        want_straight, want = toward(pos, end), toward(pos, tgt)
+        gap = want - end
+        far = np.einsum("kx,kx->k", gap, gap) > (reach * (1 + 1e-12)) ** 2
+        want[far] = want_straight[far]
+        np.testing.assert_array_equal(straight, want_straight)
+        np.testing.assert_array_equal(nxt, want)
+
+
 def test_training_evaluations_fly_the_runs_recorded_rule():
     from train.main import TrainConfig, make_policy
 
     opts = check_set_env_options({"prior": "ascent", "prior_rule": {"slack": 0.0, "spare": "end"},
-                                  "prior_portfolio": True})  # fmt: skip
+                                  "prior_portfolio": True, "prior_fallback": True})  # fmt: skip
     cfg = TrainConfig(scenario=BASE.to_dict(), algo="ppo", arch="set", env_kwargs=opts)
 
     class Model:  # what make_policy reads of an SB3 model
@@ -480,6 +533,7 @@ def test_training_evaluations_fly_the_runs_recorded_rule():
     policy = make_policy(cfg, Model(), BASE)
     assert policy.rule == replace(PRIOR_RULE, slack=0.0, spare="end")
     assert len(policy.env_kwargs["prior_portfolio"]) == 7
+    assert "prior_fallback" not in policy.env_kwargs  # the run's evaluations are not floored at the prior
 
 
 def test_set_vec_env_adds_the_prior_to_the_actions():
