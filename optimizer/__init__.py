@@ -177,6 +177,7 @@ def _solve_for_budget(scenario, cfg, search, ao, tr, progress, init_plan, search
     Swerling target the budget that makes the expected MI meet it; with ``confidence`` p the
     budget whose plan meets the target in a share >= p of :data:`CHANCE_DRAWS` draws of
     ``scenario.channel`` (seed :data:`CHANCE_SEED`). See :func:`solve`."""
+    import math
     import time
     from dataclasses import asdict
 
@@ -184,7 +185,7 @@ def _solve_for_budget(scenario, cfg, search, ao, tr, progress, init_plan, search
 
     from coisac_env.physics.channels import tgpp_uma_av
     from coisac_env.physics.channels.expected import expected_radar_mi, has_mean_factors
-    from coisac_env.physics.constraints import REL_TOL, budget_met
+    from coisac_env.physics.constraints import budget_met
     from coisac_env.physics.stochastic import evaluate_draws
 
     t0 = time.perf_counter()
@@ -217,8 +218,8 @@ def _solve_for_budget(scenario, cfg, search, ao, tr, progress, init_plan, search
             if draws.budget_met_probability >= confidence or not quantile > 0:
                 break
             planned *= target / quantile * (1 + BUDGET_STEP_SLACK)
-        elif expected and rec["expected_radar_mi"] < target * (1 - REL_TOL):
-            planned *= target / rec["expected_radar_mi"] * (1 + BUDGET_STEP_SLACK)
+        elif expected and math.isfinite(got := rec["expected_radar_mi"]) and not budget_met(got, target):
+            planned *= target / got * (1 + BUDGET_STEP_SLACK)  # (a NaN or infinite MI: no step to take)
         else:
             break
         start = p

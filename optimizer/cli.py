@@ -124,16 +124,6 @@ def cmd_optimize(args: argparse.Namespace) -> int:
     if bound_line:
         print(bound_line)
     if res.search:
-
-        def _returned(r):
-            if r.start != "search":
-                return "AO-SCA alone"
-            won, names = r.search.get("won"), r.search.get("search_names", [])
-            which = ""
-            if won is not None and won < len(names):
-                which = " (the full stages)" if names[won] == "full" else f" ({names[won]} starts)"
-            return "AO-SCA from the search plan" + which
-
         stages = ", ".join(
             f"{st.get('start', '')}:{st['stage']} {st['sum_rate']:.2f}".lstrip(":")
             for st in res.search["stages"]
@@ -142,7 +132,7 @@ def cmd_optimize(args: argparse.Namespace) -> int:
         ao = res.search["ao_sum_rate"]
         print(f"  AO-SCA alone {'infeasible' if ao is None else f'{ao:.2f}'} ({res.search['ao_time_s']:.1f} s); "
               f"search {res.search['level']} ({res.search['time_s']:.1f} s): {stages}; "
-              f"returned: {_returned(res)}")  # fmt: skip
+              f"returned: {returned_text(res.start, res.search)}")  # fmt: skip
     if len(res.starts) > 1:
         each = ", ".join(
             f"{s['name']} {s['objective']:.2f}" if s["objective"] is not None else f"{s['name']} {s['status']}"
@@ -150,6 +140,19 @@ def cmd_optimize(args: argparse.Namespace) -> int:
         )
         print(f"  best of {len(res.starts)} starts: {res.start} ({each})")
     return 0
+
+
+def returned_text(start: str, search: dict) -> str:
+    """What ``coisac optimize`` returned, for its summary line: AO-SCA's own plan (``start`` is
+    not ``"search"``), or AO-SCA from the plan of the search that won (``search["won"]``, an
+    index into ``search["search_names"]``: a start set, or ``"full"``)."""
+    if start != "search":
+        return "AO-SCA alone"
+    won, names = search.get("won"), search.get("search_names", [])
+    which = ""
+    if won is not None and won < len(names):
+        which = " (the full stages)" if names[won] == "full" else f" ({names[won]} starts)"
+    return "AO-SCA from the search plan" + which
 
 
 def cmd_schemes(args) -> int:

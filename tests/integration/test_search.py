@@ -206,9 +206,10 @@ def test_cli_optimize_search_and_certified_gap(tmp_path, capsys):
     assert main(base) == 0
     text = capsys.readouterr().out
     assert "search fast" in text and "certified within" in text
-    returned = text.split("returned: ")[1].splitlines()[0]  # AO-SCA's own plan, or which search's won
-    assert returned in ("AO-SCA alone", "AO-SCA from the search plan (own starts)",
-                        "AO-SCA from the search plan (ascent starts)"), returned  # fmt: skip
+    returned = text.split("returned: ")[1].splitlines()[0]  # AO-SCA's own plan, or which search won
+    start = json.loads(out.read_text())["optimizer"]["start"]
+    assert returned == "AO-SCA alone" if start != "search" else returned in (
+        "AO-SCA from the search plan (own starts)", "AO-SCA from the search plan (ascent starts)")  # fmt: skip
     info = json.loads(out.read_text())["optimizer"]
     assert info["search"] == "fast" and 0 <= info["certified_gap"] < 1
     assert info["upper_bound"] >= json.loads(out.read_text())["metrics"]["sum_rate"]
@@ -216,6 +217,19 @@ def test_cli_optimize_search_and_certified_gap(tmp_path, capsys):
     text = capsys.readouterr().out
     assert "search fast" not in text and "certified" not in text
     assert main([*base, "--search", "deep"]) == 2
+
+
+def test_the_summary_names_the_search_that_won():
+    from optimizer.cli import returned_text
+
+    fast = {"search_names": ["own", "ascent"], "won": 1}
+    assert returned_text("search", fast) == "AO-SCA from the search plan (ascent starts)"
+    assert returned_text("search", {**fast, "won": 0}) == "AO-SCA from the search plan (own starts)"
+    assert returned_text("search", {"search_names": ["own", "ascent", "full"], "won": 2}) == (
+        "AO-SCA from the search plan (the full stages)"
+    )
+    assert returned_text("uniform", fast) == "AO-SCA alone"
+    assert returned_text("search", {"search_names": ["own"], "won": 3}) == "AO-SCA from the search plan"
 
 
 def test_search_in_a_process_gives_the_same_plan(small, monkeypatch):
