@@ -97,7 +97,8 @@ DRAWS = ("layouts", "missions")
 
 SUMMARY_FIELDS = (
     "case", "policy", "seeds", "scenarios", "sum_rate", "sum_rate_ci95", "oracle_share", "oracle_share_ci95",
-    "bound_share", "bound_share_ci95", "budget_met_share", "violations", "decision_ms_per_slot", "train_wall_s",
+    "oracle_share_min", "bound_share", "bound_share_ci95", "budget_met_share", "violations", "decision_ms_per_slot",
+    "train_wall_s",
 )  # fmt: skip
 RUN_FIELDS = (
     "case", "policy", "seed", "scenario", "sum_rate", "radar_mi", "mi_min", "budget_met", "violations", "feasible",
@@ -606,6 +607,7 @@ def aggregate(records: Sequence[Mapping[str, Any]]) -> tuple[list[dict[str, Any]
             "sum_rate": _mean(per_seed["sum_rate"]), "sum_rate_ci95": confidence_interval(per_seed["sum_rate"]),
             "oracle_share": _mean(per_seed["oracle_share"]),
             "oracle_share_ci95": confidence_interval(per_seed["oracle_share"]),
+            "oracle_share_min": _least(r["oracle_share"] for r in every),  # the worst episode, any seed
             "bound_share": _mean(per_seed["bound_share"]),
             "bound_share_ci95": confidence_interval(per_seed["bound_share"]),
             "budget_met_share": _mean(float(r["budget_met"]) for r in every),
@@ -616,6 +618,12 @@ def aggregate(records: Sequence[Mapping[str, Any]]) -> tuple[list[dict[str, Any]
     return summary, runs
 
 
+def _least(values: Iterable[Any]) -> float | None:
+    """The smallest value (a None or non-finite one, an episode without a number, counts as None)."""
+    vals = [None if v is None or not math.isfinite(float(v)) else float(v) for v in values]
+    return None if not vals or None in vals else min(vals)
+
+
 def _pct(value: float | None, ci: float | None) -> str:
     if value is None:
         return "-"
@@ -623,13 +631,14 @@ def _pct(value: float | None, ci: float | None) -> str:
 
 
 def format_table(summary: Sequence[Mapping[str, Any]]) -> str:
-    """A markdown table of the summary rows (shares in %, +- the 95 % interval)."""
+    """A markdown table of the summary rows (shares in %, +- the 95 % interval; ``lowest``: the
+    worst episode's share of its scenario's oracle, over every seed and test scenario)."""
     width = max([len(str(r["policy"])) for r in summary] + [6])
     cw = max([len(str(r["case"])) for r in summary] + [4])
     lines = [
-        f"| {'case':{cw}s} | {'policy':{width}s} | seeds | sum rate | of oracle | of bound | budget met | violations "
-        "| ms/slot |",
-        f"|{'-' * (cw + 2)}|{'-' * (width + 2)}|---|---|---|---|---|---|---|",
+        f"| {'case':{cw}s} | {'policy':{width}s} | seeds | sum rate | of oracle | lowest | of bound | budget met "
+        "| violations | ms/slot |",
+        f"|{'-' * (cw + 2)}|{'-' * (width + 2)}|---|---|---|---|---|---|---|---|",
     ]
     for r in summary:
         rate = "-" if r["sum_rate"] is None else f"{r['sum_rate']:.1f}"
@@ -637,14 +646,16 @@ def format_table(summary: Sequence[Mapping[str, Any]]) -> str:
             rate += f" +- {r['sum_rate_ci95']:.1f}"
         lines.append(
             f"| {r['case']:{cw}s} | {r['policy']:{width}s} | {r['seeds'] or '-'} | {rate} | "
-            f"{_pct(r['oracle_share'], r['oracle_share_ci95'])} | {_pct(r['bound_share'], r['bound_share_ci95'])} | "
+            f"{_pct(r['oracle_share'], r['oracle_share_ci95'])} | {_pct(r['oracle_share_min'], None)} | "
+            f"{_pct(r['bound_share'], r['bound_share_ci95'])} | "
             f"{_pct(r['budget_met_share'], None)} | {r['violations']:.2f} | {r['decision_ms_per_slot']:.3g} |"
         )
     return "\n".join(lines)
 
 
 def write_results(out: Path, cfg: BenchmarkConfig, summary: Sequence[Mapping], runs: Sequence[Mapping]) -> None:
-    """``summary.csv``, ``runs.csv``, ``benchmark.json``, ``benchmark.md`` and ``benchmark.png``."""
+    """``summary.csv``, ``runs.csv``, ``benchmark.json``, ``benchmark.md``, ``benchmark.png`` and, for
+    cases with several test scenarios, ``benchmark_scenarios.png``."""
     from eval.compare import csv_text
 
     write_text_atomic(out / "summary.csv", csv_text(summary, SUMMARY_FIELDS))
@@ -656,6 +667,48 @@ def write_results(out: Path, cfg: BenchmarkConfig, summary: Sequence[Mapping], r
     write_json_atomic(out / "benchmark.json", {"config": config, "summary": list(summary), "runs": list(runs)})
     write_text_atomic(out / "benchmark.md", format_table(summary) + "\n")
     _figure(out / "benchmark.png", summary)
+    _scenario_figure(out / "benchmark_scenarios.png", runs)
+
+
+def _scenario_figure(path: Path, runs: Sequence[Mapping[str, Any]]) -> None:
+    """Share of the oracle per test scenario (x) and policy, one panel per case with several
+    scenarios: the mean over seeds, the bar from the lowest to the highest seed; none without
+    such a case."""
+    by: dict[str, dict[str, dict[str, list[float]]]] = {}
+    for r in runs:
+        if r["policy"] != "aosca" and r["oracle_share"] is not None:
+            by.setdefault(r["case"], {}).setdefault(r["policy"], {}).setdefault(r["scenario"], []).append(
+                100 * r["oracle_share"]
+            )
+    cases = [c for c, pols in by.items() if len({s for p in pols.values() for s in p}) > 1]
+    if not cases:
+        return
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from coisac_env.figures import save_figure
+
+    fig, axes = plt.subplots(len(cases), 1, figsize=(10, 3.4 * len(cases)), squeeze=False)
+    for ax, case in zip(axes[:, 0], cases, strict=True):
+        policies = by[case]
+        scenarios = list(dict.fromkeys(s for p in policies.values() for s in p))
+        x = np.arange(len(scenarios))
+        for j, (policy, shares) in enumerate(policies.items()):
+            off = (j - (len(policies) - 1) / 2) * 0.8 / len(policies)
+            got = [shares.get(s, [np.nan]) for s in scenarios]
+            mid = np.array([np.mean(v) for v in got])
+            lo, hi = mid - np.array([min(v) for v in got]), np.array([max(v) for v in got]) - mid
+            ax.errorbar(x + off, mid, yerr=[lo, hi], fmt="o", ms=3, capsize=2, label=policy)
+        ax.axhline(100, color="k", lw=1, ls="--")
+        ax.set_xticks(x, [s.split("-")[-1] for s in scenarios], rotation=60, fontsize=7)
+        ax.set_ylabel("% of the oracle's plan")
+        ax.set_title(f"{case}: each test scenario (mean over seeds, bars: lowest to highest seed)", fontsize=9)
+        ax.grid(axis="y", alpha=0.3)
+        ax.legend(fontsize=7, ncol=4, loc="lower left")
+    fig.tight_layout()
+    save_figure(fig, path)
 
 
 def _figure(path: Path, summary: Sequence[Mapping[str, Any]]) -> None:

@@ -77,7 +77,14 @@ def test_tiny_benchmark_numbers_come_from_the_plans(tiny_suite, tmp_path, monkey
     cfg = B.BenchmarkConfig(suite=tiny_suite, policies=("ppo",), seeds=2, timesteps=256, n_envs=2, search="none")
     out = tmp_path / "bench"
     summary, runs = B.run_benchmark(cfg, out, progress=False)
-    for name in ("summary.csv", "runs.csv", "benchmark.json", "benchmark.md", "benchmark.png"):
+    for name in (
+        "summary.csv",
+        "runs.csv",
+        "benchmark.json",
+        "benchmark.md",
+        "benchmark.png",
+        "benchmark_scenarios.png",
+    ):
         assert (out / name).is_file()
     env = json.loads((out / "benchmark.json").read_text())["config"]["environment"]
     assert env["packages"]["numpy"] == np.__version__ and env["packages"]["clarabel"]
@@ -97,6 +104,9 @@ def test_tiny_benchmark_numbers_come_from_the_plans(tiny_suite, tmp_path, monkey
     assert got["oracle_share"] == pytest.approx(np.mean(per_seed), rel=1e-12)
     half = 12.706205 * np.std(per_seed, ddof=1) / math.sqrt(2)
     assert got["oracle_share_ci95"] == pytest.approx(half, rel=1e-6)
+    assert got["oracle_share_min"] == min(r["oracle_share"] for r in rand)  # the worst episode of any seed
+    assert rows["tiny", "aosca"]["oracle_share_min"] == pytest.approx(1.0)
+    assert B._least([0.9, None, 1.0]) is None and B._least([0.9, 0.8]) == 0.8  # an episode without a number: none
     assert rows["tiny", "aosca"]["oracle_share"] == pytest.approx(1.0) and rows["tiny", "aosca"]["seeds"] == 0
     # selection on the validation layout only (test layouts never scored before the choice)
     task = next(json.loads(p.read_text()) for p in (out / "tasks").glob("*.json")
