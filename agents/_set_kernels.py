@@ -156,3 +156,36 @@ def set_actor(uav, bs, glob, d_unit, params, hidden, vel, delta):
                 s += z[i, c] * wd[0, c]
             votes += s
         delta[e] = votes / k_
+
+
+@njit(cache=True)
+def set_inputs(pos, end, slot, last_rate, bs, need, mi_min, last_delta, n_slots, step, rate_norm, uav, bs_out, glob):
+    """:func:`agents.set_policy.set_features` of a simulator's state, into uav (E, K, 6), bs_out
+    (E, M, 2) and glob (E, 4) (float32): one compiled call instead of about twenty numpy ones,
+    the same float64 arithmetic, each value rounded to float32 once.
+
+    Args:
+        pos, end: (E, K, 2) positions and end points, m; slot: (E,) slots; last_rate: (E, K)
+            log2(1 + gamma) of the last slot; bs: (E, M, 2) m; need: (E,) the remaining MI
+            budget, bits; mi_min: the budget, bits; last_delta: (E,); step: V_max tau, m;
+            rate_norm: the rate feature's unit.
+    """
+    length = step * (n_slots - 1)
+    for e in range(pos.shape[0]):
+        left = float(n_slots - 1 - slot[e])
+        reach = left * step
+        for k in range(pos.shape[1]):
+            dx, dy = end[e, k, 0] - pos[e, k, 0], end[e, k, 1] - pos[e, k, 1]
+            used = math.sqrt(dx * dx + dy * dy) / max(reach, 1e-300) if reach > 0 else 0.0
+            uav[e, k, 0], uav[e, k, 1] = pos[e, k, 0] / length, pos[e, k, 1] / length
+            uav[e, k, 2], uav[e, k, 3] = end[e, k, 0] / length, end[e, k, 1] / length
+            uav[e, k, 4] = min(max(used, 0.0), 1.0)
+            uav[e, k, 5] = last_rate[e, k] / rate_norm
+        for m in range(bs.shape[1]):
+            bs_out[e, m, 0], bs_out[e, m, 1] = bs[e, m, 0] / length, bs[e, m, 1] / length
+        ttg = left / (n_slots - 1)
+        budget = need[e] / mi_min if mi_min > 0 else 0.0
+        glob[e, 0] = ttg
+        glob[e, 1] = min(max(budget, 0.0), 1.0)
+        glob[e, 2] = min(max(budget / max(ttg, 1.0 / (n_slots - 1)), 0.0), 5.0) / 5.0
+        glob[e, 3] = last_delta[e]

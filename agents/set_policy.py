@@ -48,7 +48,7 @@ from stable_baselines3.common.policies import ActorCriticPolicy
 from stable_baselines3.common.vec_env import VecEnv
 from torch import nn
 
-from agents._set_kernels import actor_weight_count, flat_weights, set_actor
+from agents._set_kernels import actor_weight_count, flat_weights, set_actor, set_inputs
 from coisac_env.ascent import AscentRule
 from coisac_env.errors import InputError
 from coisac_env.scenario import Scenario
@@ -287,22 +287,15 @@ def set_features(sim: Simulator) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         glob (E, 4): :data:`GLOBAL_FEATURES`. L = V_max tau (N - 1), metres. Positions are
         absolute here; the network only uses differences (translation invariant).
     """
-    sc = sim.scenario
-    n_slots = sim.num_slots
-    length = sc.max_step_m * (n_slots - 1)
-    left = (n_slots - 1 - sim.slot).astype(float)  # (E,)
-    reach = left * sc.max_step_m
-    dist = np.linalg.norm(sim.end - sim.pos, axis=-1)  # (E, K)
-    used = np.where(reach[:, None] > 0, dist / np.maximum(reach[:, None], 1e-300), 0.0)
-    uav = np.concatenate(
-        [sim.pos / length, sim.end / length, np.clip(used, 0, 1)[..., None], (sim.last_rate / RATE_NORM)[..., None]],
-        axis=-1,
-    )
-    ttg = left / (n_slots - 1)
-    budget = sim.mi_remaining() / sim.mi_min_bits if sim.mi_min_bits > 0 else np.zeros(sim.n_envs)
-    pace = np.clip(budget / np.maximum(ttg, 1.0 / (n_slots - 1)), 0.0, 5.0) / 5.0
-    glob = np.stack([ttg, np.clip(budget, 0, 1), pace, sim.last_delta], axis=-1)
-    return uav.astype(np.float32), (sim.bs / length).astype(np.float32), glob.astype(np.float32)
+    e, k, m = sim.n_envs, sim.scenario.num_uavs, sim.bs.shape[1]
+    uav, bs = np.empty((e, k, _UAV_RAW), np.float32), np.empty((e, m, 2), np.float32)
+    glob = np.empty((e, len(GLOBAL_FEATURES)), np.float32)
+    # one compiled call (agents._set_kernels.set_inputs): the numpy version's arithmetic, a tenth of its time
+    set_inputs(np.asarray(sim.pos, dtype=float), np.asarray(sim.end, dtype=float), np.asarray(sim.slot),
+               np.asarray(sim.last_rate, dtype=float), np.asarray(sim.bs, dtype=float), sim.mi_remaining(),
+               float(sim.mi_min_bits), np.asarray(sim.last_delta, dtype=float), int(sim.num_slots),
+               float(sim.scenario.max_step_m), float(RATE_NORM), uav, bs, glob)  # fmt: skip
+    return uav, bs, glob
 
 
 def _mlp(i: int, h: int, o: int) -> nn.Sequential:

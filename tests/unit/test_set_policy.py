@@ -128,6 +128,37 @@ def test_features_are_translation_invariant_and_normalized():
     np.testing.assert_allclose(glob, [1.0, 1.0, 0.2, 0.0], rtol=1e-6)  # full time and budget to go at reset
 
 
+def _numpy_features(sim):
+    """The features' formula as numpy (the reference of the compiled set_inputs)."""
+    sc, n_slots = sim.scenario, sim.num_slots
+    length = sc.max_step_m * (n_slots - 1)
+    left = (n_slots - 1 - sim.slot).astype(float)
+    reach = left * sc.max_step_m
+    dist = np.linalg.norm(sim.end - sim.pos, axis=-1)
+    used = np.where(reach[:, None] > 0, dist / np.maximum(reach[:, None], 1e-300), 0.0)
+    uav = np.concatenate([sim.pos / length, sim.end / length, np.clip(used, 0, 1)[..., None],
+                          (sim.last_rate / 20.0)[..., None]], axis=-1)  # fmt: skip
+    ttg = left / (n_slots - 1)
+    budget = sim.mi_remaining() / sim.mi_min_bits if sim.mi_min_bits > 0 else np.zeros(sim.n_envs)
+    pace = np.clip(budget / np.maximum(ttg, 1.0 / (n_slots - 1)), 0.0, 5.0) / 5.0
+    glob = np.stack([ttg, np.clip(budget, 0, 1), pace, sim.last_delta], axis=-1)
+    return uav.astype(np.float32), (sim.bs / length).astype(np.float32), glob.astype(np.float32)
+
+
+@pytest.mark.parametrize("k, m, mi", [(3, 2, None), (1, 4, None), (4, 3, 0.0), (2, 1, 250.0)])
+def test_compiled_features_equal_the_numpy_formula_bit_for_bit(k, m, mi):
+    sc = _scenario(k, m)
+    sim = Simulator(sc, n_envs=3, power="uniform", mi_shield=True, mi_min_bits=mi)
+    rng = np.random.default_rng(k + 10 * m)
+    for _ in range(sc.num_slots):  # every slot, to the last (no reach left) and past it
+        got, want = set_features(sim), _numpy_features(sim)
+        for a, b in zip(got, want, strict=True):
+            assert a.dtype == np.float32 and a.shape == b.shape
+            np.testing.assert_array_equal(a, b)
+        vel = rng.uniform(-1, 1, (3, k, 2)) * sc.v_max_mps
+        sim.step(vel, rng.uniform(0, 1, 3))
+
+
 def test_sampler_draws_valid_scenarios_of_the_requested_sizes():
     s = ScenarioSampler(BASE, k=(2, 4), m=(3,), mi_range=(50.0, 60.0), crossing=True)
     rng = np.random.default_rng(3)
