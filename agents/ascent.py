@@ -43,24 +43,49 @@ class AscentPolicy:
     better. On the 20 held-out random scenarios of the set policy the schedule is worth about 5
     points of the oracle over the env's latest-safe shield (docs/learning.md).
 
+    With ``portfolio`` (the ``ascent+portfolio`` heuristic) it plans the flight of ``rule`` and
+    of each variant of :data:`agents.set_policy.PORTFOLIO` of it, each as above, and keeps the
+    best: budget met first, then the sum rate, the earlier rule on ties; feasible before not.
+    On the 20 held-out random scenarios of the set policy: 95.3 % of the oracle, none below 90 %,
+    against 93.8 % for the rule alone (docs/learning.md, top section).
+
     Attributes:
         name: label in tables and plan files.
         power: the power model (``"optimized"`` or ``"uniform"``).
         rule: the ascent settings.
         schedule: ``"optimal"`` (re-allocated) or ``"constant"`` (greedy's smallest constant delta).
+        portfolio: also the portfolio's variants of ``rule``, the best plan kept.
     """
 
     name: str = "ascent"
     power: str = "optimized"
     rule: AscentRule = AscentRule()
     schedule: str = "optimal"
+    portfolio: bool = False
 
     def plan(self, scenario: Scenario) -> Plan:
-        from agents.heuristics import _plan
-
         if self.schedule not in ("optimal", "constant"):
             raise ValueError(f"schedule: expected 'optimal' or 'constant', got {self.schedule!r}")
-        flown = _plan(scenario, ascent_trajectory(scenario, self.rule), self.power, self.name)
+        if not self.portfolio:
+            return self._plan_rule(scenario, self.rule)
+        from agents.set_policy import portfolio_rules
+
+        plans = [self._plan_rule(scenario, rule) for rule in portfolio_rules(self.rule, True)]
+        evs = [p.evaluate() for p in plans]
+
+        def rank(i: int) -> tuple:  # feasible, then the budget met, then the rate (a NaN last), then the rule
+            ev = evs[i]
+            met = not any(v.constraint == "radar_mi" for v in ev.violations)
+            rate = ev.sum_rate if ev.sum_rate == ev.sum_rate else float("-inf")
+            return (not ev.feasible, not met, -rate, i)
+
+        return plans[min(range(len(plans)), key=rank)]
+
+    def _plan_rule(self, scenario: Scenario, rule: AscentRule) -> Plan:
+        """The plan of one rule's flight (see the class docstring)."""
+        from agents.heuristics import _plan
+
+        flown = _plan(scenario, ascent_trajectory(scenario, rule), self.power, self.name)
         if self.schedule == "constant" or self.power != "optimized":
             return flown
         from optimizer.reallocate import reallocate

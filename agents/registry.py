@@ -12,6 +12,7 @@ spec                      policy
 ``greedy``, ``straight``  the heuristics of :mod:`agents.heuristics`
 ``ascent``                the one-step rate ascent of :mod:`agents.ascent` (greedy's targets,
                           moves chosen by the next slot's rate)
+``ascent+portfolio``      the same, the best plan of its rule and the portfolio's seven variants
 ``NAME=PATH.zip``         a trained SB3 model (a ``ppo``, ``ippo`` or ``mappo`` run), rebuilt
                           from the run's ``config.json`` beside it without running code
                           from the file (:mod:`agents.model_file`);
@@ -49,7 +50,7 @@ OPTIMIZER_SCHEMES = {
     "best-server": "best-server",
     "bs-hover": "bs-hover",
 }
-HEURISTICS = ("greedy", "straight", "ascent")
+HEURISTICS = ("greedy", "straight", "ascent", "ascent+portfolio")
 _LABEL = re.compile(r"[A-Za-z0-9_+\-][A-Za-z0-9_.+\-]{0,63}")
 
 
@@ -148,10 +149,10 @@ def make_policy(
         return name, GreedyPolicy()
     if name == "straight":
         return name, StraightPolicy()
-    if name == "ascent":
+    if name in ("ascent", "ascent+portfolio"):
         from agents.ascent import AscentPolicy
 
-        return name, AscentPolicy()
+        return name, AscentPolicy(name=name, portfolio=name == "ascent+portfolio")
     known = ", ".join([*OPTIMIZER_SCHEMES, *HEURISTICS, "NAME=MODEL.zip", "NAME=PLAN.json"])
     raise InputError(f"--policies: unknown policy {spec!r} (known: {known})")
 

@@ -7,7 +7,8 @@ the set policy's random missions of any K and M. Every case is run by two kinds 
 
 * ``reference``: the strong oracle (:class:`agents.aosca.AOSCAPolicy`, the global search +
   AO-SCA, level ``search``), the quick upper bound (:func:`eval.main.quick_bound`) and the
-  heuristics (``greedy``, ``ascent``, ``straight``) on each test scenario. They are deterministic: one run.
+  heuristics (``greedy``, ``ascent``, ``ascent+portfolio``, ``straight``) on each test
+  scenario. They are deterministic: one run.
 * ``train``: one learned policy (``ppo``, ``mappo``, ... any ``coisac train --algo``) trained with
   one seed (:func:`train.main.train`, run folder ``DIR/runs/<case>/<algo>-s<seed>``), one model
   selected, then rolled out on each test scenario. The set policies asked for (:data:`SET_EPISODES`)
@@ -69,7 +70,7 @@ __all__ = [
     "RUN_FIELDS",
 ]
 
-REFERENCE_POLICIES = ("aosca", "greedy", "ascent", "straight")
+REFERENCE_POLICIES = ("aosca", "greedy", "ascent", "ascent+portfolio", "straight")
 #: A learned policy named ``ALGO+bc`` is pretrained by behaviour cloning on the case's oracle
 #: plan (``coisac train --pretrain``, :mod:`agents.bc`) before the same PPO training.
 BC_SUFFIX = "+bc"
@@ -350,7 +351,9 @@ def _reference_task(case: Case, search: str, out: Path) -> dict[str, Any]:
     rows, plans = [], {}
     for label, sc in case.test_scenarios().items():
         bound = quick_bound(sc)
-        for policy in (oracle, GreedyPolicy(), AscentPolicy(), StraightPolicy()):
+        heuristics = (GreedyPolicy(), AscentPolicy(), AscentPolicy(name="ascent+portfolio", portfolio=True),
+                      StraightPolicy())  # fmt: skip
+        for policy in (oracle, *heuristics):
             row, plan = _episode(policy, label, sc)
             rows.append({"policy": policy.name, "bound": bound, **row})
             plans[f"{case.name}/{label}/{policy.name}"] = plan.to_dict()

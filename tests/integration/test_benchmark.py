@@ -114,7 +114,14 @@ def test_tiny_benchmark_numbers_come_from_the_plans(tiny_suite, tmp_path, monkey
                 and json.loads(p.read_text())["task"]["case"]["name"] == "tiny-rand")  # fmt: skip
     assert task["task"]["case"]["validation_layouts"] == [200]
     with open(out / "summary.csv") as f:
-        assert [r["policy"] for r in csv.DictReader(f)][:5] == ["aosca", "ascent", "greedy", "straight", "ppo"]
+        assert [r["policy"] for r in csv.DictReader(f)][:6] == [
+            "aosca",
+            "ascent",
+            "ascent+portfolio",
+            "greedy",
+            "straight",
+            "ppo",
+        ]
     # a rerun resumes: nothing is trained or solved again, the same numbers come back
     monkeypatch.setattr(B, "run_task", lambda *a, **k: pytest.fail("a cached task ran again"))
     again, _ = B.run_benchmark(cfg, out, progress=False)
@@ -149,7 +156,7 @@ def test_a_failed_task_is_reported_and_not_cached(tiny_suite, tmp_path, monkeypa
     assert (out / "summary.csv").is_file()  # the rest is written
     monkeypatch.setattr(B, "run_task", real)
     summary, _ = B.run_benchmark(cfg, out, progress=False)  # the rerun retries the failed task
-    assert [r["policy"] for r in summary] == ["aosca", "ascent", "greedy", "straight", "ppo"]
+    assert [r["policy"] for r in summary] == ["aosca", "ascent", "ascent+portfolio", "greedy", "straight", "ppo"]
 
 
 def test_ray_backend_gives_the_local_numbers(tiny_suite, tmp_path):

@@ -602,6 +602,23 @@ def test_policy_reallocates_its_trajectory_and_is_named_in_the_registry():
         AscentPolicy(schedule="nope").plan(sc)
 
 
+def test_the_portfolio_heuristic_keeps_the_best_of_its_rules_plans():
+    from agents.registry import parse_policies
+    from agents.set_policy import portfolio_rules
+
+    sc = SAMPLER.draw_seeded(15)
+    best = parse_policies("ascent+portfolio")["ascent+portfolio"]
+    assert best.portfolio and best.name == "ascent+portfolio"
+    plan = best.plan(sc)
+    # brute force: each rule's plan alone
+    alone = [AscentPolicy(rule=r).plan(sc) for r in portfolio_rules(PRIOR_RULE, True)]
+    rates = [p.evaluate().sum_rate for p in alone]
+    assert len(alone) == 8 and all(p.evaluate().feasible for p in alone)
+    np.testing.assert_array_equal(plan.trajectory, alone[int(np.argmax(rates))].trajectory)
+    assert plan.evaluate().sum_rate == max(rates) > rates[0]  # here a variant beats the rule
+    assert plan.scheme == "ascent+portfolio"
+
+
 def test_set_oracles_writes_ascent_plans_of_the_seeded_scenarios(tmp_path):
     from bench.set_oracles import main
     from coisac_env.plan import read_plan
