@@ -167,8 +167,8 @@ def set_inputs(pos, end, slot, last_rate, bs, need, mi_min, last_delta, n_slots,
     Args:
         pos, end: (E, K, 2) positions and end points, m; slot: (E,) slots; last_rate: (E, K)
             log2(1 + gamma) of the last slot; bs: (E, M, 2) m; need: (E,) the remaining MI
-            budget, bits; mi_min: the budget, bits; last_delta: (E,); step: V_max tau, m;
-            rate_norm: the rate feature's unit.
+            budget, bits; mi_min: the budget, bits; last_delta: (E,); n_slots: N (>= 2); step:
+            V_max tau, m; rate_norm: the rate feature's unit.
     """
     length = step * (n_slots - 1)
     for e in range(pos.shape[0]):

@@ -6,6 +6,7 @@ The rule itself (:class:`AscentRule`, :func:`ascent_next`, :func:`ascent_traject
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 from coisac_env.ascent import (
@@ -16,6 +17,7 @@ from coisac_env.ascent import (
     ascent_trajectory,
     ascent_velocities,
 )
+from coisac_env.physics.constraints import budget_met
 from coisac_env.plan import Plan
 from coisac_env.scenario import Scenario
 
@@ -45,9 +47,10 @@ class AscentPolicy:
 
     With ``portfolio`` (the ``ascent+portfolio`` heuristic) it plans the flight of ``rule`` and
     of each variant of :data:`agents.set_policy.PORTFOLIO` of it, each as above, and keeps the
-    best: budget met first, then the sum rate, the earlier rule on ties; feasible before not.
-    On the 20 held-out random scenarios of the set policy: 95.3 % of the oracle, none below 90 %,
-    against 93.8 % for the rule alone (docs/learning.md, top section).
+    best: a feasible plan first, then one meeting the budget, then the highest finite sum rate
+    (a NaN or infinite one last), then the earlier rule. On the 20 held-out random scenarios of
+    the set policy: 95.3 % of the oracle, none below 90 %, against 93.8 % for the rule alone
+    (docs/learning.md, top section).
 
     Attributes:
         name: label in tables and plan files.
@@ -73,11 +76,10 @@ class AscentPolicy:
         plans = [self._plan_rule(scenario, rule) for rule in portfolio_rules(self.rule, True)]
         evs = [p.evaluate() for p in plans]
 
-        def rank(i: int) -> tuple:  # feasible, then the budget met, then the rate (a NaN last), then the rule
+        def rank(i: int) -> tuple:  # feasible, the budget met, the rate (not a number: last), the rule
             ev = evs[i]
-            met = not any(v.constraint == "radar_mi" for v in ev.violations)
-            rate = ev.sum_rate if ev.sum_rate == ev.sum_rate else float("-inf")
-            return (not ev.feasible, not met, -rate, i)
+            rate = ev.sum_rate if math.isfinite(ev.sum_rate) else -math.inf
+            return (not ev.feasible, not budget_met(ev.radar_mi, scenario.mi_min_bits), -rate, i)
 
         return plans[min(range(len(plans)), key=rank)]
 

@@ -290,7 +290,7 @@ def set_features(sim: Simulator) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     e, k, m = sim.n_envs, sim.scenario.num_uavs, sim.bs.shape[1]
     uav, bs = np.empty((e, k, _UAV_RAW), np.float32), np.empty((e, m, 2), np.float32)
     glob = np.empty((e, len(GLOBAL_FEATURES)), np.float32)
-    # one compiled call (agents._set_kernels.set_inputs): the numpy version's arithmetic, a tenth of its time
+    # one compiled call (agents._set_kernels.set_inputs): the numpy version's arithmetic, 1/7 of its time
     set_inputs(np.asarray(sim.pos, dtype=float), np.asarray(sim.end, dtype=float), np.asarray(sim.slot),
                np.asarray(sim.last_rate, dtype=float), np.asarray(sim.bs, dtype=float), sim.mi_remaining(),
                float(sim.mi_min_bits), np.asarray(sim.last_delta, dtype=float), int(sim.num_slots),

@@ -30,7 +30,8 @@ the seeds give the mean and a 95 % confidence interval (Student t, ``n - 1`` deg
 freedom; none for a single seed or a deterministic policy) of the sum rate, of its share of the
 oracle's plan (``oracle_share``: the strongest plan known for that scenario) and of the upper
 bound (``bound_share``: no feasible plan exceeds 100 %), the share of episodes meeting the MI
-budget, the mean count of other violations, the decision time per slot and the training time.
+budget, the mean count of other violations, the decision time per slot and the training time,
+and the lowest share of any one episode (``oracle_share_min``: the per-scenario targets' figure).
 
 Tasks are cached by content (``DIR/tasks/<key>.json``, key = sha256 of the task and of the
 code, see :func:`code_version`), written atomically, so a killed benchmark resumes where it
@@ -343,16 +344,14 @@ def _episode(policy: Any, label: str, sc: Scenario) -> tuple[dict[str, Any], Pla
 
 def _reference_task(case: Case, search: str, out: Path) -> dict[str, Any]:
     from agents.aosca import AOSCAPolicy
-    from agents.ascent import AscentPolicy
-    from agents.heuristics import GreedyPolicy, StraightPolicy
+    from agents.registry import make_policy
     from eval.main import quick_bound
 
     oracle = AOSCAPolicy(name="aosca", options={"search": search}, cache_dir=out / "cache" / "aosca")
+    heuristics = [make_policy(name)[1] for name in REFERENCE_POLICIES if name != "aosca"]
     rows, plans = [], {}
     for label, sc in case.test_scenarios().items():
         bound = quick_bound(sc)
-        heuristics = (GreedyPolicy(), AscentPolicy(), AscentPolicy(name="ascent+portfolio", portfolio=True),
-                      StraightPolicy())  # fmt: skip
         for policy in (oracle, *heuristics):
             row, plan = _episode(policy, label, sc)
             rows.append({"policy": policy.name, "bound": bound, **row})
@@ -635,7 +634,8 @@ def _pct(value: float | None, ci: float | None) -> str:
 
 def format_table(summary: Sequence[Mapping[str, Any]]) -> str:
     """A markdown table of the summary rows (shares in %, +- the 95 % interval; ``lowest``: the
-    worst episode's share of its scenario's oracle, over every seed and test scenario)."""
+    worst episode's share of its scenario's oracle, over every seed and test scenario, ``-``
+    when some episode has no number)."""
     width = max([len(str(r["policy"])) for r in summary] + [6])
     cw = max([len(str(r["case"])) for r in summary] + [4])
     lines = [
@@ -685,6 +685,7 @@ def _scenario_figure(path: Path, runs: Sequence[Mapping[str, Any]]) -> None:
             )
     cases = [c for c, pols in by.items() if len({s for p in pols.values() for s in p}) > 1]
     if not cases:
+        path.unlink(missing_ok=True)  # a reused folder: no figure of an earlier suite left behind
         return
     import matplotlib
 

@@ -619,6 +619,29 @@ def test_the_portfolio_heuristic_keeps_the_best_of_its_rules_plans():
     assert plan.scheme == "ascent+portfolio"
 
 
+def test_the_portfolio_heuristic_ranks_feasible_then_budget_then_a_finite_rate(monkeypatch):
+    from types import SimpleNamespace
+
+    sc = SAMPLER.draw_seeded(15)
+    met, short = sc.mi_min_bits, 0.5 * sc.mi_min_bits
+
+    def plans(*outcomes):  # (feasible, radar MI, sum rate) of the eight rules' plans, in order
+        made = iter(outcomes + ((False, short, 0.0),) * (8 - len(outcomes)))
+
+        def plan_rule(self, scenario, rule):
+            feasible, mi, rate = next(made)
+            ev = SimpleNamespace(feasible=feasible, radar_mi=mi, sum_rate=rate)
+            return SimpleNamespace(evaluate=lambda: ev, rate=rate)
+
+        monkeypatch.setattr(AscentPolicy, "_plan_rule", plan_rule)
+        return AscentPolicy(portfolio=True).plan(sc).rate
+
+    assert plans((False, met, 900.0), (True, met, 800.0)) == 800.0  # feasible first
+    assert plans((False, short, 900.0), (False, met, 800.0)) == 800.0  # then the budget met
+    assert plans((True, met, math.inf), (True, met, 800.0), (True, met, math.nan)) == 800.0  # a finite rate
+    assert plans((True, met, 800.0), (True, met, 800.0)) == 800.0  # ties: the earlier rule (the same value)
+
+
 def test_set_oracles_writes_ascent_plans_of_the_seeded_scenarios(tmp_path):
     from bench.set_oracles import main
     from coisac_env.plan import read_plan

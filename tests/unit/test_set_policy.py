@@ -150,13 +150,18 @@ def test_compiled_features_equal_the_numpy_formula_bit_for_bit(k, m, mi):
     sc = _scenario(k, m)
     sim = Simulator(sc, n_envs=3, power="uniform", mi_shield=True, mi_min_bits=mi)
     rng = np.random.default_rng(k + 10 * m)
-    for _ in range(sc.num_slots):  # every slot, to the last (no reach left) and past it
-        got, want = set_features(sim), _numpy_features(sim)
-        for a, b in zip(got, want, strict=True):
-            assert a.dtype == np.float32 and a.shape == b.shape
+
+    def same():
+        for a, b in zip(set_features(sim), _numpy_features(sim), strict=True):
+            assert a.dtype == np.float32 and a.shape == b.shape and a.flags.c_contiguous and a.flags.writeable
             np.testing.assert_array_equal(a, b)
-        vel = rng.uniform(-1, 1, (3, k, 2)) * sc.v_max_mps
-        sim.step(vel, rng.uniform(0, 1, 3))
+
+    for _ in range(sc.num_slots):  # every slot: the last one (no reach left), then past the end
+        same()
+        sim.step(rng.uniform(-1, 1, (3, k, 2)) * sc.v_max_mps, rng.uniform(0, 1, 3))
+    same()
+    sim.pos[0, 0, 0], sim.mi_bits[1] = np.nan, np.inf  # not numbers propagate the same way
+    same()
 
 
 def test_sampler_draws_valid_scenarios_of_the_requested_sizes():
