@@ -106,12 +106,14 @@ def test_tiny_benchmark_numbers_come_from_the_plans(tiny_suite, tmp_path, monkey
     assert got["oracle_share_ci95"] == pytest.approx(half, rel=1e-6)
     assert got["oracle_share_min"] == min(r["oracle_share"] for r in rand)  # the worst episode of any seed
     assert rows["tiny", "aosca"]["oracle_share_min"] == pytest.approx(1.0)
-    assert B._least([0.9, None, 1.0]) is None and B._least([0.9, 0.8]) == 0.8  # an episode without a number: none
-    assert B._least([0.9, float("nan")]) is None and B._least([]) is None
+    from eval import benchmark_report as R
+
+    assert R._least([0.9, None, 1.0]) is None and R._least([0.9, 0.8]) == 0.8  # an episode without a number: none
+    assert R._least([0.9, float("nan")]) is None and R._least([]) is None
     md = (out / "benchmark.md").read_text()
     assert "| lowest |" in md.splitlines()[0] and f"{100 * got['oracle_share_min']:.1f} %" in md
     # no case with several test scenarios: no per-scenario figure (an earlier one removed)
-    B._scenario_figure(out / "benchmark_scenarios.png", [r for r in runs if r["case"] == "tiny"])
+    R._scenario_figure(out / "benchmark_scenarios.png", [r for r in runs if r["case"] == "tiny"])
     assert not (out / "benchmark_scenarios.png").exists()
     assert rows["tiny", "aosca"]["oracle_share"] == pytest.approx(1.0) and rows["tiny", "aosca"]["seeds"] == 0
     # selection on the validation layout only (test layouts never scored before the choice)
