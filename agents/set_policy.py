@@ -228,6 +228,15 @@ def check_prior_fallback(value: Any) -> bool:
     raise InputError(f"prior_fallback: expected true or false, got {value!r}")
 
 
+def _fallback_on(kw: Mapping[str, Any]) -> bool:
+    """Whether the options ``kw`` of a set policy's episodes ask for the fallback
+    (:func:`check_prior_fallback`); :class:`InputError` if they do without ``prior="ascent"``."""
+    on = check_prior_fallback(kw.get("prior_fallback"))
+    if on and kw.get("prior", "none") != "ascent":
+        raise InputError(f"prior_fallback: only with prior=ascent, got true with prior={kw.get('prior', 'none')}")
+    return on
+
+
 def portfolio_rules(rule: AscentRule, portfolio: Any) -> tuple[AscentRule, ...]:
     """``rule`` and its variants of the run option ``prior_portfolio`` (:func:`check_prior_portfolio`),
     each rule once (a variant equal to the run's rule or to an earlier variant would only play the
@@ -706,10 +715,9 @@ class SetPolicy:
         self.env_kwargs = dict(env_kwargs or {"mi_shield": True})
         # a run's recorded rule; runs saved before it was recorded fly PRIOR_RULE
         self.rule = check_prior_rule(self.env_kwargs.get("prior_rule"))
-        portfolio_rules(self.rule, self.env_kwargs.get("prior_portfolio"))  # checked now, not at the first episode
-        if check_prior_fallback(self.env_kwargs.get("prior_fallback")) and self.env_kwargs.get("prior") != "ascent":
-            raise InputError(f"prior_fallback: only with prior=ascent, got true with "
-                             f"prior={self.env_kwargs.get('prior', 'none')}")  # fmt: skip
+        # checked now, not at the first episode
+        portfolio_rules(self.rule, self.env_kwargs.get("prior_portfolio"))
+        _fallback_on(self.env_kwargs)
 
     def actions(
         self, sim: Simulator, rule: AscentRule | None = None, residual: bool = True
@@ -767,12 +775,8 @@ class SetPolicy:
             raise InputError(f"prior_portfolio: only with prior=ascent, got {kw['prior_portfolio']!r} with "
                              f"prior={kw.get('prior', 'none')}")  # fmt: skip
         arms = [(r, True) for r in rules]
-        if check_prior_fallback(kw.get("prior_fallback")):
-            if kw.get("prior", "none") != "ascent":
-                prior = kw.get("prior", "none")
-                raise InputError(f"prior_fallback: only with prior=ascent, got true with prior={prior}")
-            if not self.forward.silent:  # else the prior alone is what the residual's episodes fly
-                arms += [(r, False) for r in rules]
+        if _fallback_on(kw) and not self.forward.silent:  # silent: the residual's episodes are the prior's
+            arms += [(r, False) for r in rules]
         if len(arms) == 1:
             plan, spent, cpu = self._play(scenario, kw, rules[0])
             self.last_cpu_s = self.last_flown_cpu_s = cpu
@@ -932,9 +936,9 @@ class CompiledSetNet:
         uav (E, K, 6), bs (E, M, 2), glob (E, 4) (every UAV and BS valid)."""
         uav, bs, glob = (np.ascontiguousarray(a, dtype=np.float64) for a in (uav, bs, glob))
         widths = (uav.shape[-1], bs.shape[-1], glob.shape[-1])
-        if widths != (len(UAV_FEATURES) + 2, 2, len(GLOBAL_FEATURES)):  # + 2: the absolute position
+        if widths != (_UAV_RAW, 2, len(GLOBAL_FEATURES)):  # _UAV_RAW: UAV_FEATURES and the absolute position
             raise ValueError(f"CompiledSetNet: feature widths {widths}, expected "
-                             f"{(len(UAV_FEATURES) + 2, 2, len(GLOBAL_FEATURES))} (set_features)")  # fmt: skip
+                             f"{(_UAV_RAW, 2, len(GLOBAL_FEATURES))} (set_features)")  # fmt: skip
         vel, delta = np.empty((*uav.shape[:2], 2)), np.empty(uav.shape[0])
         set_actor(uav, bs, glob, self.d_unit, self.params, self.hidden, vel, delta)
         return vel, delta

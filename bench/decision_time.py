@@ -84,11 +84,11 @@ def measure(model: str | None, count: int) -> dict[int, dict[str, list[float]]]:
             t = time.thread_time()
             ascent_trajectory(sc, rule)
             rows["rule"].append(1e3 * (time.thread_time() - t) / (sc.num_slots - 1))
-            alone = {"prior_portfolio": False, "prior_fallback": False} if fallback else {"prior_portfolio": False}
-            policy.run_episode(sc, 0, alone if portfolio else None)  # its rule alone
+            off = {"prior_fallback": False} if fallback else {}
+            policy.run_episode(sc, 0, {"prior_portfolio": False, **off} if portfolio else None)  # its rule alone
             rows["set+prior"].append(1e3 * policy.last_cpu_s / sc.num_slots)
             if portfolio and policy.env_kwargs.get("prior") == "ascent":
-                policy.run_episode(sc, 0, {"prior_portfolio": True, **({"prior_fallback": False} if fallback else {})})
+                policy.run_episode(sc, 0, {"prior_portfolio": True, **off})
                 rows["portfolio"].append(1e3 * policy.last_cpu_s / sc.num_slots)
         if not rows["portfolio"]:
             del rows["portfolio"]

@@ -77,16 +77,12 @@ def heldout_rows(model_path: str | Path, count: int, oracles: str | Path | Seque
         refs.append(best[0])
         sources.append(best[1])
     env = {"mi_shield": True}
-    if portfolio:
-        if policy.env_kwargs.get("prior") != "ascent":
-            raise InputError(f"--portfolio: {str(model_path)!r} was not trained with prior=ascent")
-        env["prior_portfolio"] = True
-    elif policy.env_kwargs.get("prior") == "ascent":
-        env["prior_portfolio"] = False  # the run's rule alone, also for a run that recorded a portfolio
-    if fallback and policy.env_kwargs.get("prior") != "ascent":
-        raise InputError(f"--fallback: {str(model_path)!r} was not trained with prior=ascent")
-    if policy.env_kwargs.get("prior") == "ascent":
-        env["prior_fallback"] = fallback  # also off for a run that recorded it
+    ascent = policy.env_kwargs.get("prior") == "ascent"
+    for flag, on in (("--portfolio", portfolio), ("--fallback", fallback)):
+        if on and not ascent:
+            raise InputError(f"{flag}: {str(model_path)!r} was not trained with prior=ascent")
+    if ascent:  # each either way, whatever the run recorded
+        env.update(prior_portfolio=portfolio, prior_fallback=fallback)
     # every set episode first: the heuristic's threaded loops would slow the timed decisions down;
     # one untimed episode before them loads the compiled kernels and warms torch up
     run_episode(policy, scenarios[0], 0, env)

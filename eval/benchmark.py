@@ -448,10 +448,11 @@ def make_tasks(cfg: BenchmarkConfig) -> list[dict[str, Any]]:
         tasks.append({"kind": "reference", "case": case.to_dict(), "search": cfg.search})
     runs: list[tuple[str, dict[str, Any]]] = []
     set_labels = [p for p in SET_POLICIES if p in cfg.policies]  # one order: the same task whatever --policies says
+    first_set = next((p for p in cfg.policies if p in SET_POLICIES), None)
     for p in cfg.policies:
         if p not in SET_POLICIES:
             runs.append((p, {}))
-        elif p == next(q for q in cfg.policies if q in SET_POLICIES):  # one training for them, at the first's place
+        elif p == first_set:  # one training for all the set policies, at the first one's place
             runs.append((SET_POLICY, {"labels": set_labels}))
     for case in cfg.suite_cases():
         for algo, extra in runs:
